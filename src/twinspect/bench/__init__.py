@@ -1,0 +1,1 @@
+"""Benchmarks: speed and memory claims are measured here, not in tests."""

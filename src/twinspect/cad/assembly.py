@@ -1,0 +1,219 @@
+"""The assembly file (``assembly.json``): parts, their meshes or primitives, poses, colours and types.
+
+Example::
+
+    {
+      "name": "axial_flux_motor",
+      "mesh_unit": "mm",
+      "symmetry_order": 12,
+      "parts": [
+        {"name": "base_plate", "type": "plate", "color": [90, 90, 95],
+         "mesh": "meshes/base_plate.ply"},
+        {"name": "coil_00", "type": "coil_A", "color": [200, 60, 40],
+         "primitive": {"kind": "box", "size_mm": [20, 12, 8]},
+         "pose": {"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t_mm": [60, 0, 9]}}
+      ]
+    }
+
+Lengths in the file itself carry their unit in the name (``t_mm``, ``size_mm``); ``mesh_unit`` declares the
+unit of the coordinates inside mesh files (``mm``, ``cm``, ``m`` or ``inch``) and is required when a part
+uses a mesh.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from twinspect.cad.model import UNIT_TO_MM
+from twinspect.core.errors import ModelError, TwinspectError
+from twinspect.core.pose import check_rotation
+
+__all__ = ["AssemblySpec", "PartSpec", "PoseSpec", "primitive_mesh", "Primitive"]
+
+Unit = Literal["mm", "cm", "m", "inch"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseSpec(_Strict):
+    """Part-to-assembly pose: row-major rotation (9 values) and translation in mm."""
+
+    R: list[float] = Field(default_factory=lambda: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+    t_mm: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    @field_validator("R", mode="before")
+    @classmethod
+    def _flatten(cls, v):
+        return np.asarray(v, dtype=float).reshape(-1).tolist() if isinstance(v, list) else v
+
+    @field_validator("R")
+    @classmethod
+    def _rotation(cls, v):
+        try:
+            check_rotation(v, name="R")
+        except TwinspectError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
+    @field_validator("t_mm")
+    @classmethod
+    def _three(cls, v):
+        if len(v) != 3:
+            raise ValueError(f"t_mm must have 3 values, got {len(v)}")
+        return v
+
+
+class BoxPrimitive(_Strict):
+    kind: Literal["box"]
+    size_mm: list[float]
+
+    @field_validator("size_mm")
+    @classmethod
+    def _size(cls, v):
+        if len(v) != 3 or min(v) <= 0:
+            raise ValueError(f"size_mm must be 3 positive lengths, got {v}")
+        return v
+
+
+class CylinderPrimitive(_Strict):
+    kind: Literal["cylinder"]
+    radius_mm: float = Field(gt=0)
+    height_mm: float = Field(gt=0)
+    sections: int = Field(default=48, ge=3)
+
+
+class AnnulusPrimitive(_Strict):
+    kind: Literal["annulus"]
+    inner_radius_mm: float = Field(ge=0)
+    outer_radius_mm: float = Field(gt=0)
+    height_mm: float = Field(gt=0)
+    sections: int = Field(default=64, ge=3)
+
+    @model_validator(mode="after")
+    def _radii(self):
+        if self.inner_radius_mm >= self.outer_radius_mm:
+            raise ValueError("inner_radius_mm must be smaller than outer_radius_mm")
+        return self
+
+
+class SpherePrimitive(_Strict):
+    kind: Literal["sphere"]
+    radius_mm: float = Field(gt=0)
+    subdivisions: int = Field(default=3, ge=1, le=6)
+
+
+Primitive = Annotated[
+    BoxPrimitive | CylinderPrimitive | AnnulusPrimitive | SpherePrimitive, Field(discriminator="kind")
+]
+
+
+class PartSpec(_Strict):
+    """One part: exactly one of ``mesh`` (path relative to the assembly file) or ``primitive``."""
+
+    name: str = Field(min_length=1)
+    type: str = Field(min_length=1)
+    color: list[int]
+    mesh: str | None = None
+    unit: Unit | None = None
+    keep_mesh_colors: bool = False
+    primitive: Primitive | None = None
+    pose: PoseSpec = Field(default_factory=PoseSpec)
+
+    @field_validator("color")
+    @classmethod
+    def _color(cls, v):
+        if len(v) != 3 or min(v) < 0 or max(v) > 255:
+            raise ValueError(f"color must be 3 integers in 0..255, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_geometry(self):
+        if (self.mesh is None) == (self.primitive is None):
+            raise ValueError("give exactly one of 'mesh' or 'primitive'")
+        return self
+
+
+class AssemblySpec(_Strict):
+    """Top level of ``assembly.json``."""
+
+    format_version: str = "1.0"
+    name: str = Field(min_length=1)
+    mesh_unit: Unit | None = None
+    symmetry_order: int = Field(default=1, ge=1)
+    parts: list[PartSpec] = Field(min_length=1)
+
+    @property
+    def unit(self) -> str | None:
+        return self.mesh_unit
+
+    @model_validator(mode="after")
+    def _check(self):
+        names = [p.name for p in self.parts]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"part names must be unique, duplicated: {dup}")
+        for i, p in enumerate(self.parts):
+            if p.mesh is not None and p.unit is None and self.mesh_unit is None:
+                raise ValueError(
+                    f"parts[{i}] ({p.name!r}) uses a mesh file but no unit is declared: set 'mesh_unit' "
+                    f"(one of {sorted(UNIT_TO_MM)}) at the top or 'unit' in the part"
+                )
+        return self
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> AssemblySpec:
+        path = Path(path)
+        if not path.is_file():
+            raise ModelError(f"{path}: assembly file not found")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ModelError(f"{path}: not valid JSON ({exc})") from None
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            lines = []
+            for err in exc.errors():
+                loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
+                got = err.get("input")
+                got_s = f" (got {got!r})" if not isinstance(got, dict | list) else ""
+                lines.append(f"{loc}: {err['msg']}{got_s}")
+            raise ModelError(f"{path}: invalid assembly file: " + "; ".join(lines)) from None
+
+    def to_file(self, path: str | os.PathLike) -> Path:
+        from twinspect.io.atomic import atomic_write_text
+
+        return atomic_write_text(path, self.model_dump_json(indent=2, exclude_none=True) + "\n")
+
+
+def primitive_mesh(prim) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a primitive centred at the origin (z up for cylinders/annuli).
+
+    Returns
+    -------
+    vertices_mm : (V, 3) float64
+    faces : (F, 3) int64
+    """
+    import trimesh
+
+    if prim.kind == "box":
+        m = trimesh.creation.box(extents=prim.size_mm)
+    elif prim.kind == "cylinder":
+        m = trimesh.creation.cylinder(radius=prim.radius_mm, height=prim.height_mm, sections=prim.sections)
+    elif prim.kind == "annulus":
+        m = trimesh.creation.annulus(
+            r_min=prim.inner_radius_mm, r_max=prim.outer_radius_mm, height=prim.height_mm, sections=prim.sections
+        )
+    elif prim.kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=prim.subdivisions, radius=prim.radius_mm)
+    else:  # pragma: no cover - the schema admits no other kind
+        raise ModelError(f"unknown primitive kind {prim.kind!r}")
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)

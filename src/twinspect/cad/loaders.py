@@ -1,0 +1,133 @@
+"""Load CAD models: a single mesh file (PLY, OBJ, STL, GLB, ...) or an assembly file (``assembly.json``)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from twinspect.cad.assembly import AssemblySpec, PartSpec, primitive_mesh
+from twinspect.cad.model import UNIT_TO_MM, Part, TwinModel
+from twinspect.core.errors import ModelError
+from twinspect.core.pose import Pose
+
+__all__ = ["load_mesh_arrays", "load_mesh", "load_assembly", "load_model"]
+
+_DEFAULT_GREY = (180, 180, 180)
+
+
+def _unit_scale(unit: str, where: str) -> float:
+    if unit not in UNIT_TO_MM:
+        raise ModelError(f"{where}: unknown unit {unit!r}; expected one of {sorted(UNIT_TO_MM)}")
+    return UNIT_TO_MM[unit]
+
+
+def load_mesh_arrays(
+    path: str | os.PathLike, unit: str, default_color: tuple[int, int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Read a mesh file with trimesh; return vertices (mm), faces and per-vertex RGB colours.
+
+    Parameters
+    ----------
+    path : path
+        Any format trimesh reads (PLY with vertex colours, OBJ, STL, GLB/GLTF, OFF). Scenes are flattened.
+    unit : {"mm", "cm", "m", "inch"}
+        Unit of the coordinates in the file. Declared by the caller, never guessed.
+    default_color : (3,) int, optional
+        Colour used when the file carries none (or overrides it when given explicitly by an assembly).
+
+    Returns
+    -------
+    vertices_mm : (V, 3) float32
+    faces : (F, 3) int64
+    vertex_colors : (V, 3) uint8
+    """
+    import trimesh
+
+    path = Path(path)
+    scale = _unit_scale(unit, str(path))
+    if not path.is_file():
+        raise ModelError(f"{path}: mesh file not found")
+    if path.stat().st_size == 0:
+        raise ModelError(f"{path}: mesh file is empty")
+    try:
+        loaded = trimesh.load(str(path), process=False)
+    except Exception as exc:  # trimesh raises many types on malformed files
+        raise ModelError(f"{path}: could not read mesh ({type(exc).__name__}: {exc})") from None
+    if isinstance(loaded, trimesh.Scene):
+        meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+        if not meshes:
+            raise ModelError(f"{path}: file contains no triangle mesh")
+        mesh = trimesh.util.concatenate(meshes)
+    else:
+        mesh = loaded
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise ModelError(f"{path}: file contains no triangles")
+    colors = None
+    if default_color is None:
+        visual = mesh.visual
+        if getattr(visual, "kind", None) == "face":
+            mesh.unmerge_vertices()  # one colour per face -> one per (duplicated) vertex
+            colors = np.repeat(np.asarray(mesh.visual.face_colors)[:, :3], 3, axis=0)
+        elif getattr(visual, "kind", None) == "vertex":
+            colors = np.asarray(visual.vertex_colors)[:, :3]
+        elif getattr(visual, "kind", None) == "texture":
+            try:
+                colors = np.asarray(visual.to_color().vertex_colors)[:, :3]
+            except Exception:
+                colors = None
+    if colors is None:
+        colors = np.tile(np.asarray(default_color or _DEFAULT_GREY, np.uint8), (len(mesh.vertices), 1))
+    verts = np.asarray(mesh.vertices, dtype=np.float64) * scale
+    return verts.astype(np.float32), np.asarray(mesh.faces, np.int64), np.asarray(colors, np.uint8)
+
+
+def load_mesh(path: str | os.PathLike, unit: str, name: str | None = None, type: str = "part") -> TwinModel:
+    """Load one mesh file as a single-part :class:`TwinModel` (see :func:`load_mesh_arrays`)."""
+    path = Path(path)
+    v, f, c = load_mesh_arrays(path, unit)
+    nm = name or path.stem
+    mean = tuple(int(x) for x in np.median(c, axis=0))
+    return TwinModel(v, f, c, np.zeros(len(f), np.int16), (Part(0, nm, type, mean),), name=nm)
+
+
+def load_assembly(path: str | os.PathLike) -> TwinModel:
+    """Load an ``assembly.json`` (see :class:`twinspect.cad.assembly.AssemblySpec`) into one model.
+
+    Mesh paths are relative to the assembly file. Part poses map part to assembly frame (mm).
+    """
+    path = Path(path)
+    spec = AssemblySpec.from_file(path)
+    items = []
+    for n, ps in enumerate(spec.parts):
+        v, f, c = _part_geometry(ps, spec, path.parent, f"{path}: parts[{n}] ({ps.name!r})")
+        pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), ps.pose.t_mm)
+        v = pose.apply(v).astype(np.float32)
+        items.append((Part(n, ps.name, ps.type, tuple(ps.color)), v, f, c))
+    return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order)
+
+
+def _part_geometry(ps: PartSpec, spec: AssemblySpec, root: Path, where: str):
+    if ps.mesh is not None:
+        unit = ps.unit or spec.unit
+        mesh_path = (root / ps.mesh).resolve()
+        try:
+            return load_mesh_arrays(mesh_path, unit, default_color=None if ps.keep_mesh_colors else tuple(ps.color))
+        except ModelError as exc:
+            raise ModelError(f"{where}: {exc}") from None
+    v, f = primitive_mesh(ps.primitive)
+    return v.astype(np.float32), f, np.tile(np.asarray(ps.color, np.uint8), (len(v), 1))
+
+
+def load_model(path: str | os.PathLike, unit: str | None = None) -> TwinModel:
+    """Load an assembly file (``*.json``) or a single mesh file (``unit`` required for a mesh)."""
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        return load_assembly(path)
+    if unit is None:
+        raise ModelError(
+            f"{path}: the unit of a mesh file must be declared (mm, cm, m or inch); "
+            "pass unit=... (CLI: --mesh-unit) or describe the model in an assembly.json"
+        )
+    return load_mesh(path, unit)

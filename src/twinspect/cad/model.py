@@ -1,0 +1,202 @@
+"""The digital twin's geometry: one triangle mesh in mm that remembers which triangle belongs to which part."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from twinspect.core.errors import ModelError
+
+__all__ = ["Part", "TwinModel", "UNIT_TO_MM"]
+
+UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
+
+
+@dataclass(frozen=True)
+class Part:
+    """One part of an assembly.
+
+    Parameters
+    ----------
+    index : int
+        Part id, as written in the renderer's ``part_id`` map (0-based).
+    name : str
+        Unique name, e.g. ``"coil_07"``.
+    type : str
+        Type label; two parts of one type are interchangeable.
+    color_rgb : tuple of 3 int
+        Nominal albedo (0-255).
+    """
+
+    index: int
+    name: str
+    type: str
+    color_rgb: tuple[int, int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class TwinModel:
+    """A CAD model ready for rendering: triangles in mm, albedo per vertex, part per face.
+
+    Parameters
+    ----------
+    vertices_mm : (V, 3) float32
+        Vertex positions in the model frame, mm.
+    faces : (F, 3) int32
+        Vertex indices per triangle.
+    vertex_colors : (V, 3) uint8
+        Albedo per vertex (RGB).
+    face_part : (F,) int16
+        Index into ``parts`` for every triangle.
+    parts : tuple of Part
+        Parts, ``parts[i].index == i``.
+    name : str
+        Model name.
+    symmetry_order : int
+        Rotational order about the model z axis for the geometry alone (1 = none); informs pose search.
+    """
+
+    vertices_mm: np.ndarray
+    faces: np.ndarray
+    vertex_colors: np.ndarray
+    face_part: np.ndarray
+    parts: tuple[Part, ...]
+    name: str = "model"
+    symmetry_order: int = 1
+
+    def __post_init__(self) -> None:
+        v = np.ascontiguousarray(self.vertices_mm, dtype=np.float32)
+        f = np.ascontiguousarray(self.faces, dtype=np.int32)
+        c = np.ascontiguousarray(self.vertex_colors, dtype=np.uint8)
+        fp = np.ascontiguousarray(self.face_part, dtype=np.int16)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+            raise ModelError(f"model '{self.name}': vertices must be (V, 3) with V > 0, got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ModelError(f"model '{self.name}': faces must be (F, 3) with F > 0, got {f.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ModelError(f"model '{self.name}': vertices contain NaN or inf")
+        if f.min() < 0 or f.max() >= len(v):
+            raise ModelError(f"model '{self.name}': face indices outside [0, {len(v)})")
+        if c.shape != v.shape:
+            raise ModelError(f"model '{self.name}': vertex_colors must be {v.shape}, got {c.shape}")
+        if fp.shape != (len(f),):
+            raise ModelError(f"model '{self.name}': face_part must be ({len(f)},), got {fp.shape}")
+        if not self.parts or fp.min() < 0 or fp.max() >= len(self.parts):
+            raise ModelError(f"model '{self.name}': face_part values must index parts (0..{len(self.parts) - 1})")
+        for i, p in enumerate(self.parts):
+            if p.index != i:
+                raise ModelError(f"model '{self.name}': part {p.name!r} has index {p.index}, expected {i}")
+        for arr, name in ((v, "vertices_mm"), (f, "faces"), (c, "vertex_colors"), (fp, "face_part")):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "parts", tuple(self.parts))
+
+    # ------------------------------------------------------------------ geometry summaries
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+    @cached_property
+    def bounds_mm(self) -> np.ndarray:
+        """(2, 3) axis-aligned bounds [min, max] in mm."""
+        return np.stack([self.vertices_mm.min(0), self.vertices_mm.max(0)]).astype(np.float64)
+
+    @cached_property
+    def extent_mm(self) -> np.ndarray:
+        """(3,) box size in mm."""
+        return self.bounds_mm[1] - self.bounds_mm[0]
+
+    @cached_property
+    def diameter_mm(self) -> float:
+        """Largest distance between two vertices (BOP ``diameter``), mm; exact on the convex hull."""
+        pts = self.vertices_mm.astype(np.float64)
+        if len(pts) > 4:
+            try:
+                from scipy.spatial import ConvexHull
+
+                pts = pts[ConvexHull(pts).vertices]
+            except Exception:  # degenerate (flat) models: fall back to all vertices
+                pass
+        if len(pts) > 4000:
+            pts = pts[np.random.default_rng(0).choice(len(pts), 4000, replace=False)]
+        best = 0.0
+        for i in range(0, len(pts), 512):
+            d = np.linalg.norm(pts[i : i + 512, None] - pts[None], axis=-1)
+            best = max(best, float(d.max()))
+        return best
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) float32 unit normals (right-handed winding)."""
+        tri = self.vertices_mm[self.faces].astype(np.float64)
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return (n / np.maximum(norm, 1e-12)).astype(np.float32)
+
+    @cached_property
+    def face_areas_mm2(self) -> np.ndarray:
+        tri = self.vertices_mm[self.faces].astype(np.float64)
+        return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+    @cached_property
+    def orientation(self) -> int:
+        """+1 when every part is closed with outward faces, -1 when closed with inward faces, 0 otherwise.
+
+        Renderers may cull back faces of closed meshes (a camera outside them cannot see a back face).
+        """
+        try:
+            mesh = self.to_trimesh()
+            if not (mesh.is_watertight and mesh.is_winding_consistent):
+                return 0
+            vol = float(mesh.volume)
+        except Exception:
+            return 0
+        return 1 if vol > 0 else (-1 if vol < 0 else 0)
+
+    def part_index(self, name: str) -> int:
+        for p in self.parts:
+            if p.name == name:
+                return p.index
+        raise ModelError(f"model '{self.name}' has no part named {name!r}; parts: {[p.name for p in self.parts]}")
+
+    def to_trimesh(self, part: int | None = None):
+        """The model (or one part) as a ``trimesh.Trimesh`` with vertex colours."""
+        import trimesh
+
+        faces = self.faces if part is None else self.faces[self.face_part == part]
+        mesh = trimesh.Trimesh(
+            vertices=self.vertices_mm, faces=faces, vertex_colors=self.vertex_colors, process=False
+        )
+        if part is not None:
+            mesh.remove_unreferenced_vertices()
+        return mesh
+
+    def sample_points(self, n: int, seed: int = 0) -> np.ndarray:
+        """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
+        rng = np.random.default_rng(seed)
+        areas = self.face_areas_mm2
+        idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
+        tri = self.vertices_mm[self.faces[idx]].astype(np.float64)
+        r1, r2 = rng.random((2, n, 1))
+        s = np.sqrt(r1)
+        return (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
+
+    @staticmethod
+    def merge(parts_meshes: list[tuple[Part, np.ndarray, np.ndarray, np.ndarray]], name: str,
+              symmetry_order: int = 1) -> TwinModel:
+        """Concatenate ``(part, vertices_mm, faces, vertex_colors)`` tuples into one model."""
+        verts, faces, cols, fparts, parts = [], [], [], [], []
+        offset = 0
+        for i, (part, v, f, c) in enumerate(parts_meshes):
+            parts.append(Part(i, part.name, part.type, part.color_rgb))
+            verts.append(np.asarray(v, np.float32))
+            faces.append(np.asarray(f, np.int64) + offset)
+            cols.append(np.asarray(c, np.uint8))
+            fparts.append(np.full(len(f), i, np.int16))
+            offset += len(v)
+        return TwinModel(
+            np.concatenate(verts), np.concatenate(faces), np.concatenate(cols), np.concatenate(fparts),
+            tuple(parts), name=name, symmetry_order=symmetry_order,
+        )

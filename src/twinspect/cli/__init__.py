@@ -1,0 +1,42 @@
+"""The ``twinspect`` command line (typer + rich). Nothing in the library imports this package."""
+
+import sys
+
+import typer
+
+from twinspect.cli.common import fail, run_cli
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="twinspect",
+    help="Zero-shot visual quality inspection against a real-time RGB-D digital twin.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _register() -> None:
+    from twinspect.cli import bench, demo
+
+    app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
+    app.command("demo")(demo.demo)
+    import importlib
+
+    try:
+        annotations_cli = importlib.import_module("twinspect.cli.annotations")
+    except ModuleNotFoundError:  # TODO(foundation): remove once the annotations CLI lands
+        return
+    app.add_typer(annotations_cli.app, name="annotations", help="Validate, summarise and convert defect annotations.")
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``twinspect`` script; bad input ends with one line on stderr and exit code 2."""
+    return run_cli(app, sys.argv[1:] if argv is None else argv)
+
+
+__all__ += ["fail"]

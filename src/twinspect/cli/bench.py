@@ -1,0 +1,56 @@
+"""``twinspect bench ...``"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from twinspect.cli.common import console, print_json, progress_bar
+
+app = typer.Typer(no_args_is_help=True)
+
+
+@app.command("render")
+def render(
+    mesh: Path | None = typer.Option(None, help="Mesh or assembly file (default: the LINEMOD ape)."),
+    mesh_unit: str = typer.Option("mm", help="Unit of the mesh file's coordinates (mm, cm, m, inch)."),
+    width: int | None = typer.Option(None, help="One image width (with --height) instead of 640x480 + 1920x1080."),
+    height: int | None = typer.Option(None),
+    frames: int = typer.Option(50, min=1, help="Random poses per resolution."),
+    engine: list[str] = typer.Option(None, help="Engines to run (default: every available one)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+    plot: Path | None = typer.Option(None, help="Write a bar chart PNG here."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Init time, render ms/frame, write ms/frame and memory of every render engine, interleaved (paper Fig. 4)."""
+    from twinspect.bench.render import bench_render, default_benchmark_model, plot_render_bench
+    from twinspect.cad.loaders import load_model
+
+    if (width is None) != (height is None):
+        raise typer.BadParameter("give both --width and --height")
+    if mesh is not None:
+        model, name = load_model(mesh, unit=mesh_unit), str(mesh)
+    else:
+        model, name = default_benchmark_model()
+    sizes = [(width, height)] if width else None
+    with progress_bar(quiet or json_out) as update:
+        report = bench_render(model, name, sizes=sizes, frames=frames, engines=engine or None, progress=update)
+    if plot is not None:
+        plot_render_bench(report, plot)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    from rich.table import Table
+
+    t = Table(title=f"render benchmark: {Path(report['model']).name}, {report['n_faces']} triangles")
+    for c in ("engine", "size", "init s", "render ms (median)", "p90", "write ms", "RSS +MB"):
+        t.add_column(c)
+    for r in report["results"]:
+        t.add_row(r["engine"], f"{r['width']}x{r['height']}", f"{r['init_s']:.3f}", f"{r['render_ms_median']:.2f}",
+                  f"{r['render_ms_p90']:.2f}", f"{r['write_ms_median']:.2f}", f"{r['rss_delta_mb']:.0f}")
+    console.print(t)
+    for k, v in report["speedup"].items():
+        console.print(f"{k}: {v}x")

@@ -1,0 +1,187 @@
+"""moderngl backend: OpenGL 3.3 core through a headless EGL context.
+
+Camera-space Z is written to a float32 colour attachment (exact, unlike a quantised depth buffer), part ids
+to a second channel. The projection maps OpenCV pixel centres (integers) to GL pixel centres (+0.5) and
+keeps rows top-down, so the read-back needs no flip. Only the model's projected box is rasterised and read.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twinspect.cad.model import TwinModel
+from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.errors import BackendUnavailableError, RenderError
+from twinspect.core.pose import Pose
+from twinspect.render.base import Render, clip_range, empty_render, projected_box
+
+__all__ = ["ModernGLRenderer", "gl_projection"]
+
+_VS = """
+#version 330
+uniform mat4 mv;
+uniform mat4 proj;
+in vec3 in_pos;
+in vec3 in_color;
+in float in_part;
+out vec3 v_color;
+out float v_z;
+flat out float v_part;
+void main() {
+    vec4 pc = mv * vec4(in_pos, 1.0);
+    v_z = pc.z;
+    v_color = in_color;
+    v_part = in_part + 1.0;  // 0 = background (the clear value)
+    gl_Position = proj * pc;
+}
+"""
+
+_FS = """
+#version 330
+in vec3 v_color;
+in float v_z;
+flat in float v_part;
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out vec2 f_zp;
+void main() {
+    f_color = vec4(v_color, 1.0);
+    f_zp = vec2(v_z, v_part);
+}
+"""
+
+
+def gl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> np.ndarray:
+    """(4, 4) float64 projection from OpenCV camera space to GL clip space.
+
+    Pixel ``u`` (OpenCV, centre at integer u) lands on GL window coordinate ``u + 0.5``; image row ``v``
+    on window row ``v`` (read-back row order = image row order).
+    """
+    w, h = intrinsics.width, intrinsics.height
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * intrinsics.fx / w
+    P[0, 2] = 2.0 * (intrinsics.cx + 0.5) / w - 1.0
+    P[1, 1] = 2.0 * intrinsics.fy / h
+    P[1, 2] = 2.0 * (intrinsics.cy + 0.5) / h - 1.0
+    P[2, 2] = (far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = 1.0
+    return P
+
+
+class ModernGLRenderer:
+    """Renderer on a standalone moderngl context (EGL). One context per instance; the mesh is uploaded once."""
+
+    name = "moderngl"
+
+    def __init__(self, model: TwinModel, egl: bool = True, cull_back_faces: bool | None = None) -> None:
+        """``cull_back_faces``: None = cull when the model is closed and consistently oriented."""
+        self.model = model
+        self._cull = model.orientation != 0 if cull_back_faces is None else bool(cull_back_faces)
+        self._ctx = self._create_context(egl)
+        ctx = self._ctx
+        self._prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+        # indexed geometry; a vertex shared by two parts is duplicated so each copy carries one part id
+        key = model.faces.astype(np.int64) * len(model.parts) + model.face_part[:, None]
+        uniq, index = np.unique(key.reshape(-1), return_inverse=True)
+        src, part = uniq // len(model.parts), (uniq % len(model.parts)).astype(np.float32)
+        self._vbo_pos = ctx.buffer(model.vertices_mm[src].astype(np.float32).tobytes())
+        self._vbo_col = ctx.buffer(model.vertex_colors[src].astype(np.uint8).tobytes())
+        self._vbo_part = ctx.buffer(part.tobytes())
+        self._ibo = ctx.buffer(index.astype(np.uint32).tobytes())
+        self._vao = ctx.vertex_array(
+            self._prog,
+            [(self._vbo_pos, "3f", "in_pos"), (self._vbo_col, "3f1", "in_color"), (self._vbo_part, "1f", "in_part")],
+            index_buffer=self._ibo,
+            index_element_size=4,
+        )
+        self._fbos: dict[tuple[int, int], object] = {}
+
+    @staticmethod
+    def _create_context(egl: bool = True):
+        try:
+            import moderngl
+        except ImportError as exc:
+            raise BackendUnavailableError("the moderngl backend needs the 'moderngl' package") from exc
+        try:
+            if egl:
+                return moderngl.create_standalone_context(require=330, backend="egl")
+            return moderngl.create_standalone_context(require=330)
+        except Exception as exc:
+            raise RenderError(f"could not create a headless OpenGL 3.3 context with EGL: {exc}") from None
+
+    @classmethod
+    def probe(cls) -> None:
+        cls._create_context().release()
+
+    def _fbo(self, w: int, h: int):
+        key = (w, h)
+        if key not in self._fbos:
+            ctx = self._ctx
+            color = ctx.renderbuffer((w, h), components=4, dtype="f1")
+            zp = ctx.renderbuffer((w, h), components=2, dtype="f4")
+            depth = ctx.depth_renderbuffer((w, h))
+            self._fbos[key] = ctx.framebuffer(color_attachments=[color, zp], depth_attachment=depth)
+        return self._fbos[key]
+
+    def render(self, pose: Pose, intrinsics: CameraIntrinsics) -> Render:
+        """Render albedo, Z-buffer depth (mm) and part ids at ``pose`` (model-to-camera)."""
+        box = projected_box(self.model, pose, intrinsics)
+        if box == (0, 0, 0, 0):
+            return empty_render(intrinsics)
+        w, h = intrinsics.width, intrinsics.height
+        x0, y0, x1, y1 = box if box is not None else (0, 0, w, h)
+        near, far = clip_range(self.model, pose)
+        # rasterise into a framebuffer just big enough for the box (sizes bucketed to 64 px so a few
+        # buffers serve all poses); the principal point moves with the crop
+        bw, bh = x1 - x0, y1 - y0
+        fw, fh = min(-(-bw // 64) * 64, max(w, 64)), min(-(-bh // 64) * 64, max(h, 64))
+        crop = CameraIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - x0, intrinsics.cy - y0, fw, fh)
+        proj = gl_projection(crop, near, far)
+        with self._ctx:  # make this context current: another GL user (a GUI, a second renderer) may have switched
+            rgba, zp = self._draw(fw, fh, bw, bh, proj, pose)
+        # the clear value (0) already encodes the background in every channel: copy, no masking
+        rgb = np.zeros((h, w, 3), np.uint8)
+        depth = np.zeros((h, w), np.float32)
+        part = np.full((h, w), -1, np.int16)
+        rgb[y0:y1, x0:x1] = rgba[..., :3]
+        depth[y0:y1, x0:x1] = zp[..., 0]
+        part[y0:y1, x0:x1] = (zp[..., 1] + 0.5).astype(np.int16) - 1
+        return Render(rgb, depth, part)
+
+    def _draw(self, fw: int, fh: int, bw: int, bh: int, proj: np.ndarray, pose: Pose):
+        import moderngl
+
+        ctx = self._ctx
+        fbo = self._fbo(fw, fh)
+        fbo.use()
+        self._prog["mv"].write(pose.matrix.astype("f4").T.tobytes())
+        self._prog["proj"].write(proj.astype("f4").T.tobytes())
+        ctx.enable(moderngl.DEPTH_TEST)
+        if self._cull:
+            # image rows run top-down in window space, which mirrors the winding: outward faces are CW
+            ctx.enable(moderngl.CULL_FACE)
+            ctx.front_face = "cw" if self.model.orientation > 0 else "ccw"
+        else:
+            ctx.disable(moderngl.CULL_FACE)
+        vp = (0, 0, bw, bh)
+        fbo.viewport = (0, 0, fw, fh)
+        fbo.scissor = vp
+        fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment: Z = 0 marks background
+        self._vao.render(moderngl.TRIANGLES)
+        rgba = np.empty((bh, bw, 4), np.uint8)
+        zp = np.empty((bh, bw, 2), np.float32)
+        fbo.read_into(rgba, viewport=vp, components=4, attachment=0, dtype="f1")
+        fbo.read_into(zp, viewport=vp, components=2, attachment=1, dtype="f4")
+        fbo.scissor = None
+        return rgba, zp
+
+    def close(self) -> None:
+        if self._ctx is not None:
+            self._ctx.release()
+            self._ctx = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

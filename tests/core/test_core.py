@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+
+from twinspect.core import CameraError, CameraIntrinsics, FrameError, Pose, PoseError, RGBDFrame
+
+
+def test_K_and_round_trip(vga_camera):
+    K = vga_camera.K
+    assert K.shape == (3, 3) and K[0, 0] == vga_camera.fx and K[1, 2] == vga_camera.cy
+    again = CameraIntrinsics.from_K(K, 640, 480)
+    assert again == vga_camera
+
+
+def test_backproject_then_project(vga_camera, rng):
+    depth = rng.uniform(300, 900, size=vga_camera.shape).astype(np.float32)
+    depth[::7, ::5] = 0
+    pts = vga_camera.backproject(depth)
+    assert pts.shape == ((depth > 0).sum(), 3)
+    uv = vga_camera.project(pts)
+    vs, us = np.nonzero(depth > 0)
+    np.testing.assert_allclose(uv[:, 0], us, atol=1e-3)
+    np.testing.assert_allclose(uv[:, 1], vs, atol=1e-3)
+    np.testing.assert_allclose(pts[:, 2], depth[depth > 0])
+
+
+def test_camera_bad_input():
+    with pytest.raises(CameraError, match="3x3"):
+        CameraIntrinsics.from_K(np.eye(4), 640, 480)
+    with pytest.raises(CameraError, match="focal"):
+        CameraIntrinsics(-500, 500, 320, 240, 640, 480)
+    with pytest.raises(CameraError, match="size"):
+        CameraIntrinsics(500, 500, 320, 240, 0, 480)
+
+
+def test_pose_compose_inverse(rng):
+    a = Pose.from_rotvec(rng.normal(size=3), rng.normal(size=3) * 100)
+    b = Pose.from_rotvec(rng.normal(size=3), rng.normal(size=3) * 100)
+    ident = a @ a.inverse()
+    np.testing.assert_allclose(ident.matrix, np.eye(4), atol=1e-9)
+    np.testing.assert_allclose((a @ b).matrix, a.matrix @ b.matrix, atol=1e-9)
+    np.testing.assert_allclose(Pose.from_matrix(a.matrix).matrix, a.matrix)
+    p = rng.normal(size=(5, 3))
+    np.testing.assert_allclose(a.apply(p), (a.matrix @ np.c_[p, np.ones(5)].T).T[:, :3])
+
+
+def test_pose_rejects_non_rotation():
+    with pytest.raises(PoseError, match="not a rotation"):
+        Pose(np.diag([1.0, 1.0, 2.0]), [0, 0, 0])
+    with pytest.raises(PoseError, match="not a rotation"):
+        Pose(np.diag([1.0, 1.0, -1.0]), [0, 0, 0])
+    with pytest.raises(PoseError, match="3x3"):
+        Pose(np.eye(2), [0, 0, 0])
+    with pytest.raises(PoseError, match="4x4"):
+        Pose.from_matrix(np.eye(3))
+
+
+def test_frame_checks(small_camera):
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    depth = np.ones((48, 64), np.float32)
+    f = RGBDFrame(rgb, depth, small_camera)
+    assert f.valid.all()
+    with pytest.raises(FrameError, match="NaN"):
+        RGBDFrame(rgb, np.full((48, 64), np.nan, np.float32), small_camera)
+    with pytest.raises(FrameError, match="camera is 64x48"):
+        RGBDFrame(np.zeros((40, 64, 3), np.uint8), np.ones((40, 64), np.float32), small_camera)
+    with pytest.raises(FrameError, match="float32 in mm"):
+        RGBDFrame(rgb, np.ones((48, 64), np.uint16), small_camera)

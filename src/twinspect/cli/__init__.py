@@ -24,10 +24,7 @@ def _register() -> None:
     app.command("demo")(demo.demo)
     import importlib
 
-    try:
-        annotations_cli = importlib.import_module("twinspect.cli.annotations")
-    except ModuleNotFoundError:  # TODO(foundation): remove once the annotations CLI lands
-        return
+    annotations_cli = importlib.import_module("twinspect.cli.annotations")
     app.add_typer(annotations_cli.app, name="annotations", help="Validate, summarise and convert defect annotations.")
 
 

@@ -51,7 +51,7 @@ def progress_bar(quiet: bool = False):
 
 def run_cli(app, argv: list[str]) -> int:
     try:
-        app(args=argv, standalone_mode=False, prog_name="twinspect")
+        rc = app(args=argv, standalone_mode=False, prog_name="twinspect")
     except typer.Exit as exc:
         return exc.exit_code
     except TwinspectError as exc:
@@ -66,4 +66,4 @@ def run_cli(app, argv: list[str]) -> int:
             exc.show()
             return exc.exit_code
         raise
-    return 0
+    return rc if isinstance(rc, int) else 0

@@ -18,10 +18,11 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from twinspect.cli import bench, demo
+    from twinspect.cli import bench, demo, synth_cmd
 
     app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
     app.command("demo")(demo.demo)
+    app.command("synth")(synth_cmd.synth)
     import importlib
 
     annotations_cli = importlib.import_module("twinspect.cli.annotations")

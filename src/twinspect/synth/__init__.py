@@ -1,0 +1,25 @@
+"""Synthetic ground truth: a parametric axial-flux motor, geometric defects and a simulated RGB-D camera."""
+
+from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SensorConfig, SimScene, look_at
+from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset, plan_scenes, render_scene
+from twinspect.synth.motor import COIL_COLORS, MotorParams, assemble, motor_parts, write_motor_assembly
+
+__all__ = [
+    "COIL_COLORS",
+    "PRESETS",
+    "TWO_MP",
+    "VGA",
+    "Material",
+    "MotorParams",
+    "SceneMesh",
+    "SensorConfig",
+    "SimScene",
+    "SynthConfig",
+    "assemble",
+    "generate_dataset",
+    "look_at",
+    "motor_parts",
+    "plan_scenes",
+    "render_scene",
+    "write_motor_assembly",
+]

@@ -14,6 +14,8 @@ have_lib libOSMesa.so || need+=(libosmesa6)
 have_lib libEGL.so.1 || need+=(libegl1 libegl-mesa0)
 [ -e /usr/lib/x86_64-linux-gnu/dri/swrast_dri.so ] || [ -e /usr/lib/aarch64-linux-gnu/dri/swrast_dri.so ] \
   || ls /usr/lib/*/dri/*swrast* >/dev/null 2>&1 || need+=(libgl1-mesa-dri)
+# the report test opens the HTML report in Debian's headless Chromium (never a downloaded browser)
+command -v chromium >/dev/null || [ "${TWINSPECT_NO_BROWSER:-0}" = 1 ] || need+=(chromium)
 if ((${#need[@]})); then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing system libraries: ${need[*]}"

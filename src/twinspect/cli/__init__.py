@@ -18,11 +18,13 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from twinspect.cli import bench, demo, synth_cmd
+    from twinspect.cli import bench, demo, inspect_cmd, synth_cmd
 
     app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
     app.command("demo")(demo.demo)
     app.command("synth")(synth_cmd.synth)
+    app.command("inspect")(inspect_cmd.inspect)
+    app.command("evaluate")(inspect_cmd.evaluate)
     import importlib
 
     annotations_cli = importlib.import_module("twinspect.cli.annotations")

@@ -2,38 +2,46 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
 
-from twinspect.cli.common import console
+from twinspect.cli.common import console, progress_bar
 
 
 def demo(
     out: Path = typer.Option(Path("demo_out"), help="Output folder."),
+    seed: int = typer.Option(0, help="Seed of the synthetic dataset."),
+    bench_frames: int = typer.Option(10, min=1, help="Poses per resolution for the render-engine chart."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Render the digital twin of the LINEMOD ape (or a built-in mesh) at a few poses and write the images."""
-    import numpy as np
+    """Make the small synthetic motor dataset, inspect it, evaluate it and write an HTML report."""
+    from twinspect.bench.render import bench_render, plot_render_bench
+    from twinspect.cad import load_assembly
+    from twinspect.evaluate.defects import evaluate_dataset
+    from twinspect.inspect import Inspector
+    from twinspect.inspect.dataset import inspect_dataset
+    from twinspect.io.atomic import write_json
+    from twinspect.report import build_report
+    from twinspect.synth import SynthConfig, generate_dataset
 
-    from twinspect.bench.render import _camera_for, default_benchmark_model, random_view_poses
-    from twinspect.io.images import write_depth, write_rgb
-    from twinspect.render import create_renderer
-
-    model, name = default_benchmark_model()
-    cam = _camera_for(640, 480)
-    renderer = create_renderer(model, "moderngl")
     out = Path(out)
-    for i, pose in enumerate(random_view_poses(model, cam, 4, seed=3, fill=0.6)):
-        r = renderer.render(pose, cam)
-        write_rgb(out / f"twin_{i:02d}_rgb.png", r.rgb)
-        write_depth(out / f"twin_{i:02d}_depth.png", r.depth_mm, 0.1)
-        d = r.depth_mm
-        vis = np.zeros_like(d, dtype=np.uint8)
-        if r.mask.any():
-            lo, hi = d[r.mask].min(), d[r.mask].max()
-            vis[r.mask] = (255 - 200 * (d[r.mask] - lo) / max(hi - lo, 1e-6)).astype(np.uint8)
-        write_rgb(out / f"twin_{i:02d}_depth_vis.png", np.repeat(vis[..., None], 3, axis=2))
-    renderer.close()
+    t0 = time.perf_counter()
+    ds, pred, rep = out / "dataset", out / "predictions", out / "report"
+    with progress_bar(quiet) as update:
+        if not (ds / "dataset_info.json").is_file():
+            generate_dataset(ds, SynthConfig(preset="small", seed=seed), progress=update)
+        with Inspector(load_assembly(ds / "models" / "assembly.json")) as ins:
+            inspect_dataset(ds, pred, ins, images=True, progress=update)
+        evaluation = evaluate_dataset(ds, pred, progress=update)
+        write_json(out / "evaluation.json", evaluation)
+        bench = bench_render(frames=bench_frames, progress=update)
+        write_json(out / "bench_render.json", bench)
+        plot_render_bench(bench, out / "bench_render.png")
+    index = build_report(ds, pred, evaluation, rep, bench_plot=out / "bench_render.png")
     if not quiet:
-        console.print(f"rendered {name} at 4 poses: images in [bold]{out.resolve()}[/]")
+        v = evaluation["verdicts"]
+        console.print(f"mean per-part F1 {v['mean_f1']:.3f}; mean IoU "
+                      + ", ".join(f"{c} {d['mean_iou']:.2f}" for c, d in evaluation["mean_iou"].items()))
+        console.print(f"report: [bold]{index.resolve()}[/] ({time.perf_counter() - t0:.0f} s)")

@@ -1,0 +1,141 @@
+"""``twinspect inspect`` and ``twinspect evaluate``"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from twinspect.cli.common import console, fail, print_json, progress_bar
+
+
+def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str):
+    from twinspect.cad import load_model
+    from twinspect.inspect import InspectConfig, Inspector
+
+    model = load_model(model_path, unit=mesh_unit)
+    return Inspector(model, InspectConfig(renderer=renderer, detector=detector))
+
+
+def inspect(
+    model: Path | None = typer.Option(None, help="assembly.json or a mesh file (with --mesh-unit)."),
+    camera: Path | None = typer.Option(None, help="BOP camera.json (intrinsics; depth_scale if present)."),
+    rgb: Path | None = typer.Option(None, help="Colour image."),
+    depth: Path | None = typer.Option(None, help="16-bit depth image."),
+    depth_scale: float | None = typer.Option(None, help="mm per depth unit (overrides camera.json)."),
+    pose: Path | None = typer.Option(None, help="External initial pose (JSON: R, t_mm; or BOP scene_gt)."),
+    dataset: Path | None = typer.Option(None, help="Inspect every frame of this dataset instead."),
+    out: Path = typer.Option(..., help="Output folder."),
+    mesh_unit: str | None = typer.Option(None, help="Unit of a mesh file given as --model (mm, cm, m, inch)."),
+    detector: str = typer.Option("plane", help="plane (training-free) or onnx:PATH."),
+    renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
+    images: bool = typer.Option(True, help="Write heatmaps and overlays (dataset mode)."),
+    resume: bool = typer.Option(True, help="Skip scenes already inspected (dataset mode)."),
+    json_out: bool = typer.Option(False, "--json"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Inspect one RGB-D frame (--rgb/--depth/--camera/--model) or a whole dataset (--dataset)."""
+    from twinspect.io.atomic import write_json
+
+    if dataset is not None:
+        from twinspect.inspect.dataset import inspect_dataset
+
+        if not dataset.is_dir():
+            fail(f"--dataset {dataset}: no such folder")
+        ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer)
+        with progress_bar(quiet or json_out) as update:
+            info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
+        if json_out:
+            print_json(info)
+        elif not quiet:
+            console.print(f"inspected {info['inspected']} scenes ({info['skipped']} already done) into [bold]{out}[/]")
+        return
+    missing = [n for n, v in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth))
+               if v is None]
+    if missing:
+        fail(f"give {', '.join(missing)} (or --dataset DIR)")
+    for name, p in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth)):
+        if not p.is_file():
+            fail(f"{name} {p}: file not found")
+    from twinspect.core.frame import RGBDFrame
+    from twinspect.inspect.outputs import result_record, write_frame_images
+    from twinspect.io.bop import read_camera_json
+    from twinspect.io.images import read_depth, read_rgb
+
+    intr, file_scale = read_camera_json(camera)
+    scale = depth_scale if depth_scale is not None else file_scale
+    if scale is None:
+        fail(f"unknown depth scale: {camera} has no depth_scale; pass --depth-scale (mm per depth unit)")
+    frame = RGBDFrame(read_rgb(rgb, intr), read_depth(depth, scale, intr), intr)
+    initial = None
+    if pose is not None:
+        from twinspect.pose import read_pose_file
+
+        initial = read_pose_file(pose)[0]
+    ins = _inspector(model, mesh_unit, detector, renderer)
+    res = ins.inspect(frame, initial_pose=initial, pose_source="external")
+    record = result_record(res, {"rgb": str(rgb), "depth": str(depth)})
+    write_frame_images(res, frame, out, "frame")
+    write_json(out / "result.json", record)
+    from twinspect.annotations import new_defect_file, write_defects
+    from twinspect.inspect.verdicts import verdicts_to_annotations
+
+    img = {"id": 0, "file_name": str(rgb.name), "width": intr.width, "height": intr.height, "scene_id": 0, "im_id": 0}
+    write_defects(out / "defects.json", new_defect_file([img], verdicts_to_annotations(res.verdicts, 0, 1, ins.model)))
+    if json_out:
+        print_json(record)
+    elif not quiet:
+        from rich.table import Table
+
+        t = Table(title=f"pose {res.pose_status} ({res.pose_source}) {res.reason}")
+        for c in ("part", "type", "verdict", "score"):
+            t.add_column(c)
+        for v in res.verdicts:
+            style = "green" if v.verdict == "ok" else ("dim" if v.verdict == "unknown" else "bold red")
+            t.add_row(v.part_name, v.part_type, f"[{style}]{v.verdict}[/]", f"{v.score:.2f}")
+        console.print(t)
+        console.print(f"results in [bold]{out}[/] ({res.timings_ms['total']:.0f} ms)")
+
+
+def evaluate(
+    dataset: Path = typer.Option(..., help="Dataset with ground truth."),
+    predictions: Path | None = typer.Option(None, help="Output of twinspect inspect --dataset (default: run it)."),
+    out: Path | None = typer.Option(None, help="Write evaluation.json here (and predictions when run)."),
+    json_out: bool = typer.Option(False, "--json"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Mean IoU per category (paper Table 1), per-part verdict P/R/F1, false alarms, pose errors, latency."""
+    from twinspect.evaluate.defects import evaluate_dataset
+    from twinspect.io.atomic import write_json
+
+    if not dataset.is_dir():
+        fail(f"--dataset {dataset}: no such folder")
+    if predictions is None:
+        from twinspect.inspect.dataset import inspect_dataset
+
+        predictions = out or dataset.parent / f"{dataset.name}_predictions"
+        ins = _inspector(dataset / "models" / "assembly.json", None, "plane", "moderngl")
+        with progress_bar(quiet or json_out) as update:
+            inspect_dataset(dataset, predictions, ins, images=False, progress=update)
+    with progress_bar(quiet or json_out) as update:
+        report = evaluate_dataset(dataset, predictions, progress=update)
+    if out is not None:
+        write_json(Path(out) / "evaluation.json", report)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    from rich.table import Table
+
+    t = Table(title=f"{dataset}: {report['n_scenes']} scenes, {report['n_frames']} frames")
+    for c in ("category", "mean IoU", "precision", "recall", "F1", "support"):
+        t.add_column(c)
+    per = report["verdicts"]["per_category"]
+    for c, v in per.items():
+        iou = report["mean_iou"].get(c, {}).get("mean_iou")
+        t.add_row(c, "-" if iou is None else f"{iou:.3f}", f"{v['precision']:.3f}", f"{v['recall']:.3f}",
+                  f"{v['f1']:.3f}", str(v["support"]))
+    console.print(t)
+    console.print(f"mean F1 {report['verdicts']['mean_f1']}, defect-free frames with a false defect: "
+                  f"{report['defect_free_frames_with_false_defect']}")

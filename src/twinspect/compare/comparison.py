@@ -1,0 +1,237 @@
+"""Compare one frame with the twin's render: deviation maps, thresholds and regions in one result."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from twinspect.compare.deviation import (
+    ColorMode,
+    DepthDeviation,
+    color_deviation,
+    depth_deviation,
+    fit_channel_gain,
+    occlusion_mask,
+)
+from twinspect.compare.regions import (
+    DefectRegion,
+    clean_mask,
+    find_regions,
+    local_depth_range_mm,
+    part_interiors,
+    robust_threshold,
+)
+from twinspect.core.errors import FrameError
+from twinspect.core.frame import RGBDFrame
+from twinspect.render.base import Render
+
+__all__ = ["CompareConfig", "Comparison", "compare_frame"]
+
+
+@dataclass(frozen=True)
+class CompareConfig:
+    """Thresholds and filters of :func:`compare_frame`.
+
+    Parameters
+    ----------
+    depth_threshold_mm : float, optional
+        Depth deviation that counts as nearer/farther, mm; ``None`` = from the frame's own noise
+        (:func:`~twinspect.compare.regions.robust_threshold` over the agreeing twin pixels, ``noise_k``
+        robust standard deviations, clipped to ``[depth_floor_mm, depth_ceiling_mm]``).
+    delta_e_threshold : float, optional
+        ΔE that counts as a colour deviation; ``None`` = from the noise, clipped to
+        ``[delta_e_floor, delta_e_ceiling]``.
+    noise_k : float
+        Robust standard deviations above the median for automatic thresholds.
+    pose_tolerance_mm : float
+        Expected pose misalignment, mm: the depth threshold of a pixel grows by the range of the twin's depth
+        within ``ceil(pose_tolerance_mm * f / Z)`` pixels (the deviation such a shift can cause on slopes,
+        at creases and steps).
+    color_mode : {"lab", "normalized"}
+        ΔE of :func:`~twinspect.compare.deviation.color_deviation`; ``"normalized"`` fits one white-balance
+        gain over all agreeing twin pixels (a per-part gain would hide whole-part colour defects).
+    lightness_weight : float
+        Weight of the L difference in ΔE (1 = CIE76).
+    occlusion_mm : float
+        Nearer than the twin by more than this (mm) is an occluder, not extra material
+        (:func:`~twinspect.compare.deviation.occlusion_mask`).
+    occlusion_margin_px : int
+        Dilation of the occluder mask, px.
+    edge_band_px : int
+        Band along every part's silhouette that is not judged, px.
+    open_px, close_px : int
+        Morphological opening / closing radii of the candidate masks, px.
+    min_region_px : int
+        Fewest judged pixels of a region.
+    """
+
+    depth_threshold_mm: float | None = None
+    delta_e_threshold: float | None = None
+    noise_k: float = 4.0
+    depth_floor_mm: float = 1.0
+    depth_ceiling_mm: float = 5.0
+    delta_e_floor: float = 8.0
+    delta_e_ceiling: float = 25.0
+    pose_tolerance_mm: float = 0.5
+    color_mode: ColorMode = "normalized"
+    lightness_weight: float = 1.0
+    occlusion_mm: float = 40.0
+    occlusion_margin_px: int = 2
+    edge_band_px: int = 2
+    open_px: int = 1
+    close_px: int = 1
+    min_region_px: int = 20
+
+    def __post_init__(self) -> None:
+        for name in ("depth_threshold_mm", "delta_e_threshold"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0 or None (auto), got {v!r}")
+        if self.depth_floor_mm > self.depth_ceiling_mm or self.delta_e_floor > self.delta_e_ceiling:
+            raise ValueError("threshold floors must not exceed their ceilings")
+        for name in ("noise_k", "pose_tolerance_mm", "lightness_weight", "occlusion_mm"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("occlusion_margin_px", "edge_band_px", "open_px", "close_px", "min_region_px"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {getattr(self, name)!r}")
+        if self.color_mode not in ("lab", "normalized"):
+            raise ValueError(f"color_mode must be 'lab' or 'normalized', got {self.color_mode!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Comparison:
+    """Everything :func:`compare_frame` derives from a (render, frame) pair.
+
+    Attributes
+    ----------
+    depth : DepthDeviation
+        ``abs_mm``, ``signed_mm`` (frame - render) and ``valid`` maps.
+    delta_e : (H, W) float32
+        Colour deviation over the twin's unoccluded pixels; NaN elsewhere.
+    occluded : (H, W) bool
+        Occluder pixels (excluded from all judging).
+    judged_part_id : (H, W) int16
+        Part map without the silhouette edge band (-1 = not judged).
+    usable : (H, W) bool
+        Twin pixels with valid depth that are not occluded (edge band included).
+    depth_tolerance_mm : (H, W) float32
+        Per-pixel depth threshold: ``depth_threshold_mm`` plus the pose-misalignment allowance.
+    nearer, farther, color : (H, W) bool
+        Cleaned candidate masks.
+    regions : tuple of DefectRegion
+        Connected regions of the three candidate masks.
+    depth_threshold_mm, delta_e_threshold : float
+        Thresholds used (given or automatic).
+    gain_rgb : (3,) float64
+        White-balance gain fitted in linear RGB (ones in ``"lab"`` mode).
+    """
+
+    depth: DepthDeviation
+    delta_e: np.ndarray
+    occluded: np.ndarray
+    judged_part_id: np.ndarray
+    usable: np.ndarray
+    depth_tolerance_mm: np.ndarray
+    nearer: np.ndarray
+    farther: np.ndarray
+    color: np.ndarray
+    regions: tuple[DefectRegion, ...]
+    depth_threshold_mm: float
+    delta_e_threshold: float
+    gain_rgb: np.ndarray
+
+    @property
+    def agreeing(self) -> np.ndarray:
+        """(H, W) bool: usable twin pixels whose depth agrees within tolerance."""
+        with np.errstate(invalid="ignore"):
+            return self.usable & (self.depth.abs_mm <= self.depth_tolerance_mm)
+
+    def regions_of(self, kind: str) -> list[DefectRegion]:
+        """The regions of one kind (``"nearer"``, ``"farther"`` or ``"color"``), largest first."""
+        return [r for r in self.regions if r.kind == kind]
+
+
+def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None = None) -> Comparison:
+    """Compare a camera frame with the twin rendered at the frame's estimated pose.
+
+    Parameters
+    ----------
+    render : Render
+        Twin render (unlit albedo, depth in mm, part ids) for ``frame.intrinsics``.
+    frame : RGBDFrame
+        The camera's RGB-D frame.
+    config : CompareConfig, optional
+
+    Returns
+    -------
+    Comparison
+    """
+    cfg = config or CompareConfig()
+    if render.depth_mm.shape != frame.depth_mm.shape:
+        raise FrameError(f"render is {render.depth_mm.shape} but the frame is {frame.depth_mm.shape}")
+    k = frame.intrinsics
+    dd = depth_deviation(render.depth_mm, frame.depth_mm)
+    judged = part_interiors(render.part_id, cfg.edge_band_px)
+    twin = render.mask
+    # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
+    grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k,
+                                                      cfg.depth_floor_mm, cfg.depth_ceiling_mm)
+    occluded = occlusion_mask(render.depth_mm, frame.depth_mm, cfg.occlusion_mm, grow_mm=grow,
+                              margin_px=cfg.occlusion_margin_px)
+    usable = dd.valid & ~occluded
+    if cfg.depth_threshold_mm is not None:
+        thr = float(cfg.depth_threshold_mm)
+    else:
+        thr = robust_threshold(dd.signed_mm, usable & (judged >= 0), cfg.noise_k, cfg.depth_floor_mm,
+                               cfg.depth_ceiling_mm)
+    shift_px = 0
+    if twin.any() and cfg.pose_tolerance_mm > 0:
+        shift_px = math.ceil(cfg.pose_tolerance_mm * math.sqrt(k.fx * k.fy) / float(np.median(render.depth_mm[twin])))
+    tol = (thr + local_depth_range_mm(render.depth_mm, shift_px)).astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        nearer_raw = usable & (dd.signed_mm < -tol)
+        farther_raw = usable & (dd.signed_mm > tol)
+    nearer = clean_mask(nearer_raw, cfg.open_px, cfg.close_px) & usable
+    farther = clean_mask(farther_raw, cfg.open_px, cfg.close_px) & usable
+    agree = usable & ~nearer_raw & ~farther_raw
+
+    colour_px = twin & ~occluded
+    fit = agree & (judged >= 0)
+    if not fit.any():  # no depth to tell agreeing pixels: fit on all judged colour pixels
+        fit = colour_px & (judged >= 0)
+    gain = fit_channel_gain(render.rgb, frame.rgb, fit) if cfg.color_mode == "normalized" else np.ones(3)
+    de = color_deviation(render.rgb, frame.rgb, colour_px, cfg.color_mode, fit_mask=fit,
+                         lightness_weight=cfg.lightness_weight)
+    geometry_ok = colour_px & ~nearer & ~farther
+    if cfg.delta_e_threshold is not None:
+        de_thr = float(cfg.delta_e_threshold)
+    else:
+        de_thr = robust_threshold(de, geometry_ok & (judged >= 0), cfg.noise_k, cfg.delta_e_floor,
+                                  cfg.delta_e_ceiling)
+    with np.errstate(invalid="ignore"):
+        colour_raw = geometry_ok & (de > de_thr)
+    colour = clean_mask(colour_raw, cfg.open_px, cfg.close_px) & geometry_ok
+
+    regions = (
+        find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=cfg.min_region_px)
+        + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=cfg.min_region_px)
+        + find_regions(colour, de, "color", judged, min_area_px=cfg.min_region_px)
+    )
+    return Comparison(
+        depth=dd,
+        delta_e=de,
+        occluded=occluded,
+        judged_part_id=judged,
+        usable=usable,
+        depth_tolerance_mm=tol,
+        nearer=nearer,
+        farther=farther,
+        color=colour,
+        regions=tuple(regions),
+        depth_threshold_mm=thr,
+        delta_e_threshold=de_thr,
+        gain_rgb=gain,
+    )

@@ -1,0 +1,262 @@
+"""Deviation maps to defect regions: noise-based thresholds, morphology, connected components."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from twinspect.core.errors import FrameError
+
+__all__ = [
+    "RegionKind",
+    "DefectRegion",
+    "robust_threshold",
+    "part_interiors",
+    "local_depth_range_mm",
+    "clean_mask",
+    "find_regions",
+]
+
+RegionKind = Literal["nearer", "farther", "color"]
+_KINDS = ("nearer", "farther", "color")
+_MAD_TO_SIGMA = 1.4826  # MAD of a normal distribution times this is its standard deviation
+
+
+@dataclass(frozen=True, eq=False)
+class DefectRegion:
+    """One connected region where the frame deviates from the twin.
+
+    Attributes
+    ----------
+    kind : {"nearer", "farther", "color"}
+        Real surface nearer than the twin (extra material), farther (missing material), or a colour deviation.
+    mask : (H, W) bool
+        The region's pixels.
+    area_px : int
+        Pixels in ``mask``.
+    mean_deviation, max_deviation : float
+        Mean and maximum deviation magnitude over the region: mm for depth kinds, ΔE for ``"color"``.
+    parts : dict of int to int
+        Pixels of the region inside each part's judged interior (edge band excluded), largest first.
+    bbox : tuple of 4 int
+        ``(x, y, w, h)`` in pixels.
+    """
+
+    kind: RegionKind
+    mask: np.ndarray
+    area_px: int
+    mean_deviation: float
+    max_deviation: float
+    parts: dict[int, int] = field(default_factory=dict)
+    bbox: tuple[int, int, int, int] = (0, 0, 0, 0)
+
+    @property
+    def unit(self) -> str:
+        """Unit of the deviations: ``"mm"`` or ``"delta_e"``."""
+        return "delta_e" if self.kind == "color" else "mm"
+
+    @property
+    def judged_px(self) -> int:
+        """Pixels of the region inside any part's judged interior."""
+        return int(sum(self.parts.values()))
+
+    @property
+    def main_part(self) -> int:
+        """Part holding most of the region's judged pixels (-1 when none)."""
+        return next(iter(self.parts), -1)
+
+
+def robust_threshold(
+    values: np.ndarray,
+    mask: np.ndarray | None = None,
+    k: float = 4.0,
+    floor: float = 0.0,
+    ceiling: float = float("inf"),
+) -> float:
+    """Noise threshold ``|median| + k * 1.4826 * MAD`` of ``values`` (finite, inside ``mask``), clipped.
+
+    Parameters
+    ----------
+    values : (H, W) float
+        Deviations (signed depth in mm, or ΔE); NaN ignored.
+    mask : (H, W) bool, optional
+        Pixels to estimate the noise on.
+    k : float
+        Number of (robust) standard deviations above the median.
+    floor, ceiling : float
+        Limits of the result, in the unit of ``values``; ``floor`` when no value is usable.
+
+    Returns
+    -------
+    float
+    """
+    v = np.asarray(values, np.float64)
+    if mask is not None:
+        if np.shape(mask) != v.shape:
+            raise FrameError(f"mask must have shape {v.shape}, got {np.shape(mask)}")
+        v = v[np.asarray(mask, bool)]
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float(floor)
+    med = float(np.median(v))
+    mad = float(np.median(np.abs(v - med)))
+    return float(np.clip(abs(med) + k * _MAD_TO_SIGMA * mad, floor, ceiling))
+
+
+def part_interiors(part_id: np.ndarray, edge_band_px: int = 2) -> np.ndarray:
+    """Part map with a band of ``edge_band_px`` pixels removed along every part's silhouette.
+
+    Pose error and mixed depth pixels make deviations along silhouettes (between two parts, or a part and
+    the background); a pixel is kept only when every pixel within ``edge_band_px`` has the same part.
+
+    Parameters
+    ----------
+    part_id : (H, W) int
+        Render part map, -1 on the background.
+    edge_band_px : int
+        Radius of the removed band (0 keeps the map as it is).
+
+    Returns
+    -------
+    (H, W) int16
+        Part map with the band set to -1.
+    """
+    import cv2
+
+    pid = np.asarray(part_id)
+    if pid.ndim != 2:
+        raise FrameError(f"part_id must have shape (H, W), got {pid.shape}")
+    pid = pid.astype(np.int16)
+    if edge_band_px <= 0:
+        return pid.copy()
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * edge_band_px + 1, 2 * edge_band_px + 1))
+    lo = cv2.erode(pid, k, borderType=cv2.BORDER_REPLICATE)
+    hi = cv2.dilate(pid, k, borderType=cv2.BORDER_REPLICATE)
+    return np.where((lo == pid) & (hi == pid), pid, np.int16(-1)).astype(np.int16)
+
+
+def local_depth_range_mm(depth_mm: np.ndarray, radius_px: int) -> np.ndarray:
+    """(H, W) float32 range (max - min) of depth within ``radius_px`` of every pixel, mm.
+
+    It bounds the depth deviation a misalignment of up to ``radius_px`` pixels causes, on slopes and at
+    creases alike. Where a pixel within the radius has no depth (0) the range is ``inf``: a silhouette.
+    """
+    import cv2
+
+    d = np.asarray(depth_mm, np.float32)
+    if d.ndim != 2:
+        raise FrameError(f"depth must have shape (H, W), got {d.shape}")
+    if radius_px <= 0:
+        return np.zeros(d.shape, np.float32)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    hi = cv2.dilate(d, k, borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(d, k, borderType=cv2.BORDER_REPLICATE)
+    out = hi - lo
+    out[lo <= 0] = np.inf
+    return out
+
+
+def clean_mask(mask: np.ndarray, open_px: int = 1, close_px: int = 1) -> np.ndarray:
+    """Open (remove speckle up to ``2 * open_px`` px wide) then close (fill gaps) a binary mask.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+    open_px, close_px : int
+        Radii of the elliptic structuring elements in pixels; 0 skips the step.
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    import cv2
+
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise FrameError(f"mask must have shape (H, W), got {m.shape}")
+    out = m.astype(np.uint8)
+    if open_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))
+        out = cv2.morphologyEx(out, cv2.MORPH_OPEN, k)
+    if close_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1, 2 * close_px + 1))
+        out = cv2.morphologyEx(out, cv2.MORPH_CLOSE, k)
+    return out.astype(bool)
+
+
+def find_regions(
+    candidates: np.ndarray,
+    deviation: np.ndarray,
+    kind: RegionKind,
+    judged_part_id: np.ndarray | None = None,
+    *,
+    min_area_px: int = 20,
+) -> list[DefectRegion]:
+    """Connected components (8-connected) of a (cleaned) candidate mask, as :class:`DefectRegion` objects.
+
+    Parameters
+    ----------
+    candidates : (H, W) bool
+        Pixels over threshold, after :func:`clean_mask`.
+    deviation : (H, W) float
+        Deviation map (mm or ΔE); its magnitude gives the region statistics (NaN ignored).
+    kind : {"nearer", "farther", "color"}
+    judged_part_id : (H, W) int, optional
+        Part map of the pixels that may be judged (:func:`part_interiors`); counts ``parts``. Without it
+        every pixel counts as part -1.
+    min_area_px : int
+        Regions with fewer judged pixels (or, without a part map, fewer pixels) are dropped.
+
+    Returns
+    -------
+    list of DefectRegion
+        Largest first.
+    """
+    import cv2
+
+    if kind not in _KINDS:
+        raise ValueError(f"region kind must be one of {_KINDS}, got {kind!r}")
+    cand = np.asarray(candidates, bool)
+    dev = np.abs(np.asarray(deviation, np.float64))
+    if cand.ndim != 2 or dev.shape != cand.shape:
+        raise FrameError(f"candidates {cand.shape} and deviation {dev.shape} must be the same (H, W)")
+    if judged_part_id is not None and np.shape(judged_part_id) != cand.shape:
+        raise FrameError(f"judged_part_id must have shape {cand.shape}, got {np.shape(judged_part_id)}")
+    if not cand.any():
+        return []
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(cand.astype(np.uint8), connectivity=8)
+    pid = np.asarray(judged_part_id) if judged_part_id is not None else None
+    out = []
+    for lab in range(1, n):
+        x, y, w, h, area = (int(s) for s in stats[lab])
+        sub = labels[y : y + h, x : x + w] == lab
+        if pid is not None:
+            ids, counts = np.unique(pid[y : y + h, x : x + w][sub], return_counts=True)
+            keep = ids >= 0
+            order = np.argsort(-counts[keep], kind="stable")
+            parts = {int(i): int(c) for i, c in zip(ids[keep][order], counts[keep][order], strict=True)}
+            if sum(parts.values()) < min_area_px:
+                continue
+        else:
+            if area < min_area_px:
+                continue
+            parts = {-1: area}
+        vals = dev[y : y + h, x : x + w][sub]
+        vals = vals[np.isfinite(vals)]
+        mask = np.zeros(cand.shape, bool)
+        mask[y : y + h, x : x + w] = sub
+        out.append(
+            DefectRegion(
+                kind=kind,
+                mask=mask,
+                area_px=area,
+                mean_deviation=float(vals.mean()) if vals.size else 0.0,
+                max_deviation=float(vals.max()) if vals.size else 0.0,
+                parts=parts,
+                bbox=(x, y, w, h),
+            )
+        )
+    out.sort(key=lambda r: -r.area_px)
+    return out

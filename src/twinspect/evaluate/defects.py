@@ -1,0 +1,215 @@
+"""Defect evaluation against ground truth (paper §4.3, Table 1) and per-part verdict scores.
+
+Predictions use the ground-truth format (``defects.json`` per scene, with ``score``) plus one result JSON per
+frame (``results/NNNNNN.json``: pose, per-part verdicts, timings), written by ``twinspect inspect --dataset``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
+
+CATEGORIES = ("deformation", "crack", "existence", "position", "type", "color")
+LABELS = ("ok", *CATEGORIES, "unknown")
+
+
+def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.logical_or(pred, gt).sum()
+    return 1.0 if union == 0 else float(np.logical_and(pred, gt).sum() / union)
+
+
+def _masks_by_category(defect_file, tree) -> dict[int, dict[str, np.ndarray]]:
+    from twinspect.annotations import segmentation_to_mask
+
+    sizes = {im.id: (im.height, im.width) for im in defect_file.images}
+    out: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
+    for ann in defect_file.annotations:
+        h, w = sizes[ann.image_id]
+        name = tree.get(ann.category_id).name
+        m = segmentation_to_mask(ann.segmentation.model_dump() if hasattr(ann.segmentation, "model_dump")
+                                 else ann.segmentation, h, w)
+        prev = out[ann.image_id].get(name)
+        out[ann.image_id][name] = m if prev is None else (prev | m)
+    return out
+
+
+def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
+    """Table 1 protocol: per image and category with ground truth, IoU of the union of predictions of that
+    category with the union of annotations; averaged per category."""
+    ious: dict[str, list[float]] = defaultdict(list)
+    for key, cats in gt_masks.items():
+        for cat, gm in cats.items():
+            pm = pred_masks.get(key, {}).get(cat)
+            ious[cat].append(mask_iou(pm if pm is not None else np.zeros_like(gm), gm))
+    return {c: {"mean_iou": float(np.mean(v)), "n_images": len(v)} for c, v in sorted(ious.items())}
+
+
+def _gt_part_labels(defect_file, tree) -> dict[int, dict[int, str]]:
+    """Per image: part index -> ground-truth category (type swaps mark both parts)."""
+    labels: dict[int, dict[int, str]] = defaultdict(dict)
+    for ann in defect_file.annotations:
+        name = tree.get(ann.category_id).name
+        labels[ann.image_id][ann.part.index] = name
+        other = getattr(ann.attributes, "swapped_with", None) if ann.attributes is not None else None
+        if name == "type" and other is not None:
+            labels[ann.image_id][("name", str(other))] = name
+    return labels
+
+
+def verdict_scores(pairs: list[tuple[str, str]]) -> dict:
+    """Precision / recall / F1 per category and the confusion matrix from (gt, predicted) label pairs."""
+    conf = {g: dict.fromkeys(LABELS, 0) for g in LABELS}
+    for g, p in pairs:
+        conf[g][p] += 1
+    per = {}
+    for c in CATEGORIES:
+        tp = conf[c][c]
+        fp = sum(conf[g][c] for g in LABELS if g != c)
+        fn = sum(conf[c][p] for p in LABELS if p != c)
+        prec = tp / (tp + fp) if tp + fp else (1.0 if fn == 0 else 0.0)
+        rec = tp / (tp + fn) if tp + fn else 1.0
+        f1 = 2 * prec * rec / (prec + rec) if prec + rec else 0.0
+        per[c] = {"precision": prec, "recall": rec, "f1": f1, "support": tp + fn, "predicted": tp + fp}
+    supported = [v["f1"] for v in per.values() if v["support"] > 0]
+    return {"per_category": per, "mean_f1": float(np.mean(supported)) if supported else None,
+            "confusion": conf, "labels": list(LABELS)}
+
+
+def combine_views(verdicts_per_view: list[dict[int, tuple[str, float]]]) -> dict[int, str]:
+    """One verdict per part from several views: the defect with the highest summed score among views that
+    judged the part; ``ok`` when the views that could judge it say ok; ``unknown`` when none could."""
+    parts = set().union(*[v.keys() for v in verdicts_per_view]) if verdicts_per_view else set()
+    out = {}
+    for p in parts:
+        votes: dict[str, float] = defaultdict(float)
+        for v in verdicts_per_view:
+            if p in v and v[p][0] != "unknown":
+                votes[v[p][0]] += v[p][1]
+        if not votes:
+            out[p] = "unknown"
+            continue
+        defects = {k: s for k, s in votes.items() if k != "ok"}
+        n_judged = sum(1 for v in verdicts_per_view if p in v and v[p][0] != "unknown")
+        n_defect = sum(1 for v in verdicts_per_view if p in v and v[p][0] not in ("ok", "unknown"))
+        out[p] = max(defects, key=defects.get) if defects and n_defect * 2 >= n_judged else "ok"
+    return out
+
+
+def _pct(values, q):
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def evaluate_dataset(dataset: str | os.PathLike, predictions: str | os.PathLike, progress=None) -> dict:
+    """Compare a prediction folder with a dataset's ground truth; return every number as a dict."""
+    from twinspect.annotations import CategoryTree, read_defects
+    from twinspect.cad.loaders import load_assembly
+    from twinspect.core.errors import TwinspectError
+    from twinspect.evaluate.pose_metrics import add, rotation_error_deg, translation_error_mm
+    from twinspect.io.bop import read_scene_gt
+
+    dataset, predictions = Path(dataset), Path(predictions)
+    tree = CategoryTree.for_dataset(dataset)
+    model = load_assembly(dataset / "models" / "assembly.json")
+    pts = model.sample_points(2000, seed=0)
+    name_to_index = {p.name: p.index for p in model.parts}
+    gt_all, pred_all = {}, {}
+    pairs, frame_pairs_clean = [], []
+    pose_rows, timings = [], defaultdict(list)
+    scene_pairs = []
+    peak_rss = []
+    scenes = sorted((dataset / "scenes").glob("[0-9]*"))
+    if not scenes:
+        raise TwinspectError(f"{dataset}: no scenes/NNNNNN folders found")
+    for n_scene, scene in enumerate(scenes):
+        gt_file = read_defects(scene / "defects.json", tree)
+        pred_path = predictions / "scenes" / scene.name / "defects.json"
+        if not pred_path.is_file():
+            raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
+        pred_file = read_defects(pred_path, tree)
+        sid = int(scene.name)
+        for im, masks in _masks_by_category(gt_file, tree).items():
+            gt_all[(sid, im)] = masks
+        for im, masks in _masks_by_category(pred_file, tree).items():
+            pred_all[(sid, im)] = masks
+        gt_labels = _gt_part_labels(gt_file, tree)
+        scene_gt = read_scene_gt(scene / "scene_gt.json")
+        info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
+        scene_truth = {}
+        for d in info.get("defects", []):
+            scene_truth[d["coil"] + 1] = d["category"]
+            if d["category"] == "type":
+                scene_truth[d["swapped_with"] + 1] = "type"
+        defect_free = bool(info) and not info.get("defects")
+        views = []
+        for im in gt_file.images:
+            res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
+            if not res_path.is_file():
+                raise TwinspectError(f"{res_path}: result missing; run twinspect inspect --dataset")
+            res = json.loads(res_path.read_text())
+            labels = {}
+            for k, v in gt_labels.get(im.id, {}).items():
+                labels[name_to_index.get(k[1], -1) if isinstance(k, tuple) else k] = v
+            view = {}
+            any_defect = False
+            for v in res["verdicts"]:
+                g = labels.get(v["part_index"], "ok")
+                p = v["verdict"]
+                pairs.append((g, p))
+                view[v["part_index"]] = (p, float(v.get("score", 1.0)))
+                any_defect |= p in CATEGORIES
+            views.append(view)
+            if defect_free:
+                frame_pairs_clean.append(any_defect)
+            for k, t in res.get("timings_ms", {}).items():
+                timings[k].append(t)
+            if "total" in res.get("timings_ms", {}):
+                timings[f"total[{res.get('pose_source', 'unknown')}]"].append(res["timings_ms"]["total"])
+            if res.get("peak_rss_mb"):
+                peak_rss.append(res["peak_rss_mb"])
+            if res.get("pose") is not None and im.im_id in scene_gt:
+                from twinspect.core.pose import Pose
+
+                est = Pose(np.reshape(res["pose"]["R"], (3, 3)), res["pose"]["t_mm"])
+                gtp = scene_gt[im.im_id][0].pose
+                pose_rows.append((add(est, gtp, pts), rotation_error_deg(est.R, gtp.R),
+                                  translation_error_mm(est.t_mm, gtp.t_mm), res.get("pose_source", "")))
+            elif res.get("pose") is None:
+                pose_rows.append((np.inf, np.inf, np.inf, res.get("pose_source", "failed")))
+        combined = combine_views(views)
+        for part in range(len(model.parts)):
+            scene_pairs.append((scene_truth.get(part, "ok"), combined.get(part, "unknown")))
+        if progress:
+            progress("evaluate", n_scene + 1, len(scenes))
+    iou = category_mean_iou(gt_all, pred_all)
+    adds = np.array([r[0] for r in pose_rows]) if pose_rows else np.zeros(0)
+    diam = model.diameter_mm
+    report = {
+        "dataset": str(dataset), "predictions": str(predictions), "n_scenes": len(scenes),
+        "mean_iou": iou,
+        "verdicts": verdict_scores(pairs),
+        "scene_verdicts": verdict_scores(scene_pairs),
+        "scene_part_accuracy": float(np.mean([g == p for g, p in scene_pairs])) if scene_pairs else None,
+        "defect_free_frames": len(frame_pairs_clean),
+        "defect_free_frames_with_false_defect": float(np.mean(frame_pairs_clean)) if frame_pairs_clean else None,
+        "pose": {
+            "n": len(pose_rows),
+            "failed": int(np.sum(~np.isfinite(adds))),
+            "add_mm_median": _pct(adds[np.isfinite(adds)], 50),
+            "add_mm_p95": _pct(adds[np.isfinite(adds)], 95),
+            "success_add_10pct_diameter": float(np.mean(adds < 0.1 * diam)) if len(adds) else None,
+            "success_add_1mm": float(np.mean(adds < 1.0)) if len(adds) else None,
+            "rot_deg_median": _pct([r[1] for r in pose_rows if np.isfinite(r[1])], 50),
+            "trans_mm_median": _pct([r[2] for r in pose_rows if np.isfinite(r[2])], 50),
+        },
+        "latency_ms": {k: {"median": _pct(v, 50), "p95": _pct(v, 95), "n": len(v)} for k, v in sorted(timings.items())},
+        "peak_rss_mb": max(peak_rss) if peak_rss else None,
+    }
+    report["n_frames"] = len(pose_rows)
+    return report

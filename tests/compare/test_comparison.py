@@ -1,0 +1,96 @@
+import numpy as np
+import pytest
+
+from tests.compare import scenes
+from twinspect.compare import CompareConfig, Comparison, compare_frame, fit_channel_gain
+from twinspect.core import CameraIntrinsics, FrameError, RGBDFrame
+
+
+@pytest.fixture(scope="module")
+def model():
+    return scenes.motor_model()
+
+
+@pytest.fixture(scope="module")
+def twin(model):
+    return scenes.twin_render(model)
+
+
+def _frame(mods=None, seed=0, **kw):
+    return scenes.simulate_frame(scenes.scene_model(mods or scenes.Mods()), np.random.default_rng(seed), **kw)
+
+
+def test_nominal_frame_has_no_regions(twin):
+    gain = np.array([1.15, 0.9, 0.85])
+    c = compare_frame(twin, _frame(gain=gain))
+    assert isinstance(c, Comparison)
+    assert c.regions == ()
+    assert 1.0 <= c.depth_threshold_mm < 1.5  # floor over 0.2 mm noise
+    assert c.delta_e_threshold == 8.0
+    assert c.gain_rgb == pytest.approx(gain, abs=0.06)  # the shading ramp adds a little
+    assert not c.occluded.any()
+    assert c.agreeing.sum() > 0.95 * c.usable[c.judged_part_id >= 0].sum()
+    judged = c.judged_part_id >= 0
+    assert np.nanmedian(c.delta_e[judged]) < 3.0
+
+
+def test_missing_coil_is_a_farther_region(twin):
+    c = compare_frame(twin, _frame(scenes.Mods(removed=(2,))))
+    far = c.regions_of("farther")
+    assert len(far) == 1 and far[0].main_part == 3
+    assert far[0].mean_deviation == pytest.approx(13.0, abs=2.5)  # coil height seen at a tilt
+    assert not c.regions_of("nearer")
+
+
+def test_normalized_mode_beats_lab_under_a_lighting_change(twin):
+    frame = _frame(gain=[1.2, 1.0, 0.8])
+    lab = compare_frame(twin, frame, CompareConfig(color_mode="lab", delta_e_threshold=8.0))
+    norm = compare_frame(twin, frame, CompareConfig(color_mode="normalized", delta_e_threshold=8.0))
+    judged = twin.part_id >= 0
+    assert np.nanmean(norm.delta_e[judged]) < 0.5 * np.nanmean(lab.delta_e[judged])
+    assert norm.color.sum() < lab.color.sum()
+    assert lab.gain_rgb.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_occluder_is_masked_not_nearer(twin):
+    c = compare_frame(twin, _frame(scenes.Mods(boxes=[scenes.occluder_box(6)])))
+    coil = twin.part_id == 7
+    assert c.occluded[coil].mean() > 0.9
+    assert not c.regions_of("nearer")
+
+
+def test_zero_depth_frame(twin):
+    frame = _frame()
+    blind = RGBDFrame(frame.rgb, np.zeros_like(frame.depth_mm), frame.intrinsics)
+    c = compare_frame(twin, blind)
+    assert not c.depth.valid.any() and not c.usable.any()
+    assert c.regions_of("nearer") == [] and c.regions_of("farther") == []
+    assert np.isfinite(c.gain_rgb).all()
+
+
+def test_fixed_thresholds_and_config_validation(twin):
+    c = compare_frame(twin, _frame(), CompareConfig(depth_threshold_mm=3.0, delta_e_threshold=20.0))
+    assert c.depth_threshold_mm == 3.0 and c.delta_e_threshold == 20.0
+    with pytest.raises(ValueError, match="depth_threshold_mm"):
+        CompareConfig(depth_threshold_mm=-1.0)
+    with pytest.raises(ValueError, match="color_mode"):
+        CompareConfig(color_mode="rgb")
+    with pytest.raises(ValueError, match="edge_band_px"):
+        CompareConfig(edge_band_px=1.5)
+    with pytest.raises(ValueError, match="floors"):
+        CompareConfig(depth_floor_mm=6.0)
+
+
+def test_size_mismatch(twin):
+    frame = _frame()
+    k = frame.intrinsics
+    small = RGBDFrame(frame.rgb[:100], frame.depth_mm[:100], CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, 100))
+    with pytest.raises(FrameError, match="render is"):
+        compare_frame(twin, small)
+
+
+def test_gain_helper_matches_comparison(twin):
+    frame = _frame(gain=[0.9, 1.1, 1.0], seed=3)
+    c = compare_frame(twin, frame)
+    again = fit_channel_gain(twin.rgb, frame.rgb, c.agreeing & (c.judged_part_id >= 0))
+    assert again == pytest.approx(c.gain_rgb)

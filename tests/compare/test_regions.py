@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from twinspect.compare import (
+    DefectRegion,
+    clean_mask,
+    find_regions,
+    local_depth_range_mm,
+    part_interiors,
+    robust_threshold,
+)
+from twinspect.core import FrameError
+
+
+def test_robust_threshold_follows_noise_and_ignores_outliers():
+    rng = np.random.default_rng(0)
+    v = rng.normal(0.0, 0.5, 20000)
+    assert robust_threshold(v, k=4.0) == pytest.approx(2.0, rel=0.05)
+    v[:4000] = 50.0  # 20 % defects barely move it
+    assert robust_threshold(v, k=4.0) < 3.0
+    assert robust_threshold(rng.normal(0, 0.05, 1000), k=4.0, floor=1.0) == 1.0
+    assert robust_threshold(rng.normal(0, 5.0, 1000), k=4.0, ceiling=5.0) == 5.0
+
+
+def test_robust_threshold_mask_nan_and_empty():
+    v = np.array([[0.1, np.nan], [100.0, 0.2]])
+    m = np.array([[True, True], [False, True]])
+    assert robust_threshold(v, m, k=0.0) == pytest.approx(0.15)
+    assert robust_threshold(np.full((3, 3), np.nan), floor=8.0) == 8.0
+    with pytest.raises(FrameError, match="mask"):
+        robust_threshold(v, np.ones((3, 3), bool))
+
+
+def test_part_interiors_removes_edge_band():
+    pid = np.full((20, 30), -1, np.int16)
+    pid[5:15, 5:15] = 0
+    pid[5:15, 15:25] = 1
+    inner = part_interiors(pid, edge_band_px=2)
+    assert inner.dtype == np.int16
+    assert (inner == 0).sum() == 6 * 6 and (inner == 1).sum() == 6 * 6
+    assert inner[7:13, 7:13].min() == 0 and inner[7:13, 17:23].min() == 1
+    assert np.array_equal(part_interiors(pid, 0), pid)
+
+
+def test_local_depth_range_on_a_slope_and_at_a_silhouette():
+    depth = np.tile(400.0 + 0.5 * np.arange(40, dtype=np.float32), (30, 1))
+    depth[:, 35:] = 0.0
+    rng_map = local_depth_range_mm(depth, 2)
+    assert rng_map[15, 10] == pytest.approx(2.0)  # 2 px either side, 0.5 mm per px
+    assert np.isinf(rng_map[15, 34])
+    assert not local_depth_range_mm(depth, 0).any()
+
+
+def test_clean_mask_opens_and_closes():
+    m = np.zeros((30, 30), bool)
+    m[3, 3] = True  # speckle
+    m[10:20, 10:20] = True
+    m[14, 14] = False  # pinhole
+    out = clean_mask(m, open_px=1, close_px=1)
+    assert not out[3, 3] and out[14, 14] and out[12:18, 12:18].all()
+    assert np.array_equal(clean_mask(m, 0, 0), m)
+
+
+def test_find_regions_components_and_stats():
+    cand = np.zeros((40, 40), bool)
+    cand[2:12, 2:12] = True  # 100 px, on parts 0 and 1
+    cand[30:35, 30:34] = True  # 20 px
+    cand[20, 20] = True  # 1 px: dropped
+    dev = np.where(cand, 3.0, np.nan)
+    dev[2:4, 2:12] = -7.0  # magnitudes are used
+    pid = np.full((40, 40), -1, np.int16)
+    pid[:, :8] = 0
+    pid[:, 8:] = 1
+    regions = find_regions(cand, dev, "nearer", pid, min_area_px=10)
+    assert [r.area_px for r in regions] == [100, 20]
+    big = regions[0]
+    assert isinstance(big, DefectRegion) and big.unit == "mm"
+    assert big.parts == {0: 60, 1: 40} and big.main_part == 0 and big.judged_px == 100
+    assert big.bbox == (2, 2, 10, 10)
+    assert big.max_deviation == pytest.approx(7.0)
+    assert big.mean_deviation == pytest.approx((20 * 7 + 80 * 3) / 100)
+    assert big.mask.sum() == 100 and not big.mask[30, 30]
+    color = find_regions(cand, dev, "color", min_area_px=10)
+    assert color[0].unit == "delta_e" and color[0].parts == {-1: 100}
+    assert find_regions(np.zeros((5, 5), bool), np.zeros((5, 5)), "farther") == []
+
+
+def test_find_regions_bad_input():
+    with pytest.raises(ValueError, match="kind"):
+        find_regions(np.zeros((5, 5), bool), np.zeros((5, 5)), "bigger")
+    with pytest.raises(FrameError, match="same"):
+        find_regions(np.zeros((5, 5), bool), np.zeros((5, 6)), "nearer")

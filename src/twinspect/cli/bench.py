@@ -11,6 +11,12 @@ from twinspect.cli.common import console, print_json, progress_bar
 app = typer.Typer(no_args_is_help=True)
 
 
+def _register_pose() -> None:
+    from twinspect.cli.pose_cmd import pose
+
+    app.command("pose")(pose)
+
+
 @app.command("render")
 def render(
     mesh: Path | None = typer.Option(None, help="Mesh or assembly file (default: the LINEMOD ape)."),
@@ -54,3 +60,6 @@ def render(
     console.print(t)
     for k, v in report["speedup"].items():
         console.print(f"{k}: {v}x")
+
+
+_register_pose()

@@ -57,13 +57,12 @@ def run_cli(app, argv: list[str]) -> int:
     except TwinspectError as exc:
         err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
         return 2
-    except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.Abort):
+    except Exception as exc:  # click usage errors (typer may ship its own copy of click)
+        name = type(exc).__name__
+        if name == "Abort":
             return 130
-        if isinstance(exc, click.ClickException):
+        if hasattr(exc, "show") and hasattr(exc, "exit_code"):
             exc.show()
-            return exc.exit_code
+            return 2 if name in ("UsageError", "BadParameter", "NoSuchOption", "MissingParameter") else exc.exit_code
         raise
     return rc if isinstance(rc, int) else 0

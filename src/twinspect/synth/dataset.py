@@ -348,3 +348,34 @@ def generate_dataset(out: str | os.PathLike, cfg: SynthConfig, workers: int = 1,
                 progress("scenes", done, len(jobs))
     write_json(out / "dataset_info.json", copy.deepcopy(info))
     return info
+
+
+def simulate_view(seed: int, cfg: SynthConfig | None = None, with_object: bool = True, defects: list | None = None):
+    """One camera view of the (nominal, or ``defects``) motor on a table with distractors, for benchmarks.
+
+    Returns
+    -------
+    frame : RGBDFrame
+        Lit, noisy frame of the camera simulator.
+    pose_gt : Pose or None
+        Model-to-camera ground truth (None without the object).
+    label : (H, W) int16
+        Part index of the first hit (-1: table, distractor or nothing).
+    world_to_camera : Pose
+    """
+    from twinspect.core.frame import RGBDFrame
+
+    cfg = cfg or SynthConfig()
+    rng = np.random.default_rng([cfg.seed, seed, 15485863])
+    p = MotorParams()
+    yaw = rng.uniform(0, 2 * np.pi)
+    xy = rng.uniform(-cfg.placement_mm, cfg.placement_mm, 2)
+    world_from_motor = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
+                            [xy[0], xy[1], 0.0])
+    env, _ = _environment(rng, cfg, xy)
+    parts = _defective_parts({"defects": defects or []}, p, rng)[0] if with_object else []
+    scene = SimScene(env + (_motor_meshes(parts, world_from_motor) if with_object else []))
+    w2c = _waypoints(rng, cfg, 1)[0]
+    shot = scene.shoot(w2c, cfg.intrinsics, rng, cfg.sensor)
+    frame = RGBDFrame(shot.rgb, shot.depth_mm, cfg.intrinsics)
+    return frame, (w2c @ world_from_motor if with_object else None), shot.label, w2c

@@ -1,0 +1,90 @@
+"""``twinspect bench pose``: ICP refinement from perturbed poses, or the initial pose from scratch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from twinspect.cli.common import console, print_json, progress_bar
+
+
+def pose(
+    trials: int = typer.Option(1000, min=1, help="Perturbed poses to refine (--initial perturb)."),
+    max_rot_deg: float = typer.Option(10.0, "--max-rot-deg", min=0.0,
+                                      help="Rotation error: angle uniform in [0, max] deg."),
+    max_trans_mm: float = typer.Option(10.0, "--max-trans-mm", min=0.0,
+                                       help="Translation error: length uniform in [0, max] mm."),
+    scene: str = typer.Option("synthetic", help="synthetic (motor-like scenes) or lmo (the LM-O can, real depth)."),
+    initial: str = typer.Option("perturb",
+                                help="perturb: refine perturbed GT poses; global: initial pose from scratch."),
+    frames: int | None = typer.Option(None, min=1,
+                                      help="Synthetic frames (default: 10 for perturb, 20 for global)."),
+    seed: int = typer.Option(0, help="Seed of scenes and perturbations."),
+    resolve_symmetry: bool = typer.Option(False, "--resolve-symmetry",
+                                          help="After ICP, pick the symmetric twin whose colours match best."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+    plot: Path | None = typer.Option(None, help="Write a histogram PNG of the ADD here."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Pose benchmark: success rates at ADD thresholds, rotation/translation errors before/after, ms per ICP."""
+    from twinspect.bench.pose import bench_initial, bench_refine, plot_pose_bench
+    from twinspect.core.errors import TwinspectError
+
+    # TwinspectError: run_cli turns it into one line on stderr and exit code 2
+    if scene not in ("synthetic", "lmo"):
+        raise TwinspectError(f"--scene must be synthetic or lmo, got {scene!r}")
+    if initial not in ("perturb", "global"):
+        raise TwinspectError(f"--initial must be perturb or global, got {initial!r}")
+    if initial == "global" and scene != "synthetic":
+        raise TwinspectError("--initial global runs on synthetic frames only")
+    with progress_bar(quiet or json_out) as update:
+        if initial == "global":
+            report = bench_initial(frames=frames or 20, seed=seed, progress=update)
+        else:
+            report = bench_refine(scene, trials, max_rot_deg, max_trans_mm, frames or 10, seed,
+                                  resolve_symmetry=resolve_symmetry, progress=update)
+    if plot is not None:
+        plot_pose_bench(report, plot)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    _print_report(report)
+
+
+def _print_report(report: dict) -> None:
+    from rich.table import Table
+
+    if report["benchmark"] == "pose_initial":
+        console.print(
+            f"initial pose from scratch, {report['frames']} frames: success {report['success']:.1%} "
+            f"(ADD < {report['success_threshold_mm']:.1f} mm), symmetric {report['success_symmetric']:.1%}, "
+            f"failed {report['failed_fraction']:.1%}, median ADD {report['add_mm']['median']:.2f} mm, "
+            f"{report['seconds_per_frame']['median']:.2f} s/frame (median)"
+        )
+        return
+    t = Table(title=f"pose refinement: {report['scene']} ({report['model']}), {report['trials']} trials, "
+                    f"0-{report['max_rot_deg']:g} deg / 0-{report['max_trans_mm']:g} mm")
+    t.add_column("ADD <")
+    t.add_column("before")
+    t.add_column("after")
+    sym = report["symmetry_order"] > 1
+    if sym:
+        t.add_column(f"after, up to {report['symmetry_order']}-fold symmetry")
+    for th in report["thresholds_mm"]:
+        row = [f"{th:g} mm", f"{report['success_before'][th]:.1%}", f"{report['success_after'][th]:.1%}"]
+        t.add_row(*row, *([f"{report['success_after_symmetric'][th]:.1%}"] if sym else []))
+    console.print(t)
+    e = Table(title="errors (mean / median)")
+    for c in ("metric", "before", "after"):
+        e.add_column(c)
+    for key, label in (("add_mm", "ADD mm"), ("rotation_error_deg", "rotation deg"),
+                       ("rotation_error_frobenius", "rotation ||dR||_F"), ("translation_error_mm", "translation mm")):
+        b, a = report[key]["before"], report[key]["after"]
+        e.add_row(label, f"{b['mean']:.4g} / {b['median']:.4g}", f"{a['mean']:.4g} / {a['median']:.4g}")
+    console.print(e)
+    ms = report["refine_ms"]
+    console.print(f"refinement: median {ms['median']:.1f} ms, p90 {ms['p90']:.1f} ms; "
+                  f"failed {report['failed_fraction']:.1%} {report['failure_reasons'] or ''}")

@@ -1,0 +1,259 @@
+"""Depth-image geometry shared by detection and pose: crops back-projected, normals, the support plane.
+
+Pixel centres sit at integer coordinates (OpenCV), as in :meth:`CameraIntrinsics.backproject` and the renderers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from twinspect.core.camera import CameraIntrinsics
+
+__all__ = ["Plane", "fit_plane", "point_map", "depth_normals", "backproject_pixels", "ring_mask"]
+
+
+@dataclass(frozen=True, eq=False)
+class Plane:
+    """A plane ``normal . x + d_mm = 0`` in the camera frame, normal towards the camera (``d_mm > 0``).
+
+    Attributes
+    ----------
+    normal : (3,) float64
+        Unit normal, pointing to the camera's side.
+    d_mm : float
+        Offset in mm (the camera's distance to the plane).
+    n_inliers : int
+        Points within the RANSAC threshold.
+    inlier_fraction : float
+        ``n_inliers`` over the points given.
+    rms_mm : float
+        RMS distance of the inliers to the plane (about the sensor noise on a flat table).
+    """
+
+    normal: np.ndarray
+    d_mm: float
+    n_inliers: int
+    inlier_fraction: float
+    rms_mm: float = 0.0
+
+    def signed_distance(self, points_mm: np.ndarray) -> np.ndarray:
+        """(n,) mm above the plane (positive on the camera's side) of (n, 3) camera-space points."""
+        return np.asarray(points_mm, np.float64) @ self.normal + self.d_mm
+
+    def project(self, points_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) orthogonal projections of (n, 3) points onto the plane."""
+        p = np.asarray(points_mm, np.float64)
+        return p - self.signed_distance(p)[:, None] * self.normal
+
+
+def fit_plane(
+    points_mm: np.ndarray,
+    distance_mm: float = 2.0,
+    iterations: int = 300,
+    max_points: int = 6000,
+    min_inlier_fraction: float = 0.2,
+    seed: int = 0,
+) -> Plane | None:
+    """RANSAC plane (Open3D ``segment_plane``, seeded) refined by least squares on its inliers.
+
+    Parameters
+    ----------
+    points_mm : (n, 3) float
+        Camera-space points, mm.
+    distance_mm : float
+        RANSAC inlier threshold.
+    max_points : int
+        Points are subsampled (evenly, deterministically) to at most this many before RANSAC.
+    min_inlier_fraction : float
+        Below this fraction of inliers no plane is returned.
+
+    Returns
+    -------
+    Plane or None
+        None when there are fewer than 3 points or too few inliers.
+    """
+    import open3d as o3d
+
+    p = np.asarray(points_mm, np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 10:
+        return None
+    if len(p) > max_points:
+        p = p[np.linspace(0, len(p) - 1, max_points).astype(np.int64)]
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    o3d.utility.random.seed(int(seed))
+    model, inliers = pc.segment_plane(float(distance_mm), 3, int(iterations))
+    if len(inliers) < max(3, min_inlier_fraction * len(p)):
+        return None
+    n = np.asarray(model[:3], np.float64)
+    d = float(model[3]) / np.linalg.norm(n)
+    n = n / np.linalg.norm(n)
+    # least squares on the inliers (SVD of the centred points), then re-collect inliers once
+    for _ in range(2):
+        inl = p[np.abs(p @ n + d) < distance_mm]
+        if len(inl) < 3:
+            return None
+        c = inl.mean(0)
+        _, _, vt = np.linalg.svd(inl - c, full_matrices=False)
+        n_new = vt[2]
+        n = n_new if n_new @ n > 0 else -n_new
+        d = float(-n @ c)
+    if d < 0:  # orient towards the camera (the origin)
+        n, d = -n, -d
+    dist = np.abs(p @ n + d)
+    inl = dist < distance_mm
+    n_in = int(np.count_nonzero(inl))
+    return Plane(n, d, n_in, n_in / len(p), float(np.sqrt(np.mean(dist[inl] ** 2))) if n_in else 0.0)
+
+
+def backproject_pixels(
+    depth_mm: np.ndarray, intrinsics: CameraIntrinsics, vs: np.ndarray, us: np.ndarray
+) -> np.ndarray:
+    """(n, 3) float64 camera-space points of pixels ``(vs, us)`` (their depth must be valid), mm."""
+    z = depth_mm[vs, us].astype(np.float64)
+    x = (us - intrinsics.cx) * z / intrinsics.fx
+    y = (vs - intrinsics.cy) * z / intrinsics.fy
+    return np.stack([x, y, z], axis=1)
+
+
+def point_map(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, box: tuple[int, int, int, int]) -> np.ndarray:
+    """(h, w, 3) float32 camera-space points of the pixels inside ``box`` (x0, y0, x1, y1); z = 0 where invalid."""
+    x0, y0, x1, y1 = box
+    return _crop_points(depth_mm[y0:y1, x0:x1], intrinsics, x0, y0)
+
+
+def _crop_points(z: np.ndarray, intrinsics: CameraIntrinsics, x0: int, y0: int) -> np.ndarray:
+    z = z.astype(np.float32, copy=False)
+    h, w = z.shape
+    u = (np.arange(x0, x0 + w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
+    v = (np.arange(y0, y0 + h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
+    out = np.empty(z.shape + (3,), np.float32)
+    out[..., 0] = u[None, :] * z
+    out[..., 1] = v[:, None] * z
+    out[..., 2] = z
+    return out
+
+
+def depth_normals(
+    depth_mm: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    box: tuple[int, int, int, int],
+    stride: int = 1,
+    step: int = 1,
+    smooth: int = 1,
+    max_jump_mm: float = 3.0,
+    max_bend_deg: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points and surface normals of a depth crop sampled every ``stride`` pixels.
+
+    Normals come from central differences of the (optionally box-filtered) point map on the sampled grid.
+
+    Parameters
+    ----------
+    depth_mm : (H, W) float
+        Depth in mm, 0 = invalid.
+    box : (x0, y0, x1, y1)
+        Crop, end exclusive; sample ``(i, j)`` is pixel ``(y0 + stride * i, x0 + stride * j)``.
+    stride : int
+        Sampling step in pixels.
+    step : int
+        Offset of the central differences in full-resolution pixels (baseline ``2 * step`` pixels).
+    smooth : int
+        Box-filter size (full-resolution pixels) applied to the depth before the differences (1 = none);
+        windows touching invalid pixels give no normal.
+    max_jump_mm : float
+        Depth steps larger than this between adjacent pixels are discontinuities: no smoothing window may hold one,
+        and samples whose differences jump by more than this per pixel get no normal.
+    max_bend_deg : float, optional
+        Samples where the surface bends by more than this between the backward and forward differences (creases,
+        where a normal mixes two faces) get no normal.
+
+    Returns
+    -------
+    points : (h, w, 3) float32
+        Camera-space points of the samples (unsmoothed depth), mm; z = 0 where invalid.
+    normals : (h, w, 3) float32
+        Unit normals towards the camera; 0 where undefined.
+    ok : (h, w) bool
+        Where the sample is valid and has a normal.
+    """
+    import cv2
+
+    x0, y0, x1, y1 = box
+    st = max(int(stride), 1)
+    z = depth_mm[y0:y1, x0:x1].astype(np.float32)
+    h, w = z.shape
+    if smooth > 1:
+        valid = (z > 0).astype(np.float32)
+        zs = cv2.boxFilter(z, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        cnt = cv2.boxFilter(valid, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        full = cnt > smooth * smooth - 0.5
+        zs = np.where(full, zs / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
+        # no smoothing across a depth discontinuity: windows holding a jump between adjacent pixels are dropped
+        jump = np.zeros(z.shape, np.uint8)
+        jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > max_jump_mm
+        jump[1:, :] |= np.abs(np.diff(z, axis=0)) > max_jump_mm
+        full &= cv2.dilate(jump, np.ones((smooth + 1, smooth + 1), np.uint8)) == 0
+    else:
+        zs, full = z, z > 0
+    sub = CameraIntrinsics(intrinsics.fx / st, intrinsics.fy / st, (intrinsics.cx - x0) / st,
+                           (intrinsics.cy - y0) / st, max(-(-w // st), 1), max(-(-h // st), 1))
+    points = _crop_points(z[::st, ::st], sub, 0, 0)
+    hs, ws = points.shape[:2]
+    normals = np.zeros((hs, ws, 3), np.float32)
+    ok = np.zeros((hs, ws), bool)
+    s = max(int(step), 1)
+    if h <= 2 * s or w <= 2 * s:
+        return points, normals, ok
+    # full-resolution point map, padded by the difference step; samples read their neighbours s pixels away
+    pm = np.zeros((h + 2 * s, w + 2 * s, 3), np.float32)
+    pm[s:s + h, s:s + w] = _crop_points(zs, intrinsics, x0, y0)
+    fv_ = np.zeros((h + 2 * s, w + 2 * s), bool)
+    fv_[s:s + h, s:s + w] = full
+
+    def at(dy: int, dx: int, arr):
+        return arr[s + dy:s + dy + h:st, s + dx:s + dx + w:st]
+
+    c = at(0, 0, pm)
+    fu, bu = at(0, s, pm) - c, c - at(0, -s, pm)  # forward / backward differences along u
+    fv, bv = at(s, 0, pm) - c, c - at(-s, 0, pm)
+    du, dv = fu + bu, fv + bv
+    n = _cross(du, dv)
+    norm = np.sqrt(_dot(n, n))
+    inner = at(0, 0, fv_) & at(0, s, fv_) & at(0, -s, fv_) & at(s, 0, fv_) & at(-s, 0, fv_) & (points[..., 2] > 0)
+    jump = max_jump_mm * 2 * s
+    inner &= (np.abs(du[..., 2]) < jump) & (np.abs(dv[..., 2]) < jump) & (norm > 1e-9)
+    if max_bend_deg is not None:
+        cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
+        for f, b in ((fu, bu), (fv, bv)):
+            fb = _dot(f, b)
+            inner &= (fb > 0) & (fb * fb >= cos_min * cos_min * _dot(f, f) * _dot(b, b))
+    n /= np.maximum(norm, 1e-12)[..., None]
+    flip = _dot(n, c) > 0
+    n[flip] *= -1
+    normals[inner] = n[inner]
+    ok[:] = inner
+    return points, normals, ok
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.empty_like(a)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def ring_mask(box: tuple[int, int, int, int], shape: tuple[int, int], margin_px: int) -> np.ndarray:
+    """(H, W) bool: the band of ``margin_px`` pixels around ``box`` (the box itself excluded)."""
+    h, w = shape
+    x0, y0, x1, y1 = box
+    m = np.zeros(shape, bool)
+    m[max(y0 - margin_px, 0):min(y1 + margin_px, h), max(x0 - margin_px, 0):min(x1 + margin_px, w)] = True
+    m[y0:y1, x0:x1] = False
+    return m

@@ -1,0 +1,171 @@
+"""The two point sets of ICP: the frame's depth in the box (target) and the model's rendered visible surface
+(source), with normals from image-space differences (OpenCV pixel centres, as the renderers)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.errors import RegistrationError
+from twinspect.core.frame import RGBDFrame
+from twinspect.core.pose import Pose
+from twinspect.detect.base import check_box, check_frame
+from twinspect.detect.geometry import depth_normals
+
+__all__ = ["ICPTarget", "prepare_target", "visible_source", "stride_for"]
+
+
+@dataclass(eq=False)
+class ICPTarget:
+    """Frame points with normals (camera frame, mm), reusable for many refinements against one frame.
+
+    Attributes
+    ----------
+    box : (x0, y0, x1, y1)
+        The crop; ``point_map``/``normal_map``/``ok`` are its full-resolution maps (for projective association).
+    points, normals : (n, 3) float64
+        Every ``kd_stride``-th valid pixel of the crop, for nearest-neighbour association (KD-tree built lazily,
+        once, and shared by all scales and iterations).
+    """
+
+    box: tuple[int, int, int, int]
+    intrinsics: CameraIntrinsics
+    point_map: np.ndarray
+    normal_map: np.ndarray
+    ok: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    kd_stride: int
+    _tree: object = field(default=None, repr=False)
+    _o3d: object = field(default=None, repr=False)
+
+    @property
+    def tree(self):
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+    def open3d_cloud(self):
+        if self._o3d is None:
+            import open3d as o3d
+
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+            pc.normals = o3d.utility.Vector3dVector(self.normals)
+            self._o3d = pc
+        return self._o3d
+
+    def __len__(self) -> int:
+        return int(np.count_nonzero(self.ok))
+
+    def associate(self, p: np.ndarray, max_corr_mm: float, projective: bool):
+        """Correspondences of camera-space points ``p`` (n, 3): (index into p, target points, target normals)."""
+        if projective:
+            i = self.intrinsics
+            x0, y0, x1, y1 = self.box
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.rint(i.fx * p[:, 0] / p[:, 2] + i.cx - x0)
+                v = np.rint(i.fy * p[:, 1] / p[:, 2] + i.cy - y0)
+            inside = (p[:, 2] > 0) & (u >= 0) & (v >= 0) & (u < x1 - x0) & (v < y1 - y0)
+            sel = np.nonzero(inside)[0]
+            uu, vv = u[sel].astype(np.int64), v[sel].astype(np.int64)
+            good = self.ok[vv, uu]
+            sel, uu, vv = sel[good], uu[good], vv[good]
+            q = self.point_map[vv, uu].astype(np.float64)
+            near = np.einsum("ij,ij->i", p[sel] - q, p[sel] - q) < max_corr_mm**2
+            return sel[near], q[near], self.normal_map[vv[near], uu[near]].astype(np.float64)
+        d, idx = self.tree.query(p, distance_upper_bound=max_corr_mm)
+        sel = np.nonzero(np.isfinite(d))[0]
+        return sel, self.points[idx[sel]], self.normals[idx[sel]]
+
+
+def prepare_target(
+    frame: RGBDFrame,
+    box: tuple[int, int, int, int],
+    depth_range_mm: tuple[float, float] | None = None,
+    keep: np.ndarray | None = None,
+    max_target_points: int = 12000,
+    smooth_px: int = 1,
+    max_bend_deg: float | None = None,
+) -> ICPTarget:
+    """Back-project the frame's depth inside ``box`` into an ICP target with image-space normals.
+
+    Parameters
+    ----------
+    frame : RGBDFrame
+        The observation.
+    box : (x0, y0, x1, y1)
+        Crop (end exclusive), already grown as wanted.
+    depth_range_mm : (float, float), optional
+        Keep only points with camera z in this range.
+    keep : (H, W) bool, optional
+        Keep only these pixels (e.g. those off the support plane).
+    max_target_points : int
+        Budget of the nearest-neighbour set (the full-resolution maps are kept for projective association).
+    smooth_px, max_bend_deg
+        Box filter before the normals; drop crease pixels (see :func:`depth_normals`).
+
+    Raises
+    ------
+    FrameError
+        Bad depth (see :func:`check_frame`).
+    RegistrationError
+        When no valid point is left after cropping.
+    """
+    depth = check_frame(frame, "prepare_target")
+    intr = frame.intrinsics
+    box = check_box(box, intr.shape, "target box", RegistrationError)
+    x0, y0, x1, y1 = box
+    crop = depth[y0:y1, x0:x1]
+    z_med = float(np.median(crop[crop > 0])) if np.any(crop > 0) else 0.0
+    # a step between adjacent pixels larger than a surface at 80 deg incidence would make is a discontinuity
+    jump_mm = max(3.0, z_med / intr.fx * np.tan(np.deg2rad(80.0)))
+    pts, nrm, ok = depth_normals(depth, intr, box, stride=1, step=2, smooth=smooth_px,
+                                 max_jump_mm=jump_mm, max_bend_deg=max_bend_deg)
+    if depth_range_mm is not None:
+        ok &= (pts[..., 2] >= depth_range_mm[0]) & (pts[..., 2] <= depth_range_mm[1])
+    if keep is not None:
+        ok &= keep[y0:y1, x0:x1]
+    n_ok = int(np.count_nonzero(ok))
+    if n_ok == 0:
+        raise RegistrationError(
+            f"the target point cloud is empty after cropping to the box {box}"
+            + (f" and depth {depth_range_mm[0]:.0f}-{depth_range_mm[1]:.0f} mm" if depth_range_mm else "")
+        )
+    st = max(1, int(np.ceil(np.sqrt(n_ok / max_target_points))))
+    sub = ok[::st, ::st]
+    return ICPTarget(box, intr, pts, nrm, ok, pts[::st, ::st][sub].astype(np.float64),
+                     nrm[::st, ::st][sub].astype(np.float64), st)
+
+
+def stride_for(voxel_mm: float, intr: CameraIntrinsics, z_mm: float) -> int:
+    return max(1, int(round(voxel_mm * intr.fx / max(z_mm, 1.0))))
+
+
+def visible_source(
+    render_depth: np.ndarray, intr: CameraIntrinsics, pose: Pose, box: tuple[int, int, int, int], stride: int,
+    max_incidence_deg: float, max_points: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) model-frame points and unit normals of the rendered visible surface, every ``stride`` px, grazing
+    points dropped.
+
+    The stride grows when the rendered area holds more than ``max_points`` samples (no normals wasted on points
+    that the budget would drop).
+    """
+    x0, y0, x1, y1 = box
+    n_px = int(np.count_nonzero(render_depth[y0:y1, x0:x1]))
+    stride = max(int(stride), int(np.sqrt(n_px / max(max_points, 1))))
+    pts, nrm, ok = depth_normals(render_depth, intr, box, stride=stride, step=1, smooth=1, max_jump_mm=6.0,
+                                 max_bend_deg=10.0)
+    p = pts[ok].astype(np.float64)
+    n = nrm[ok].astype(np.float64)
+    if len(p):
+        keep = -np.einsum("ij,ij->i", n, p) / np.linalg.norm(p, axis=1) > np.cos(np.deg2rad(max_incidence_deg))
+        p, n = p[keep], n[keep]
+    if len(p) > max_points:
+        idx = np.linspace(0, len(p) - 1, max_points).astype(np.int64)
+        p, n = p[idx], n[idx]
+    return (p - pose.t_mm) @ pose.R, n @ pose.R  # R^T (p - t), R^T n

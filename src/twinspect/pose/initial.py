@@ -1,0 +1,465 @@
+"""Zero-shot initial pose: hypotheses from a support-plane prior and from FPFH + RANSAC, each briefly refined by
+ICP and scored by render-and-compare; symmetric twins (a 12-coil motor) resolved by colour.
+
+Generators
+----------
+``plane``
+    The table is fitted on a ring of pixels *outside* the detection box (inside, RANSAC would pick the object's
+    top); the model's z axis is set to the table normal, its base (``bounds_mm[0, 2]``) on the table, its xy at the
+    centroid of the object's points projected onto the table, and the yaw sampled on a grid.
+``global``
+    Open3D FPFH features + RANSAC feature matching of model samples to the cropped scene cloud (6 DoF, no prior).
+
+Symmetry: for ``model.symmetry_order`` n > 1 the best geometric pose is rotated by ``k * 360 / n`` deg about the
+model z axis and the rotation whose rendered albedo best matches the frame's colour (CIELAB distance after a
+per-channel gain) is kept, so the pose lands on the right coil, not on a geometric twin.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from twinspect.cad.model import TwinModel
+from twinspect.core.errors import RegistrationError
+from twinspect.core.frame import RGBDFrame
+from twinspect.core.pose import Pose
+from twinspect.detect.base import Detection, check_box, check_frame
+from twinspect.detect.geometry import Plane, backproject_pixels, fit_plane, ring_mask
+from twinspect.pose.cloud import ICPTarget, prepare_target
+from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, _safe_refine
+from twinspect.pose.scores import colour_distance, depth_score, rot_z
+
+__all__ = [
+    "InitialPoseConfig",
+    "PoseCandidate",
+    "InitialPoseResult",
+    "estimate_initial_pose",
+    "plane_hypotheses",
+    "global_hypotheses",
+    "depth_score",
+    "colour_distance",
+    "GENERATORS",
+]
+
+log = logging.getLogger(__name__)
+
+GENERATORS = ("plane", "global")
+
+_SHORT_ICP = ICPConfig(scales=(ICPScale(4.0, 20.0, 8), ICPScale(2.0, 6.0, 4, projective=True)), max_source_points=1200)
+
+
+@dataclass(frozen=True)
+class InitialPoseConfig:
+    """Settings of :func:`estimate_initial_pose` (lengths in mm).
+
+    Attributes
+    ----------
+    methods : tuple of {"plane", "global"}
+        Hypothesis generators, run in this order.
+    global_if_score_below : float
+        ``global`` runs only when no earlier candidate scored this well (1.0 = always run it).
+    yaw_step_deg : float
+        Yaw grid of the plane prior; over one symmetry period (360 / symmetry_order), at least 3 yaws.
+    ring_px : int
+        Minimum width of the ring outside the box where the table is fitted (grown to 30 % of the box size).
+    plane_distance_mm, above_mm : float
+        RANSAC threshold of the table; object points are those more than ``above_mm`` above it.
+    keep_best : int
+        Candidates fully refined after the short ICP.
+    short_icp, final_icp : ICPConfig
+        ICP for every hypothesis / for the best few.
+    score_tolerance_mm : float
+        Depth agreement of render-and-compare.
+    min_score : float
+        Below this render-and-compare score the result is ``failed``.
+    fpfh_voxel_mm, fpfh_radius_mm, ransac_iterations, ransac_confidence
+        FPFH + RANSAC settings (probe: 3 mm voxel, 15 mm radius, 200k iterations).
+    resolve_symmetry : bool
+        Choose among the ``symmetry_order`` rotations about the model z axis by colour.
+    yaw_scan_step_deg : float
+        After the refinement, the best pose's yaw about the model z axis is scanned over one symmetry period
+        (360 / symmetry_order, at most 60 deg) in this step by render-and-compare alone, and the best yaw refined:
+        ICP on a nearly symmetric part can settle half a period off (e.g. coils between their slots), where its
+        robust kernel ignores the parts that disagree. 0 disables the scan.
+    lightness_weight : float
+        Weight of CIELAB L* in the colour distance (shading changes lightness more than hue).
+    seed : int
+        Seeds RANSAC (Open3D's global RNG); results are deterministic for the plane prior.
+    """
+
+    methods: tuple[str, ...] = GENERATORS
+    global_if_score_below: float = 0.6
+    yaw_step_deg: float = 10.0
+    ring_px: int = 20
+    plane_distance_mm: float = 4.0
+    above_mm: float = 5.0
+    keep_best: int = 3
+    short_icp: ICPConfig = _SHORT_ICP
+    final_icp: ICPConfig = ICPConfig()
+    score_tolerance_mm: float = 5.0
+    min_score: float = 0.3
+    fpfh_voxel_mm: float = 3.0
+    fpfh_radius_mm: float = 15.0
+    ransac_iterations: int = 200_000
+    ransac_confidence: float = 0.999
+    resolve_symmetry: bool = True
+    yaw_scan_step_deg: float = 2.0
+    lightness_weight: float = 0.3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        bad = [m for m in self.methods if m not in GENERATORS]
+        if bad or not self.methods:
+            raise RegistrationError(f"unknown pose generator(s) {bad}; expected some of {GENERATORS}")
+        if self.yaw_step_deg <= 0 or self.keep_best < 1:
+            raise RegistrationError("yaw_step_deg must be > 0 and keep_best >= 1")
+
+
+@dataclass(frozen=True, eq=False)
+class PoseCandidate:
+    """A scored hypothesis (after its ICP)."""
+
+    pose: Pose
+    score: float
+    method: str
+    colour_distance: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class InitialPoseResult:
+    """Outcome of :func:`estimate_initial_pose`.
+
+    Attributes
+    ----------
+    pose : Pose or None
+        Best model-to-camera pose (refined); None when ``failed``.
+    score : float
+        Its render-and-compare score in [0, 1] (depth agreement over rendered-or-observed object pixels).
+    n_hypotheses : int
+        Hypotheses generated and refined.
+    method : str
+        Generator of the best one (``"plane"``, ``"global"``; ``"+colour"`` when symmetry was resolved by colour).
+    time_s : float
+        Wall time.
+    candidates : tuple of PoseCandidate
+        Best candidates, best first (for diagnostics; the symmetric rotations included).
+    failed : bool
+        No acceptable pose; ``reason`` says why.
+    reason : str
+    refine : RefineResult or None
+        The final refinement of the chosen pose.
+    """
+
+    pose: Pose | None
+    score: float
+    n_hypotheses: int
+    method: str
+    time_s: float
+    candidates: tuple[PoseCandidate, ...] = ()
+    failed: bool = False
+    reason: str = ""
+    refine: RefineResult | None = field(default=None, repr=False)
+
+
+# ------------------------------------------------------------------------------------------------ generators
+def _align_z(n: np.ndarray) -> np.ndarray:
+    """A rotation that maps the z axis onto unit vector ``n``."""
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(z, n)
+    s, c = np.linalg.norm(v), float(z @ n)
+    if s < 1e-9:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
+    ang = np.arctan2(s, c)
+    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * (K @ K)
+
+
+def plane_hypotheses(model: TwinModel, plane: Plane, object_points: np.ndarray, yaw_step_deg: float = 10.0
+                     ) -> list[Pose]:
+    """Model-to-camera poses with the model z axis on the plane normal, base on the plane, xy at the object's
+    centroid projected onto the plane, and the yaw on a grid over one symmetry period."""
+    n = plane.normal
+    c = plane.project(object_points).mean(0)
+    lo, hi = model.bounds_mm
+    base = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    period = 360.0 / max(int(model.symmetry_order), 1)
+    n_yaw = max(3, int(np.ceil(period / yaw_step_deg - 1e-9)))
+    Ra = _align_z(n)
+    poses = []
+    for k in range(n_yaw):
+        R = Ra @ rot_z(k * period / n_yaw)
+        poses.append(Pose(R, c - R @ base))
+    return poses
+
+
+def _sample_with_normals(model: TwinModel, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    areas = model.face_areas_mm2
+    idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
+    tri = model.vertices_mm[model.faces[idx]].astype(np.float64)
+    r1, r2 = rng.random((2, n, 1))
+    s = np.sqrt(r1)
+    pts = (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
+    return pts, model.face_normals[idx].astype(np.float64)
+
+
+def global_hypotheses(model: TwinModel, object_points: np.ndarray, config: InitialPoseConfig = InitialPoseConfig()
+                      ) -> list[Pose]:
+    """6-DoF hypotheses from FPFH + RANSAC feature matching (Open3D) of model samples to the scene points."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    v = config.fpfh_voxel_mm
+    pts, nrm = _sample_with_normals(model, 30000, config.seed)
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    src.normals = o3d.utility.Vector3dVector(nrm)
+    src = src.voxel_down_sample(v)
+    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(object_points, np.float64)))
+    tgt = tgt.voxel_down_sample(v)
+    if len(tgt.points) < 10 or len(src.points) < 10:
+        return []
+    tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=30))
+    tgt.orient_normals_towards_camera_location(np.zeros(3))
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=config.fpfh_radius_mm, max_nn=100)
+    f_src = reg.compute_fpfh_feature(src, param)
+    f_tgt = reg.compute_fpfh_feature(tgt, param)
+    o3d.utility.random.seed(int(config.seed))
+    dist = 1.5 * v
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        res = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, f_src, f_tgt, True, dist, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
+            reg.RANSACConvergenceCriteria(config.ransac_iterations, config.ransac_confidence),
+        )
+    T = np.asarray(res.transformation)
+    if res.fitness <= 0 or not np.all(np.isfinite(T)):
+        return []
+    return [Pose.from_matrix(T)]
+
+
+# ------------------------------------------------------------------------------------------------ estimate
+@dataclass
+class _Scene:
+    frame: RGBDFrame
+    box: tuple[int, int, int, int]
+    plane: Plane | None
+    object_points: np.ndarray
+    object_mask: np.ndarray
+    target: ICPTarget
+
+
+def _prepare_scene(frame: RGBDFrame, model: TwinModel, box, config: InitialPoseConfig) -> _Scene | str:
+    depth = frame.depth_mm
+    intr = frame.intrinsics
+    shape = intr.shape
+    x0, y0, x1, y1 = box
+    valid = depth > 0
+    inside = np.zeros(shape, bool)
+    inside[y0:y1, x0:x1] = True
+    margin = max(config.ring_px, int(0.3 * max(x1 - x0, y1 - y0)))
+    ring = ring_mask(box, shape, margin) & valid
+    plane = None
+    if np.count_nonzero(ring) >= 50:
+        vs, us = np.nonzero(ring)
+        plane = fit_plane(backproject_pixels(depth, intr, vs, us), config.plane_distance_mm, seed=config.seed,
+                          min_inlier_fraction=0.3)
+    vs, us = np.nonzero(inside & valid)
+    if len(vs) == 0:
+        return f"no valid depth inside the box {box}"
+    pts = backproject_pixels(depth, intr, vs, us)
+    if plane is None and (x1 - x0) * (y1 - y0) >= 0.9 * shape[0] * shape[1]:
+        plane = fit_plane(pts, config.plane_distance_mm, seed=config.seed, min_inlier_fraction=0.3)
+    keep = np.zeros(shape, bool)
+    if plane is not None:
+        hgt = plane.signed_distance(pts)
+        sel = (hgt > config.above_mm) & (hgt < 1.5 * model.diameter_mm)
+        keep[vs[hgt > -config.plane_distance_mm], us[hgt > -config.plane_distance_mm]] = True
+    else:
+        sel = np.ones(len(pts), bool)
+        keep[vs, us] = True
+    obj = pts[sel]
+    if len(obj) < 50:
+        return f"only {len(obj)} points stand above the support plane in the box {box}: no object there"
+    object_mask = np.zeros(shape, bool)
+    object_mask[vs[sel], us[sel]] = True
+    z = obj[:, 2]
+    zr = (float(z.min()) - 0.5 * model.diameter_mm, float(z.max()) + 0.5 * model.diameter_mm)
+    h, w = shape
+    g = config.final_icp.box_margin_px
+    crop = (max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, w), min(y1 + g, h))
+    icp = config.final_icp
+    target = prepare_target(frame, crop, zr, keep, icp.max_target_points, icp.target_smooth_px, icp.target_max_bend_deg)
+    return _Scene(frame, box, plane, obj, object_mask, target)
+
+
+def _refine_and_score(scene: _Scene, model, renderer, pose: Pose, icp: ICPConfig, config: InitialPoseConfig,
+                      method: str) -> PoseCandidate | None:
+    res = _safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target)
+    if res is None:
+        return None
+    est = res.estimate
+    r = renderer.render(est, scene.frame.intrinsics)
+    return PoseCandidate(est, depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm),
+                         method)
+
+
+def _centre_on_observation(scene: _Scene, model, renderer, pose: Pose, config: InitialPoseConfig,
+                           iterations: int = 2) -> Pose:
+    """Slide a plane hypothesis along the plane until the centroid of the model surface the camera would see
+    (rendered, above the plane like the observed points) matches the observed centroid: the observed points
+    lie on the camera-facing side, so their centroid is not the object's centre."""
+    plane = scene.plane
+    observed = plane.project(scene.object_points).mean(0)
+    intr = scene.frame.intrinsics
+    for _ in range(iterations):
+        r = renderer.render(pose, intr)
+        pts = intr.backproject(r.depth_mm)
+        if len(pts) < 50:
+            break
+        pts = pts[plane.signed_distance(pts) > config.above_mm]
+        if len(pts) < 50:
+            break
+        shift = observed - plane.project(pts.astype(np.float64)).mean(0)
+        if np.linalg.norm(shift) < 0.2:
+            break
+        pose = Pose(pose.R, pose.t_mm + shift)
+    return pose
+
+
+def _yaw_scan(scene: _Scene, model, renderer, best: PoseCandidate, config: InitialPoseConfig) -> PoseCandidate:
+    period = min(360.0 / max(int(model.symmetry_order), 1), 60.0)
+    steps = np.arange(-period / 2, period / 2 + 1e-9, config.yaw_scan_step_deg)
+    scored = []
+    for d in steps:
+        pose = Pose(best.pose.R @ rot_z(float(d)), best.pose.t_mm)
+        r = renderer.render(pose, scene.frame.intrinsics)
+        scored.append((depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm), float(d)))
+    top, d_best = max(scored)
+    if abs(d_best) < config.yaw_scan_step_deg / 2 or top <= best.score:
+        return best
+    start = Pose(best.pose.R @ rot_z(d_best), best.pose.t_mm)
+    rc = _refine_and_score(scene, model, renderer, start, config.final_icp, config, best.method + "+yaw")
+    return rc if rc is not None and rc.score > best.score else best
+
+
+def _resolve_symmetry(scene: _Scene, model, renderer, best: PoseCandidate, config: InitialPoseConfig
+                      ) -> tuple[list[PoseCandidate], int]:
+    n = int(model.symmetry_order)
+    out = []
+    for k in range(n):
+        R = best.pose.R @ rot_z(k * 360.0 / n)
+        pose = Pose(R, best.pose.t_mm)
+        r = renderer.render(pose, scene.frame.intrinsics)
+        score = depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm)
+        cd = colour_distance(scene.frame, r.rgb, r.depth_mm, config.score_tolerance_mm, config.lightness_weight)
+        out.append(PoseCandidate(pose, score, best.method + "+colour", cd))
+    # geometry first (a rotation that does not fit the depth is out), then colour; index 0 = the unrotated pose
+    top = max(c.score for c in out)
+    ok = [k for k, c in enumerate(out) if c.score >= top - 0.1]
+    order = sorted(ok, key=lambda k: out[k].colour_distance) + [k for k in range(n) if k not in ok]
+    return [out[k] for k in order], order[0]
+
+
+def estimate_initial_pose(
+    frame: RGBDFrame,
+    model: TwinModel,
+    renderer,
+    box: tuple[int, int, int, int] | Detection | None = None,
+    config: InitialPoseConfig = InitialPoseConfig(),
+) -> InitialPoseResult:
+    """Estimate the model-to-camera pose from scratch (zero-shot: CAD model + depth + colour, no training).
+
+    Parameters
+    ----------
+    frame : RGBDFrame
+        The observation.
+    model : TwinModel
+        The object (its ``symmetry_order`` drives the yaw grid and the colour resolution).
+    renderer : Renderer
+        Renders ``model``; reused for every hypothesis.
+    box : (x0, y0, x1, y1) or Detection, optional
+        Where the object is (end exclusive); the whole image when None.
+    config : InitialPoseConfig
+
+    Returns
+    -------
+    InitialPoseResult
+        ``failed`` (pose None) when no object stands in the box or no hypothesis scores ``min_score``.
+
+    Raises
+    ------
+    FrameError
+        Depth all zero, NaN/inf, or of another size than the intrinsics.
+    """
+    t0 = time.perf_counter()
+    check_frame(frame, "estimate_initial_pose")
+    if getattr(renderer, "model", model) is not model:
+        raise RegistrationError("the renderer was created for another model than the one given")
+    shape = frame.intrinsics.shape
+    if isinstance(box, Detection):
+        box = box.bbox_xyxy
+    box = (0, 0, shape[1], shape[0]) if box is None else check_box(box, shape, "box", RegistrationError)
+
+    def fail(reason: str, n: int = 0, cands=()) -> InitialPoseResult:
+        log.info("initial pose failed: %s", reason)
+        best = max((c.score for c in cands), default=0.0)
+        return InitialPoseResult(None, best, n, "", time.perf_counter() - t0, tuple(cands), True, reason)
+
+    scene = _prepare_scene(frame, model, box, config)
+    if isinstance(scene, str):
+        return fail(scene)
+    cands: list[PoseCandidate] = []
+    n_hyp = 0
+    for method in config.methods:
+        if method == "plane":
+            if scene.plane is None:
+                log.info("no support plane around the box: plane prior skipped")
+                continue
+            hyps = plane_hypotheses(model, scene.plane, scene.object_points, config.yaw_step_deg)
+            hyps = [_centre_on_observation(scene, model, renderer, h, config) for h in hyps]
+        else:
+            if cands and max(c.score for c in cands) >= config.global_if_score_below:
+                continue
+            hyps = global_hypotheses(model, scene.object_points, config)
+        n_hyp += len(hyps)
+        for h in hyps:
+            c = _refine_and_score(scene, model, renderer, h, config.short_icp, config, method)
+            if c is not None:
+                cands.append(c)
+    if not cands:
+        return fail("no hypothesis could be refined", n_hyp)
+    cands.sort(key=lambda c: -c.score)
+    refined = []
+    for c in cands[: config.keep_best]:
+        rc = _refine_and_score(scene, model, renderer, c.pose, config.final_icp, config, c.method)
+        if rc is not None:
+            refined.append(rc)
+    refined.sort(key=lambda c: -c.score)
+    if not refined:
+        return fail("no candidate survived the full refinement", n_hyp, cands)
+    best = refined[0]
+    if config.yaw_scan_step_deg > 0:
+        best = _yaw_scan(scene, model, renderer, best, config)  # scoring only: not counted as hypotheses
+    ranked = [best] + refined[1:]
+    if config.resolve_symmetry and model.symmetry_order > 1:
+        sym, k_best = _resolve_symmetry(scene, model, renderer, best, config)
+        n_hyp += len(sym)
+        if k_best == 0:
+            best = PoseCandidate(best.pose, best.score, sym[0].method, sym[0].colour_distance)
+        else:
+            rc = _refine_and_score(scene, model, renderer, sym[0].pose, config.final_icp, config, sym[0].method)
+            if rc is not None and rc.score >= best.score - 0.1:
+                best = PoseCandidate(rc.pose, rc.score, rc.method, sym[0].colour_distance)
+        ranked = [best] + sym[1:]
+    if best.score < config.min_score:
+        return fail(f"best render-and-compare score {best.score:.2f} < {config.min_score}", n_hyp, ranked[:10])
+    final = _safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target)
+    if final is None or final.failed:
+        why = "not refinable" if final is None else final.reason
+        return fail(f"the best candidate failed its final refinement: {why}", n_hyp, ranked[:10])
+    return InitialPoseResult(final.pose, best.score, n_hyp, best.method, time.perf_counter() - t0,
+                             tuple(ranked[:10]), False, "", final)

@@ -1,0 +1,48 @@
+"""Render-and-compare scores of a pose hypothesis: depth agreement and colour distance (CIELAB, lit frame)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twinspect.core.frame import RGBDFrame
+
+__all__ = ["depth_score", "colour_distance", "rot_z"]
+
+
+def rot_z(deg: float) -> np.ndarray:
+    """(3, 3) rotation by ``deg`` degrees about the z axis."""
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def depth_score(frame: RGBDFrame, render_depth: np.ndarray, object_mask: np.ndarray, tolerance_mm: float) -> float:
+    """Render-and-compare score in [0, 1]: rendered pixels whose frame depth agrees within ``tolerance_mm``, over
+    the union of rendered pixels (with valid depth) and observed object pixels (``object_mask``)."""
+    valid = frame.depth_mm > 0
+    rendered = (render_depth > 0) & valid
+    agree = rendered & (np.abs(frame.depth_mm - render_depth) < tolerance_mm)
+    union = np.count_nonzero(rendered | object_mask)
+    return float(np.count_nonzero(agree) / union) if union else 0.0
+
+
+def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.ndarray, tolerance_mm: float = 5.0,
+                    lightness_weight: float = 0.3) -> float:
+    """Mean CIELAB distance between the rendered albedo and the frame where both see the model's surface.
+
+    The albedo is first scaled by a per-channel gain (least squares over the pixels), since the frame is lit;
+    L* is weighted by ``lightness_weight``. Returns inf when no pixel is comparable.
+    """
+    import cv2
+
+    m = (render_depth > 0) & (frame.depth_mm > 0) & (np.abs(frame.depth_mm - render_depth) < tolerance_mm)
+    if np.count_nonzero(m) < 20:
+        return float("inf")
+    f = frame.rgb[m].astype(np.float32) / 255.0
+    a = render_rgb[m].astype(np.float32) / 255.0
+    gain = (f * a).sum(0) / np.maximum((a * a).sum(0), 1e-6)
+    a = np.clip(a * gain, 0.0, 1.0)
+    lab_f = cv2.cvtColor(f[None], cv2.COLOR_RGB2Lab)[0]
+    lab_a = cv2.cvtColor(a[None], cv2.COLOR_RGB2Lab)[0]
+    d = lab_f - lab_a
+    d[:, 0] *= lightness_weight
+    return float(np.mean(np.linalg.norm(d, axis=1)))

@@ -1,0 +1,144 @@
+import types
+
+import numpy as np
+import pytest
+
+from tests.conftest import requires_lmo
+from twinspect.bench.pose import lmo_icp_config, lmo_scene, perturb_pose
+from twinspect.core import CameraIntrinsics, FrameError, Pose, RegistrationError, RGBDFrame
+from twinspect.evaluate import add
+from twinspect.pose import ICPConfig, ICPScale, prepare_target, refine_pose
+from twinspect.render import create_renderer
+
+
+@pytest.fixture(scope="module")
+def points(motor):
+    return motor.sample_points(2000, seed=0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_converges_on_noiseless_scene(motor, motor_renderer, motor_scene, points, seed):
+    sc = motor_scene(seed, noise=0.0)
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        init = perturb_pose(sc.pose_gt, 10.0, 10.0, rng)
+        res = refine_pose(sc.frame, motor, motor_renderer, init, box=sc.box)
+        assert not res.failed, res.reason
+        assert add(res.pose, sc.pose_gt, points) < 0.5
+        assert res.fitness > 0.8 and res.inlier_rmse_mm < 0.2 and res.support > 0.95
+        assert res.iterations > 0 and res.time_ms > 0 and res.n_source > 100 and res.n_target > 1000
+
+
+def test_converges_with_noise_and_without_box(motor, motor_renderer, motor_scene, points):
+    sc = motor_scene(3, noise=0.3)
+    init = perturb_pose(sc.pose_gt, 8.0, 8.0, np.random.default_rng(7))
+    for box in (sc.box, None):
+        res = refine_pose(sc.frame, motor, motor_renderer, init, box=box)
+        assert not res.failed, res.reason
+        assert add(res.pose, sc.pose_gt, points) < 0.25
+
+
+def test_open3d_solver(motor, motor_renderer, motor_scene, points):
+    sc = motor_scene(0, noise=0.2)
+    init = perturb_pose(sc.pose_gt, 5.0, 5.0, np.random.default_rng(3))
+    res = refine_pose(sc.frame, motor, motor_renderer, init, box=sc.box, config=ICPConfig(solver="open3d"))
+    assert not res.failed, res.reason
+    assert add(res.estimate, sc.pose_gt, points) < 1.0
+
+
+def test_no_object_fails_instead_of_returning_a_pose(motor, motor_renderer, motor_scene):
+    sc = motor_scene(0, noise=0.2)
+    empty = motor_scene(0, noise=0.2, with_object=False)  # same camera and table, no motor
+    for init in (sc.pose_gt, perturb_pose(sc.pose_gt, 5.0, 5.0, np.random.default_rng(1))):
+        res = refine_pose(empty.frame, motor, motor_renderer, init, box=sc.box)
+        assert res.failed and res.pose is None and res.reason
+        assert isinstance(res.estimate, Pose)
+
+
+def test_shared_target(motor, motor_renderer, motor_scene, points):
+    sc = motor_scene(1, noise=0.2)
+    target = prepare_target(sc.frame, sc.box)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        res = refine_pose(sc.frame, motor, motor_renderer, perturb_pose(sc.pose_gt, 5, 5, rng), target=target)
+        assert not res.failed and add(res.pose, sc.pose_gt, points) < 0.25
+
+
+def _frame_like(depth, intrinsics):
+    """A frame object that skipped RGBDFrame's own checks (as a duck-typed caller could pass)."""
+    return types.SimpleNamespace(depth_mm=depth, rgb=np.zeros(depth.shape + (3,), np.uint8), intrinsics=intrinsics)
+
+
+def test_bad_input(motor, motor_renderer, motor_scene, cube):
+    sc = motor_scene(0, noise=0.2)
+    intr, gt = sc.frame.intrinsics, sc.pose_gt
+    h, w = intr.shape
+    zero = RGBDFrame(sc.frame.rgb, np.zeros((h, w), np.float32), intr)
+    with pytest.raises(FrameError, match="no valid pixel"):
+        refine_pose(zero, motor, motor_renderer, gt)
+    nan = sc.frame.depth_mm.copy()
+    nan[10, 10] = np.nan
+    with pytest.raises(FrameError, match="NaN"):
+        refine_pose(_frame_like(nan, intr), motor, motor_renderer, gt)
+    other = CameraIntrinsics(intr.fx, intr.fy, intr.cx, intr.cy, 320, 240)
+    with pytest.raises(FrameError, match="intrinsics are 320x240"):
+        refine_pose(_frame_like(sc.frame.depth_mm, other), motor, motor_renderer, gt)
+    # empty cloud after cropping: the box holds no valid depth
+    holed = sc.frame.depth_mm.copy()
+    x0, y0, x1, y1 = sc.box
+    holed[y0 - 10:y1 + 10, x0 - 10:x1 + 10] = 0
+    with pytest.raises(RegistrationError, match="target point cloud is empty"):
+        refine_pose(RGBDFrame(sc.frame.rgb, holed, intr), motor, motor_renderer, gt, box=sc.box)
+    with pytest.raises(RegistrationError, match="no pixel inside"):
+        refine_pose(sc.frame, motor, motor_renderer, gt, box=(700, 500, 800, 600))
+    with pytest.raises(RegistrationError, match="not visible"):
+        refine_pose(sc.frame, motor, motor_renderer, Pose(gt.R, gt.t_mm + [2000.0, 0, 0]))
+    with pytest.raises(RegistrationError, match="another model"):
+        refine_pose(sc.frame, cube, motor_renderer, gt)
+    with pytest.raises(RegistrationError, match="Pose"):
+        refine_pose(sc.frame, motor, motor_renderer, gt.matrix)
+    with pytest.raises(RegistrationError, match="ICP scale"):
+        ICPConfig(scales=(ICPScale(0.0, 2.0, 3),))
+    with pytest.raises(RegistrationError, match="solver"):
+        ICPConfig(solver="magic")
+
+
+@requires_lmo()
+def test_lmo_can_refinement():
+    """The LM-O can from 5 deg / 5 mm: consistent convergence close to the BOP ground truth.
+
+    The bound is 5 % of the diameter (10 mm), not 5 mm: the Kinect depth of this frame lies ~5-7 mm behind the
+    ground-truth surface of the can (median depth residual +6.5 mm at the GT pose), so ICP on the depth ends
+    ~6.5 mm (ADD) from the GT, with a spread well under 1 mm between starts.
+    """
+    frame, model, gt, box = lmo_scene()
+    pts = model.sample_points(2000, seed=0)
+    rng = np.random.default_rng(0)
+    ends = []
+    with create_renderer(model) as renderer:
+        for _ in range(3):
+            res = refine_pose(frame, model, renderer, perturb_pose(gt, 5.0, 5.0, rng), box=box,
+                              config=lmo_icp_config())
+            assert not res.failed, res.reason
+            ends.append(add(res.pose, gt, pts))
+            assert ends[-1] < 0.05 * model.diameter_mm
+    assert max(ends) - min(ends) < 1.0
+
+
+def test_behind_the_camera_is_bad_input(motor, motor_renderer, motor_scene):
+    sc = motor_scene(0, noise=0.2)
+    with pytest.raises(RegistrationError, match="initial pose"):
+        refine_pose(sc.frame, motor, motor_renderer, Pose(sc.pose_gt.R, [0.0, 0.0, -500.0]))
+
+
+def test_symmetric_twin_resolved_by_colour(motor, motor_renderer, motor_scene, points):
+    """Started half a coil pitch off in yaw, plain ICP may settle on the neighbouring coil; the colour check not."""
+    from twinspect.pose.scores import rot_z
+
+    sc = motor_scene(2, noise=0.2)
+    twin = Pose(sc.pose_gt.R @ rot_z(28.0), sc.pose_gt.t_mm)  # close to the neighbouring coil (30 deg)
+    plain = refine_pose(sc.frame, motor, motor_renderer, twin, box=sc.box)
+    assert add(plain.estimate, sc.pose_gt, points) > 10.0  # geometry alone: the wrong coil
+    res = refine_pose(sc.frame, motor, motor_renderer, twin, box=sc.box, config=ICPConfig(resolve_symmetry=True))
+    assert not res.failed, res.reason
+    assert add(res.pose, sc.pose_gt, points) < 0.25

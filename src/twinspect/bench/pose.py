@@ -317,7 +317,7 @@ def lmo_icp_config():
     from twinspect.pose.refine import ICPConfig, ICPScale
 
     return ICPConfig(scales=(ICPScale(6.0, 25.0, 12), ICPScale(3.0, 10.0, 8, projective=True),
-                             ICPScale(2.0, 5.0, 8, projective=True)))
+                             ICPScale(2.0, 5.0, 8, projective=True)), check_tolerance_mm=12.0)
 
 
 # --------------------------------------------------------------------------------------------- benchmark

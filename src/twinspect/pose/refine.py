@@ -94,7 +94,9 @@ class ICPConfig:
         The rendered silhouette is eroded by this before the check (sensor depth edges are blurred and shifted).
     min_support, max_violation : float
         ``failed`` when fewer rendered pixels than ``min_support`` are supported, or more than ``max_violation``
-        see the frame's depth *behind* the model (free space the model would fill).
+        see the frame's depth *behind* the model (free space the model would fill). A defect changes a few
+        percent of a part's pixels; a wrong local minimum (e.g. a ring of coils half a slot off) far more, so
+        ``min_support`` 0.8 turns such poses into a clear failure instead of a silently wrong pose.
     target_smooth_px : int
         Box filter (px) on the depth before the target's normals (with ``plane="source"`` they only gate pairs).
     target_max_bend_deg : float or None
@@ -106,6 +108,10 @@ class ICPConfig:
         neighbouring twins (+-360/n deg about the model z axis) and, when a twin's colour distance is below
         ``symmetry_colour_ratio`` times the estimate's, refine that twin instead (a start beyond half the symmetry
         period lands ICP on the neighbouring coil: geometry alone cannot tell). Costs two renders.
+    yaw_rescue_below_support, yaw_rescue_step_deg : float
+        For a model with ``symmetry_order`` > 1 whose final depth support is below this fraction, scan the yaw over
+        one period in this step (render-and-compare only) and refine the best yaw again (0 disables). Only poor
+        fits pay for it; defects lower the support too, so the rescued pose must fit better to be kept.
     """
 
     scales: tuple[ICPScale, ...] = (
@@ -127,13 +133,15 @@ class ICPConfig:
     max_rmse_mm: float | None = None
     check_tolerance_mm: float = 5.0
     check_erode_px: int = 2
-    min_support: float = 0.5
+    min_support: float = 0.8
     max_violation: float = 0.2
     target_smooth_px: int = 1
     target_max_bend_deg: float | None = None
     converge_rad: float = 2e-5
     converge_mm: float = 2e-3
     resolve_symmetry: bool = False
+    yaw_rescue_below_support: float = 0.93
+    yaw_rescue_step_deg: float = 2.0
     symmetry_colour_ratio: float = 0.8
 
     def __post_init__(self) -> None:
@@ -358,6 +366,30 @@ def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float
     return float(np.mean(np.abs(diff) < tolerance_mm)), float(np.mean(diff > tolerance_mm)), n
 
 
+def _yaw_rescue(frame: RGBDFrame, renderer, estimate: Pose, support: float, order: int, config) -> Pose | None:
+    """Scan the yaw about the model z axis over one symmetry period by render-and-compare (depth support).
+
+    A nearly symmetric part (a ring of coils) has ICP minima half a period off, where the robust kernel ignores
+    the repeated features; the scan finds the yaw where they line up again.
+    """
+    from twinspect.pose.scores import rot_z
+
+    period = 360.0 / order
+    best, best_pose = support, None
+    for d in np.arange(-period / 2, period / 2 + 1e-9, config.yaw_rescue_step_deg):
+        if abs(d) < 1e-9:
+            continue
+        pose = Pose(estimate.R @ rot_z(float(d)), estimate.t_mm)
+        try:
+            r = renderer.render(pose, frame.intrinsics)
+        except RenderError:
+            continue
+        sup, _, n = render_check(frame, r.depth_mm, config.check_tolerance_mm, config.check_erode_px)
+        if n > 0 and sup > best + 0.02:
+            best, best_pose = sup, pose
+    return best_pose
+
+
 def refine_pose(
     frame: RGBDFrame,
     model: TwinModel,
@@ -461,6 +493,14 @@ def refine_pose(
             lost = True
     support, violation, n_px = (0.0, 0.0, 0) if lost else render_check(
         frame, render.depth_mm, config.check_tolerance_mm, config.check_erode_px)
+    if (config.yaw_rescue_below_support > 0 and model.symmetry_order > 1 and not lost and n_px > 0
+            and support < config.yaw_rescue_below_support):
+        better = _yaw_rescue(frame, renderer, estimate, support, int(model.symmetry_order), config)
+        if better is not None:
+            sub = replace(config, yaw_rescue_below_support=0.0, scales=config.scales[1:] or config.scales)
+            res = refine_pose(frame, model, renderer, better, config=sub, target=target)
+            if not res.failed and res.support > support:
+                return replace(res, iterations=res.iterations + iterations, time_ms=(time.perf_counter() - t0) * 1e3)
     if config.resolve_symmetry and model.symmetry_order > 1 and not lost:
         twin = _better_coloured_twin(frame, renderer, estimate, render, int(model.symmetry_order), config)
         if twin is not None:

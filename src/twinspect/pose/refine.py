@@ -57,7 +57,8 @@ class ICPConfig:
     Attributes
     ----------
     scales : tuple of ICPScale
-        Coarse to fine (probe: voxel / max corr. 4/20, 2/6, 1/2 mm).
+        Coarse to fine: voxel / max corr. 8/40, 4/20 mm by nearest neighbours, then 2/6, 1/2 mm projective (the
+        probe's 4/20, 2/6, 1/2 plus a wider first scale for a wider basin).
     kernel : {"tukey", "none"}
         Robust kernel on the point-to-plane residual (Tukey's biweight of width ``max_corr_mm * kernel_scale``).
     plane : {"source", "target"}
@@ -65,7 +66,9 @@ class ICPConfig:
         the depth's (classic; its normals are noisy and mixed at creases). The other normal only gates pairs.
     point_weight : float
         Weight of a point-to-point term added at nearest-neighbour scales (0 = pure point-to-plane); it keeps
-        directions that the visible planes leave unconstrained from stalling or drifting.
+        directions that the visible planes leave unconstrained from stalling or drifting. Seen from above, the
+        motor's in-plane translation is held only by steep walls (mostly dropped as grazing): pure point-to-plane
+        ended 7 % of 10 deg / 10 mm starts in a rotated local minimum, weight 1 none.
     solver : {"numpy", "open3d"}
         ``numpy``: Gauss-Newton on a scipy KD-tree built once per call and reused by every scale and iteration;
         ``open3d``: ``registration_icp`` with ``TransformationEstimationPointToPlane(TukeyLoss)`` per scale
@@ -115,14 +118,15 @@ class ICPConfig:
     """
 
     scales: tuple[ICPScale, ...] = (
-        ICPScale(4.0, 20.0, 12), ICPScale(2.0, 6.0, 8, projective=True), ICPScale(1.0, 2.0, 8, projective=True),
+        ICPScale(8.0, 40.0, 10), ICPScale(4.0, 20.0, 10), ICPScale(2.0, 6.0, 6, projective=True),
+        ICPScale(1.0, 2.0, 6, projective=True),
     )
     kernel: str = "tukey"
     kernel_scale: float = 1.0
     plane: str = "source"
-    point_weight: float = 0.0
+    point_weight: float = 1.0
     solver: str = "numpy"
-    max_source_points: int = 2500
+    max_source_points: int = 1500
     max_target_points: int = 12000
     max_incidence_deg: float = 75.0
     max_normal_angle_deg: float = 45.0

@@ -69,7 +69,9 @@ class Mods:
     removed: tuple[int, ...] = ()
     radial_shift_mm: dict[int, float] = field(default_factory=dict)
     colors: dict[int, tuple[int, int, int]] = field(default_factory=dict)
-    slot_coil: int | None = None  # a 2 mm wide, 10 mm deep slot across this coil
+    slot_coil: int | None = None  # a slot_width_mm wide, 10 mm deep slot across this coil
+    slot_width_mm: float = 2.0
+    rotation_deg: dict[int, float] = field(default_factory=dict)  # extra yaw of a coil about its centre
     top_box_coil: int | None = None  # a 16 x 16 x 15 mm box on top of this coil
     boxes: list[tuple[tuple[float, float, float], np.ndarray, tuple[int, int, int]]] = field(default_factory=list)
 
@@ -83,11 +85,11 @@ def motor_items(mods: Mods | None = None):
             continue
         color = mods.colors.get(i, COIL_COLORS[i])
         part = Part(len(items), f"coil_{i:02d}", f"coil_{chr(ord('A') + i)}", COIL_COLORS[i])
-        rot = _rot_z(30.0 * i)
+        rot = _rot_z(30.0 * i + mods.rotation_deg.get(i, 0.0))
         c = coil_center(i, mods.radial_shift_mm.get(i, 0.0))
         if mods.slot_coil == i:
             sx, sy, sz = COIL_SIZE_MM
-            gap, depth = 2.0, 10.0
+            gap, depth = mods.slot_width_mm, 10.0
             half = (sx - gap) / 2
             bottom = c + rot @ [0, 0, -(sz / 2) + (sz - depth) / 2]
             meshes = [_box((sx, sy, sz - depth), bottom, rot)]
@@ -131,8 +133,11 @@ def occluder_box(coil: int, fraction: float = 0.35, size=(40.0, 40.0, 10.0), col
 
 
 def simulate_frame(scene: TwinModel, rng: np.random.Generator, gain=None, depth_noise_mm: float = 0.2,
-                   rgb_noise: float = 2.0) -> RGBDFrame:
-    """Render ``scene`` at the true pose as a camera would see it: depth noise, white balance, shading, noise."""
+                   rgb_noise: float = 2.0, highlight: float = 0.0) -> RGBDFrame:
+    """Render ``scene`` at the true pose as a camera would see it: depth noise, white balance, shading, noise.
+
+    ``highlight`` adds a neutral specular sheen (in display values, 1 = white) before the 8-bit clip.
+    """
     with create_renderer(scene) as r:
         out = r.render(camera_pose(), CAMERA)
     depth = out.depth_mm.copy()
@@ -142,7 +147,7 @@ def simulate_frame(scene: TwinModel, rng: np.random.Generator, gain=None, depth_
     h, w = CAMERA.shape
     shade = 1.0 + 0.05 * np.linspace(-1, 1, w)[None, :] * np.ones((h, 1))  # gentle light fall-off
     lin = srgb_to_linear(out.rgb) * gain[None, None, :] * shade[..., None]
-    rgb = 255.0 * linear_to_srgb(lin) + rng.normal(0.0, rgb_noise, lin.shape)
+    rgb = 255.0 * (linear_to_srgb(lin) + highlight) + rng.normal(0.0, rgb_noise, lin.shape)
     return RGBDFrame(np.clip(np.round(rgb), 0, 255).astype(np.uint8), np.maximum(depth, 0), CAMERA)
 
 

@@ -94,3 +94,14 @@ def test_gain_helper_matches_comparison(twin):
     c = compare_frame(twin, frame)
     again = fit_channel_gain(twin.rgb, frame.rgb, c.agreeing & (c.judged_part_id >= 0))
     assert again == pytest.approx(c.gain_rgb)
+
+
+def test_thin_slot_survives_in_the_raw_farther_mask(twin):
+    c = compare_frame(twin, _frame(scenes.Mods(slot_coil=0, slot_width_mm=1.0)))
+    coil = twin.part_id == 1
+    raw = (c.farther_raw & coil).sum()
+    assert raw >= 15  # a ~2 px wide slot across the coil
+    assert (c.farther & coil).sum() < 0.5 * raw  # the opening removes most of it
+    assert not (c.farther_raw & ~coil & c.usable & (twin.part_id >= 0)).sum() > 5
+    assert np.array_equal(c.depth_tolerance_mm, np.maximum(c.farther_tolerance_mm, c.nearer_tolerance_mm))
+    assert (c.farther_tolerance_mm >= c.depth_threshold_mm).all() and (c.nearer_tolerance_mm >= 0).all()

@@ -8,6 +8,7 @@ from twinspect.compare import (
     local_depth_range_mm,
     part_interiors,
     robust_threshold,
+    shift_deviation_bounds_mm,
 )
 from twinspect.core import FrameError
 
@@ -49,6 +50,23 @@ def test_local_depth_range_on_a_slope_and_at_a_silhouette():
     assert rng_map[15, 10] == pytest.approx(2.0)  # 2 px either side, 0.5 mm per px
     assert np.isinf(rng_map[15, 34])
     assert not local_depth_range_mm(depth, 0).any()
+
+
+def test_shift_deviation_bounds_on_a_slope_at_a_step_and_a_silhouette():
+    depth = np.tile(400.0 + 0.5 * np.arange(40, dtype=np.float32), (30, 1))
+    depth[:, 20:] -= 12.0  # a step up (nearer) at column 20
+    depth[:, 35:] = 0.0
+    far, near = shift_deviation_bounds_mm(depth, 1)
+    assert far.dtype == np.float32 and far.shape == depth.shape
+    assert far[15, 10] == pytest.approx(0.5) and near[15, 10] == pytest.approx(0.5)  # slope x 1 px
+    assert far[15, 20] == pytest.approx(11.5)  # the lower surface behind the step's top edge
+    assert near[15, 20] == 0.0  # ... but nothing nearer than that edge can show there
+    assert near[15, 19] == pytest.approx(11.5) and far[15, 19] == 0.0  # the mirror case below the step
+    assert np.isinf(far[15, 34]) and np.isinf(near[15, 34])
+    z_far, z_near = shift_deviation_bounds_mm(depth, 0)
+    assert not z_far.any() and not z_near.any()
+    with pytest.raises(FrameError):
+        shift_deviation_bounds_mm(depth[None], 1)
 
 
 def test_clean_mask_opens_and_closes():

@@ -146,8 +146,12 @@ def test_render_of_another_model_is_rejected(model, twin):
 def test_verdict_config_validation():
     with pytest.raises(ValueError, match="min_valid_fraction"):
         VerdictConfig(min_valid_fraction=1.5)
-    with pytest.raises(ValueError, match="position_area_ratio"):
-        VerdictConfig(position_area_ratio=0.5)
+    with pytest.raises(ValueError, match="position_min_near_ratio"):
+        VerdictConfig(position_min_near_ratio=1.5)
+    with pytest.raises(ValueError, match="crack_min_area_mm2"):
+        VerdictConfig(crack_min_area_mm2=-1.0)
+    with pytest.raises(ValueError, match="color_space"):
+        VerdictConfig(color_space="hsv")
     with pytest.raises(ValueError, match="crack_min_depth_mm"):
         VerdictConfig(crack_min_depth_mm=-1.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -193,3 +197,65 @@ def test_annotations_check_the_model(model, twin):
     with pytest.raises(ModelError, match="does not match"):
         verdicts_to_annotations(vs, image_id=0, model=other)
     assert len(verdicts_to_annotations(vs, image_id=0)) == 1
+
+
+def test_thin_crack_is_found_on_the_raw_mask(model, twin):
+    vs = judge_parts(twin, _frame(Mods(slot_coil=0, slot_width_mm=1.0), seed=11), model)
+    assert _verdicts(vs) == {1: "crack"}
+    crack = vs[1]
+    assert crack.evidence["depth_mm"] > 3.0 and crack.evidence["width_mm"] < 3.0
+    assert crack.mask.any() and not (crack.mask & (twin.part_id != 1)).any()
+
+
+def test_rotated_coil_is_a_position_with_both_regions(model, twin):
+    vs = judge_parts(twin, _frame(Mods(rotation_deg={5: 20.0}), seed=12), model)
+    assert _verdicts(vs) == {6: "position"}
+    pos = vs[6]
+    expected = twin.part_id == 6
+    assert (pos.mask & expected).sum() == expected.sum()
+    assert (pos.mask & ~expected).sum() > 20  # the corners swung out over the plate
+    assert pos.evidence["nearer_owned_px"] >= pos.evidence["farther_raw_px"] * 0.1
+
+
+def test_base_plate_does_not_take_a_moved_coils_pixels(model, twin):
+    vs = judge_parts(twin, _frame(CASES["position"][0], seed=13), model)
+    assert _verdicts(vs) == {6: "position"}
+    assert vs[0].verdict == "ok"
+
+
+def test_highlight_and_saturation_give_no_false_colour_defects(model, twin):
+    for seed, (gain, sheen) in enumerate([([1.3, 1.2, 1.25], 0.15), ([0.9, 1.0, 1.1], 0.3)]):
+        vs = judge_parts(twin, _frame(Mods(), seed=20 + seed, gain=gain, highlight=sheen), model)
+        assert _verdicts(vs) == {}
+        assert vs[4].evidence["highlight"] == pytest.approx(sheen, abs=0.05)
+        # modelled, the sheen leaves the apparent albedo on its own colour (unmodelled: ΔE 11-17 here)
+        assert max(v.evidence["delta_e_own"] for v in vs) < 5.0
+
+
+def test_wrong_colour_and_swap_are_found_under_a_highlight(model, twin):
+    mods = Mods(colors={10: (200, 200, 200), 3: COIL_COLORS[9], 9: COIL_COLORS[3]})
+    vs = judge_parts(twin, _frame(mods, seed=30, gain=[1.2, 1.1, 1.15], highlight=0.15), model)
+    assert _verdicts(vs) == {11: "color", 4: "type", 10: "type"}
+    assert vs[4].evidence["swapped_with"] == "coil_09"
+    assert vs[11].evidence["color_fit_weight"] == 0.0  # the wrong colour did not bend the shading fit
+
+
+def test_deformation_mask_covers_the_extra_material(model, twin):
+    mods = Mods(top_box_coil=4)
+    scene = scenes.scene_model(mods)
+    from twinspect.render import create_renderer
+
+    with create_renderer(scene) as r:
+        truth = r.render(scenes.camera_pose(), scenes.CAMERA)
+    lump = truth.part_id == scene.part_index("lump")
+    vs = judge_parts(twin, scenes.simulate_frame(scene, np.random.default_rng(14)), model)
+    m = vs[5].mask
+    assert vs[5].verdict == "deformation"
+    assert (m & lump).sum() / (m | lump).sum() > 0.8
+
+
+@pytest.mark.parametrize("case", ["nominal", "type", "color"])
+def test_linear_colour_space_judges_colours_too(case, model, twin):
+    mods, expected = CASES[case]
+    vs = judge_parts(twin, _frame(mods, seed=40 + len(case)), model, VerdictConfig(color_space="linear"))
+    assert _verdicts(vs) == expected

@@ -22,10 +22,29 @@ from twinspect.compare.regions import (
     local_depth_range_mm,
     part_interiors,
     robust_threshold,
+    shift_deviation_bounds_mm,
+)
+from twinspect.compare.shading import (
+    ColorSpace,
+    PartColors,
+    ShadingFit,
+    cofacing_mask,
+    fit_shading,
+    measure_part_colors,
+    shading_delta_e,
+    surface_normals,
 )
 
 __all__ = [
     "ColorMode",
+    "ColorSpace",
+    "PartColors",
+    "ShadingFit",
+    "cofacing_mask",
+    "fit_shading",
+    "measure_part_colors",
+    "shading_delta_e",
+    "surface_normals",
     "CompareConfig",
     "Comparison",
     "DefectRegion",
@@ -45,5 +64,6 @@ __all__ = [
     "part_interiors",
     "rgb_to_lab",
     "robust_threshold",
+    "shift_deviation_bounds_mm",
     "srgb_to_linear",
 ]

@@ -19,9 +19,9 @@ from twinspect.compare.regions import (
     DefectRegion,
     clean_mask,
     find_regions,
-    local_depth_range_mm,
     part_interiors,
     robust_threshold,
+    shift_deviation_bounds_mm,
 )
 from twinspect.core.errors import FrameError
 from twinspect.core.frame import RGBDFrame
@@ -46,9 +46,10 @@ class CompareConfig:
     noise_k : float
         Robust standard deviations above the median for automatic thresholds.
     pose_tolerance_mm : float
-        Expected pose misalignment, mm: the depth threshold of a pixel grows by the range of the twin's depth
-        within ``ceil(pose_tolerance_mm * f / Z)`` pixels (the deviation such a shift can cause on slopes,
-        at creases and steps).
+        Expected pose misalignment, mm: the farther (nearer) threshold of a pixel grows by how much farther
+        (nearer) the twin's depth gets within ``ceil(pose_tolerance_mm * f / Z)`` pixels
+        (:func:`~twinspect.compare.regions.shift_deviation_bounds_mm`: the deviation such a shift can cause on
+        slopes, at creases and steps, in each direction).
     color_mode : {"lab", "normalized"}
         ΔE of :func:`~twinspect.compare.deviation.color_deviation`; ``"normalized"`` fits one white-balance
         gain over all agreeing twin pixels (a per-part gain would hide whole-part colour defects).
@@ -56,7 +57,9 @@ class CompareConfig:
         Weight of the L difference in ΔE (1 = CIE76).
     occlusion_mm : float
         Nearer than the twin by more than this (mm) is an occluder, not extra material
-        (:func:`~twinspect.compare.deviation.occlusion_mask`).
+        (:func:`~twinspect.compare.deviation.occlusion_mask`). Measured along the viewing ray, so it must
+        exceed the largest deformation to detect *seen obliquely over a lower surface*: a 22 mm tall blob on a
+        coil 12 mm above the plate, seen at 50 deg elevation over the plate, deviates by about 45 mm.
     occlusion_margin_px : int
         Dilation of the occluder mask, px.
     edge_band_px : int
@@ -77,7 +80,7 @@ class CompareConfig:
     pose_tolerance_mm: float = 0.5
     color_mode: ColorMode = "normalized"
     lightness_weight: float = 1.0
-    occlusion_mm: float = 40.0
+    occlusion_mm: float = 60.0
     occlusion_margin_px: int = 2
     edge_band_px: int = 2
     open_px: int = 1
@@ -117,10 +120,14 @@ class Comparison:
         Part map without the silhouette edge band (-1 = not judged).
     usable : (H, W) bool
         Twin pixels with valid depth that are not occluded (edge band included).
-    depth_tolerance_mm : (H, W) float32
-        Per-pixel depth threshold: ``depth_threshold_mm`` plus the pose-misalignment allowance.
+    farther_tolerance_mm, nearer_tolerance_mm : (H, W) float32
+        Per-pixel thresholds of ``signed_mm`` (farther: ``signed > farther_tolerance_mm``; nearer:
+        ``signed < -nearer_tolerance_mm``): ``depth_threshold_mm`` plus the pose-misalignment allowance.
     nearer, farther, color : (H, W) bool
-        Cleaned candidate masks.
+        Cleaned candidate masks (opened: features narrower than ``2 * open_px + 1`` px are gone).
+    nearer_raw, farther_raw : (H, W) bool
+        The depth candidates before cleaning: usable pixels nearer / farther than their tolerance (thin
+        defects such as a 2 mm crack seen from 450 mm, 2-3 px wide, survive only here).
     regions : tuple of DefectRegion
         Connected regions of the three candidate masks.
     depth_threshold_mm, delta_e_threshold : float
@@ -134,10 +141,13 @@ class Comparison:
     occluded: np.ndarray
     judged_part_id: np.ndarray
     usable: np.ndarray
-    depth_tolerance_mm: np.ndarray
+    farther_tolerance_mm: np.ndarray
+    nearer_tolerance_mm: np.ndarray
     nearer: np.ndarray
     farther: np.ndarray
     color: np.ndarray
+    nearer_raw: np.ndarray
+    farther_raw: np.ndarray
     regions: tuple[DefectRegion, ...]
     depth_threshold_mm: float
     delta_e_threshold: float
@@ -146,8 +156,14 @@ class Comparison:
     @property
     def agreeing(self) -> np.ndarray:
         """(H, W) bool: usable twin pixels whose depth agrees within tolerance."""
+        s = self.depth.signed_mm
         with np.errstate(invalid="ignore"):
-            return self.usable & (self.depth.abs_mm <= self.depth_tolerance_mm)
+            return self.usable & (s <= self.farther_tolerance_mm) & (s >= -self.nearer_tolerance_mm)
+
+    @property
+    def depth_tolerance_mm(self) -> np.ndarray:
+        """(H, W) float32: the larger of the farther and nearer tolerances."""
+        return np.maximum(self.farther_tolerance_mm, self.nearer_tolerance_mm)
 
     def regions_of(self, kind: str) -> list[DefectRegion]:
         """The regions of one kind (``"nearer"``, ``"farther"`` or ``"color"``), largest first."""
@@ -190,10 +206,12 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     shift_px = 0
     if twin.any() and cfg.pose_tolerance_mm > 0:
         shift_px = math.ceil(cfg.pose_tolerance_mm * math.sqrt(k.fx * k.fy) / float(np.median(render.depth_mm[twin])))
-    tol = (thr + local_depth_range_mm(render.depth_mm, shift_px)).astype(np.float32)
+    far_shift, near_shift = shift_deviation_bounds_mm(render.depth_mm, shift_px)
+    far_tol = (thr + far_shift).astype(np.float32)
+    near_tol = (thr + near_shift).astype(np.float32)
     with np.errstate(invalid="ignore"):
-        nearer_raw = usable & (dd.signed_mm < -tol)
-        farther_raw = usable & (dd.signed_mm > tol)
+        nearer_raw = usable & (dd.signed_mm < -near_tol)
+        farther_raw = usable & (dd.signed_mm > far_tol)
     nearer = clean_mask(nearer_raw, cfg.open_px, cfg.close_px) & usable
     farther = clean_mask(farther_raw, cfg.open_px, cfg.close_px) & usable
     agree = usable & ~nearer_raw & ~farther_raw
@@ -204,7 +222,8 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         fit = colour_px & (judged >= 0)
     gain = fit_channel_gain(render.rgb, frame.rgb, fit) if cfg.color_mode == "normalized" else np.ones(3)
     de = color_deviation(render.rgb, frame.rgb, colour_px, cfg.color_mode, fit_mask=fit,
-                         lightness_weight=cfg.lightness_weight)
+                         lightness_weight=cfg.lightness_weight,
+                         gain=gain if cfg.color_mode == "normalized" else None)
     geometry_ok = colour_px & ~nearer & ~farther
     if cfg.delta_e_threshold is not None:
         de_thr = float(cfg.delta_e_threshold)
@@ -226,10 +245,13 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         occluded=occluded,
         judged_part_id=judged,
         usable=usable,
-        depth_tolerance_mm=tol,
+        farther_tolerance_mm=far_tol,
+        nearer_tolerance_mm=near_tol,
         nearer=nearer,
         farther=farther,
         color=colour,
+        nearer_raw=nearer_raw,
+        farther_raw=farther_raw,
         regions=tuple(regions),
         depth_threshold_mm=thr,
         delta_e_threshold=de_thr,

@@ -205,6 +205,7 @@ def color_deviation(
     fit_mask: np.ndarray | None = None,
     lightness_weight: float = 1.0,
     min_fit_pixels: int = 20,
+    gain: np.ndarray | None = None,
 ) -> np.ndarray:
     """Per-pixel CIELAB colour deviation ΔE between twin and frame (paper eq. 2).
 
@@ -228,6 +229,8 @@ def color_deviation(
         Weight of the L difference (1 = CIE76 ΔE; < 1 down-weights shading and exposure).
     min_fit_pixels : int
         Fewest pixels (per channel) to fit a gain on.
+    gain : (3,) float, optional
+        The whole-``fit_mask`` gain when already fitted (:func:`fit_channel_gain`), to reuse.
 
     Returns
     -------
@@ -252,7 +255,10 @@ def color_deviation(
         render_lab = rgb_to_lab(r[m])
     else:
         fm = m if fit_mask is None else _check_mask(fit_mask, shape, "fit_mask") & m
-        gains = np.tile(fit_channel_gain(r, f, fm, min_fit_pixels), (int(m.sum()), 1))
+        g = fit_channel_gain(r, f, fm, min_fit_pixels) if gain is None else np.asarray(gain, np.float64)
+        if g.shape != (3,):
+            raise ValueError(f"gain must have shape (3,), got {g.shape}")
+        gains = np.tile(g, (int(m.sum()), 1))
         if part_id is not None:
             pid = np.asarray(part_id)
             if pid.shape != shape:

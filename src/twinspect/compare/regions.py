@@ -15,6 +15,7 @@ __all__ = [
     "robust_threshold",
     "part_interiors",
     "local_depth_range_mm",
+    "shift_deviation_bounds_mm",
     "clean_mask",
     "find_regions",
 ]
@@ -158,6 +159,39 @@ def local_depth_range_mm(depth_mm: np.ndarray, radius_px: int) -> np.ndarray:
     return out
 
 
+def shift_deviation_bounds_mm(depth_mm: np.ndarray, radius_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """How much farther / nearer the twin's depth can get at each pixel when it shifts by up to ``radius_px``.
+
+    A misaligned twin shows at pixel ``x`` the depth of a pixel ``x + d`` with ``|d| <= radius_px``: the signed
+    deviation ``frame - render`` it causes lies in ``[min - D(x), max - D(x)]`` over that disk. On a slope
+    both bounds are the slope times the shift (half the :func:`local_depth_range_mm`); next to a step only the
+    side towards the far surface grows. Where a pixel within the radius has no depth (a silhouette against
+    the background) both are ``inf``.
+
+    Returns
+    -------
+    farther, nearer : (H, W) float32
+        ``max - D`` and ``D - min`` over the disk, mm (>= 0).
+    """
+    import cv2
+
+    d = np.asarray(depth_mm, np.float32)
+    if d.ndim != 2:
+        raise FrameError(f"depth must have shape (H, W), got {d.shape}")
+    if radius_px <= 0:
+        z = np.zeros(d.shape, np.float32)
+        return z, z.copy()
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    hi = cv2.dilate(d, k, borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(d, k, borderType=cv2.BORDER_REPLICATE)
+    far = hi - d
+    near = d - lo
+    edge = lo <= 0
+    far[edge] = np.inf
+    near[edge] = np.inf
+    return far, near
+
+
 def clean_mask(mask: np.ndarray, open_px: int = 1, close_px: int = 1) -> np.ndarray:
     """Open (remove speckle up to ``2 * open_px`` px wide) then close (fill gaps) a binary mask.
 
@@ -231,6 +265,8 @@ def find_regions(
     out = []
     for lab in range(1, n):
         x, y, w, h, area = (int(s) for s in stats[lab])
+        if area < min_area_px:
+            continue  # fewer pixels than the judged ones it would need
         sub = labels[y : y + h, x : x + w] == lab
         if pid is not None:
             ids, counts = np.unique(pid[y : y + h, x : x + w][sub], return_counts=True)

@@ -1,0 +1,206 @@
+"""Logical defects (paper §3.2): a part missing (existence), moved (position), swapped (type), of a wrong colour.
+
+Rules of :func:`~twinspect.inspect.verdicts.judge_parts`, run on its :class:`~twinspect.inspect.judging.JudgeState`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twinspect.compare.deviation import linear_to_srgb
+from twinspect.compare.shading import (
+    cofacing_mask,
+    fit_shading,
+    measure_part_colors,
+    shading_delta_e,
+    surface_normals,
+)
+from twinspect.core.errors import ModelError
+from twinspect.inspect.judging import JudgeState, dilate, ramp
+
+__all__ = ["judge_missing_or_moved", "judge_colors"]
+
+
+def _centroid_distance_px(a: np.ndarray, b: np.ndarray) -> float:
+    ya, xa = np.nonzero(a)
+    yb, xb = np.nonzero(b)
+    if ya.size == 0 or yb.size == 0:
+        return 0.0
+    return float(np.hypot(xa.mean() - xb.mean(), ya.mean() - yb.mean()))
+
+
+def _close(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    import cv2
+
+    r = max(round(radius_px), 1)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k).astype(bool)
+
+
+def _owners(st: JudgeState, cands: list[int]) -> np.ndarray | None:
+    """(H, W) int: the candidate whose expected region is nearest to each pixel (None with one candidate)."""
+    if len(cands) < 2:
+        return None
+    from scipy import ndimage
+
+    lab = np.full(st.shape, -1, np.int16)
+    for q in cands:
+        lab[st.expected[q]] = q
+    _, (iy, ix) = ndimage.distance_transform_edt(lab < 0, return_indices=True)
+    return lab[iy, ix]
+
+
+def judge_missing_or_moved(st: JudgeState) -> None:
+    """``existence`` / ``position``: parts whose expected pixels see a surface farther than the twin.
+
+    A displaced (shifted or rotated) part leaves farther pixels where it should be and shows nearer pixels,
+    standing out by about its relief, just outside (or inside, over its own hole or side faces) its expected
+    region; a missing part only leaves farther pixels, on most of its region. Nearer pixels are owned by the
+    nearest candidate that stands out of its surroundings (positive relief). Farther pixels without nearer
+    ones on a small fraction of the part are left to the crack rule (unless the band is wider than a crack:
+    a displaced part whose copy is not in view).
+    """
+    cfg, cmp = st.cfg, st.cmp
+    cands = []
+    for p in range(st.n):
+        if p in st.verdict or st.evidence[p]["valid_px"] == 0:
+            continue
+        y0, y1, x0, x1 = st.bbox[p]
+        n_far = int((st.expected[p][y0:y1, x0:x1] & cmp.farther_raw[y0:y1, x0:x1]).sum())
+        if n_far >= max(st.area_px(cfg.position_min_area_mm2, p), 1.0):
+            cands.append(p)
+    if not cands:
+        return
+    relief = {p: st.relief_mm(p) for p in cands}
+    # only a part standing out of its surroundings shows a nearer copy when moved (not, e.g., a base plate
+    # under the other parts: the nearer pixels on it are theirs)
+    movers = [p for p in cands if np.isfinite(relief[p]) and relief[p] > cmp.depth_threshold_mm]
+    owner = _owners(st, movers)
+    info = {}
+    for p in cands:
+        reach = cfg.position_search_mm * st.px_per_mm[p]
+        win = st.window(p, reach + 2)
+        exp = st.expected[p][win]
+        far = exp & cmp.farther_raw[win]
+        own = np.zeros(exp.shape, bool)
+        ring_near = own
+        if p in movers:
+            lift = cfg.position_min_height_fraction * relief[p]
+            near = cmp.nearer_raw[win] & dilate(exp, reach) & ~st.explained[win]
+            with np.errstate(invalid="ignore"):
+                ring_near = near & ~exp & (st.signed[win] < -lift)
+            own = (near & exp) | ring_near
+            if owner is not None:
+                mine = owner[win] == p
+                own &= mine
+                ring_near &= mine
+        n_far, n_near = int(far.sum()), int(own.sum())
+        n_valid = int((exp & cmp.usable[win]).sum())
+        info[p] = (win, exp, far, own, ring_near, n_far, n_near, n_far / max(n_valid, 1), relief[p])
+    for p in sorted(info, key=lambda q: -info[q][7]):
+        win, exp, far, own, ring_near, n_far, n_near, far_frac, relief = info[p]
+        far_dev = float(np.nanmean(st.signed[win][far]))
+        common = {"far_fraction": far_frac, "farther_mean_mm": far_dev, "relief_mm": relief,
+                  "farther_raw_px": n_far, "nearer_owned_px": n_near}
+        full = np.zeros(st.shape, bool)
+        min_near = max(st.area_px(cfg.position_min_area_mm2, p), cfg.position_min_near_ratio * n_far)
+        if min_near <= n_near <= cfg.position_max_near_ratio * n_far:
+            # where it should be and where it is (as the ground truth of a position defect), the blind band
+            # between the two (tolerance grows at the silhouette) closed
+            region = _close(exp | ring_near, cfg.position_close_mm * st.px_per_mm[p]) & (exp | dilate(ring_near, 2))
+            full[win] = region | exp
+            observed = (exp & ~far) | ring_near
+            offset_mm = _centroid_distance_px(exp, observed) / max(st.px_per_mm[p], 1e-9)
+            sim = min(n_near, n_far) / max(n_near, n_far)
+            st.decide(p, "position", 0.5 + 0.5 * sim, full, offset_mm=offset_mm, **common,
+                      reason=f"farther on {far_frac:.0%} of its pixels and {n_near} px of it nearer next to that")
+        elif far_frac >= cfg.existence_min_far_fraction:
+            full[win] = exp
+            score = ramp(far_frac, cfg.existence_min_far_fraction, 1.0)
+            if np.isfinite(relief) and relief > 0 and far_dev < cfg.existence_min_relief_fraction * relief:
+                st.decide(p, "position", score, full, offset_mm=far_dev, **common,
+                          reason=f"farther by {far_dev:.1f} mm only (relief {relief:.1f} mm): sits lower")
+            else:
+                st.decide(p, "existence", score, full, **common,
+                          reason=f"surface behind the part seen on {far_frac:.0%} of its pixels")
+        elif st.width_mm(far, p) > cfg.crack_max_width_mm:
+            full[win] = exp
+            st.decide(p, "position", 0.5, full, **common, width_mm=st.width_mm(far, p),
+                      reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")
+        if p in st.verdict:
+            st.explained[win] |= far | own
+
+
+def judge_colors(st: JudgeState) -> None:
+    """``type`` / ``color``: the part's apparent albedo under the frame's fitted shading is not its own.
+
+    Colours are measured on co-facing, depth-agreeing pixels (:mod:`~twinspect.compare.shading`); the shading
+    (gain + highlight) is fitted over all parts not decided yet, robustly, so a wrong colour does not bend it.
+    A part far from its own colour that matches an interchangeable part's (similar surface area, other type)
+    is ``type``; otherwise ``color``.
+    """
+    cfg, cmp, render, frame, model = st.cfg, st.cmp, st.render, st.frame, st.model
+    if cfg.gain_reference_part is not None and not 0 <= cfg.gain_reference_part < st.n:
+        raise ModelError(f"gain_reference_part {cfg.gain_reference_part} is not a part of '{model.name}'")
+    base = cmp.agreeing & (cmp.judged_part_id >= 0) & ~cmp.nearer & ~cmp.farther
+    if not base.any():
+        return
+    ys, xs = np.nonzero(render.mask)
+    win = (slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1))
+    normals = surface_normals(render.depth_mm[win], frame.intrinsics, offset=(int(ys.min()), int(xs.min())))
+    cofacing, _ = cofacing_mask(normals, base[win], cfg.color_normal_tolerance_deg)
+    nominal = np.array([p.color_rgb for p in model.parts], np.uint8)
+    meas = measure_part_colors(frame.rgb[win], render.rgb[win], cmp.judged_part_id[win], cofacing, nominal,
+                               cfg.color_space, cfg.min_color_px)
+    # parts already judged (missing, moved, deformed) do not show their albedo: not fitted, not judged
+    fit_obs = meas.observed.copy()
+    for p in st.verdict:
+        fit_obs[p] = np.nan
+    if cfg.gain_reference_part is not None:
+        ref = fit_obs[cfg.gain_reference_part].copy()
+        fit_obs[:] = np.nan
+        fit_obs[cfg.gain_reference_part] = ref
+    fit = fit_shading(meas.albedo, fit_obs, meas.saturated, space=cfg.color_space,
+                      max_highlight=cfg.color_max_highlight)
+    areas = np.bincount(model.face_part, weights=model.face_areas_mm2, minlength=st.n)
+    tol = cfg.color_tolerance_delta_e
+    best_of: dict[int, int] = {}
+    for p in range(st.n):
+        if p in st.verdict:
+            continue
+        if not np.all(np.isfinite(meas.observed[p])):
+            st.evidence[p].update(color_px=int(meas.pixels[p]),
+                                  color_reason=f"colour not judged: {int(meas.pixels[p])} co-facing pixels")
+            continue
+        part = model.parts[p]
+        cands = [q for q in range(st.n) if q != p and model.parts[q].type != part.type
+                 and abs(areas[q] - areas[p]) <= cfg.type_area_tolerance * max(areas[p], 1e-9)]
+        des = shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p, *cands]],
+                              cfg.color_lightness_weight)
+        de_own = float(des[0])
+        de_other = {q: float(d) for q, d in zip(cands, des[1:], strict=True)}
+        best = min(de_other, key=de_other.get) if de_other else None
+        app = np.clip(fit.apparent_albedo(meas.observed[p]), 0.0, 1.0)
+        app = app if fit.space == "srgb" else linear_to_srgb(app)
+        info = {"observed_color_rgb": [int(round(255 * float(v))) for v in app],
+                "expected_color_rgb": [int(c) for c in part.color_rgb], "delta_e_own": de_own,
+                "color_px": int(meas.pixels[p]), "saturated_channels": int(meas.saturated[p].sum()),
+                "shading_gain": [float(g) for g in fit.gain], "highlight": fit.highlight,
+                "color_fit_weight": float(fit.weights[p])}
+        if best is not None:
+            info.update(best_match_part=model.parts[best].name, delta_e_best_match=de_other[best])
+        st.evidence[p].update(info)
+        if de_own <= tol:
+            continue
+        if best is not None and de_other[best] <= tol and de_other[best] <= cfg.type_match_ratio * de_own:
+            best_of[p] = best
+            st.decide(p, "type", ramp(de_own - de_other[best], 0.0, 2 * tol), st.expected[p],
+                      reason=f"colour matches {model.parts[best].name} (ΔE {de_other[best]:.1f}) not its own "
+                             f"(ΔE {de_own:.1f})")
+        else:
+            st.decide(p, "color", ramp(de_own, tol, 3 * tol), st.expected[p],
+                      reason=f"colour ΔE {de_own:.1f} from its own, matches no other part")
+    for p, q in best_of.items():
+        if best_of.get(q) == p:  # each shows the other's colour: a swap
+            verdict, score, mask, extra = st.verdict[p]
+            st.verdict[p] = (verdict, score, mask, {**extra, "swapped_with": model.parts[q].name})

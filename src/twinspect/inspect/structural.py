@@ -1,0 +1,115 @@
+"""Structural defects (paper §3.2): extra material (deformation) and missing material (crack) on a part.
+
+Rules of :func:`~twinspect.inspect.verdicts.judge_parts`, run on its :class:`~twinspect.inspect.judging.JudgeState`
+after the logical existence / position rule (whose nearer and farther pixels they do not reuse).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twinspect.compare.deviation import deviation_volume_mm3
+from twinspect.inspect.judging import JudgeState, ramp
+
+__all__ = ["judge_deformations", "judge_cracks", "grow"]
+
+
+def grow(seed: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
+    """Geodesic dilation: ``seed`` grown ``steps`` times by one pixel (8-neighbours) into ``allowed``."""
+    import cv2
+
+    out = seed.astype(np.uint8)
+    ok = allowed.astype(np.uint8)
+    k = np.ones((3, 3), np.uint8)
+    for _ in range(max(int(steps), 0)):
+        nxt = cv2.dilate(out, k) & (ok | out)
+        if np.array_equal(nxt, out):
+            break
+        out = nxt
+    return out.astype(bool)
+
+
+def judge_deformations(st: JudgeState) -> None:
+    """``deformation``: nearer regions of enough volume and height owned by a part (most of their judged pixels).
+
+    The volume is measured on the regions of the cleaned nearer mask; the mask reported is grown into their
+    rim (nearer by more than ``deformation_grow_mm``: the base, and the silhouette where the tolerance is
+    large), the dropouts next to it, and beyond the twin's silhouette where the material is seen against the
+    background (:meth:`~twinspect.inspect.judging.JudgeState.beyond_silhouette`).
+    """
+    cfg, cmp = st.cfg, st.cmp
+    found: dict[int, list[tuple[np.ndarray, float, float]]] = {}
+    for r in cmp.regions_of("nearer"):
+        p = r.main_part
+        if p < 0 or p in st.verdict:
+            continue
+        if np.count_nonzero(r.mask & st.explained) > 0.5 * r.area_px:
+            continue  # a displaced neighbour's pixels
+        vol_cm3 = deviation_volume_mm3(r.mask, cmp.depth.abs_mm, st.render.depth_mm, st.frame.intrinsics) / 1000
+        if vol_cm3 >= cfg.deformation_min_volume_cm3 and r.mean_deviation >= cfg.deformation_min_height_mm:
+            found.setdefault(p, []).append((r.mask, vol_cm3, r.max_deviation))
+    for p, items in found.items():
+        mask = np.logical_or.reduce([m for m, _, _ in items])
+        vol = sum(v for _, v, _ in items)
+        height = max(h for _, _, h in items)
+        with np.errstate(invalid="ignore"):
+            rim = cmp.usable & (st.signed < -cfg.deformation_grow_mm)
+        steps = int(np.ceil(cfg.defect_grow_mm * st.px_per_mm[p]))
+        mask = grow(mask, rim & ~st.explained, steps)
+        mask |= grow(mask, st.dropout & ~st.explained, 1)
+        mask = st.beyond_silhouette(p, mask, height, cfg.deformation_continuity_mm)
+        st.explained |= mask
+        st.decide(p, "deformation", ramp(vol, cfg.deformation_min_volume_cm3, 4 * cfg.deformation_min_volume_cm3),
+                  mask, volume_cm3=vol, height_mm=height, region_px=int(mask.sum()),
+                  reason=f"extra material of {vol:.2f} cm3, up to {height:.1f} mm nearer")
+
+
+def judge_cracks(st: JudgeState) -> None:
+    """``crack``: farther (missing material) components inside a part's expected pixels, deep enough.
+
+    Works on the uncleaned farther mask (a 2 mm slot is 2-3 px wide at 450 mm). Farther pixels connect through
+    dropouts (a deep slot's edges lose depth); a component needs ``crack_min_area_mm2`` of farther pixels in
+    the part's judged interior (a shifted silhouette only leaves thin lines along it) and a mean depth of
+    ``crack_min_depth_mm``. It is grown into its walls (farther by more than ``crack_grow_mm``) and the
+    dropouts next to it, within the part.
+    """
+    import cv2
+
+    cfg, cmp = st.cfg, st.cmp
+    for p in range(st.n):
+        if p in st.verdict or st.evidence[p]["valid_px"] == 0:
+            continue
+        win = st.window(p, 1)
+        exp = st.expected[p][win]
+        seeds = exp & cmp.farther_raw[win] & ~st.explained[win]
+        min_px = max(st.area_px(cfg.crack_min_area_mm2, p), 1.0)
+        if np.count_nonzero(seeds) < min_px:
+            continue
+        # far pixels of one crack connect through the dropouts along a deep slot's edges
+        n, labels = cv2.connectedComponents((seeds | (exp & st.dropout[win])).astype(np.uint8), connectivity=8)
+        signed = st.signed[win]
+        # counted inside the judged interior: a shifted silhouette leaves thin farther lines along it
+        inner = seeds & st.judged[p][win]
+        far_px = np.bincount(labels[inner], minlength=n)
+        depth_sum = np.bincount(labels[seeds], weights=signed[seeds], minlength=n)
+        far_px[0] = 0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_depth = depth_sum / far_px
+        keep = (far_px >= min_px) & (mean_depth >= cfg.crack_min_depth_mm)
+        if not keep.any():
+            continue
+        depth = float(mean_depth[keep].max())
+        core = keep[labels] & seeds
+        width = st.width_mm(core, p)
+        with np.errstate(invalid="ignore"):
+            walls = exp & cmp.usable[win] & (signed > cfg.crack_grow_mm)
+        region = grow(core, walls, int(np.ceil(cfg.defect_grow_mm * st.px_per_mm[p])))
+        region |= grow(region, exp & st.dropout[win], 1)
+        mask = np.zeros(st.shape, bool)
+        mask[win] = region
+        st.explained |= mask
+        score = ramp(depth, cfg.crack_min_depth_mm, 3 * cfg.crack_min_depth_mm)
+        if width > cfg.crack_max_width_mm:
+            score *= 0.7
+        st.decide(p, "crack", score, mask, depth_mm=depth, width_mm=width, region_px=int(region.sum()),
+                  reason=f"missing material {depth:.1f} mm deep, {width:.1f} mm wide")

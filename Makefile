@@ -5,15 +5,22 @@ OUT ?= demo_out
 
 .PHONY: demo test lint bench clean setup
 
+TRAIN_STAMP := $(VENV)/.installed-train
+
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
+
+# the tests also train a tiny YOLO detector: torch + ultralytics (the `train` extra, several GB, local wheels)
+$(TRAIN_STAMP): $(STAMP)
+	VENV=$(VENV) EXTRAS=dev,pyrender,train bash scripts/setup.sh
+	touch $(TRAIN_STAMP)
 
 setup: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/twinspect demo --out $(OUT)
 
-test: $(STAMP)
+test: $(STAMP) $(TRAIN_STAMP)
 	$(VENV)/bin/ruff check src tests
 	$(PY) -m pytest -q
 

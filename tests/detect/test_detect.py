@@ -1,4 +1,3 @@
-import importlib.util
 import types
 
 import numpy as np
@@ -25,9 +24,8 @@ def test_factory(motor):
         create_detector("onnx:", motor)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("twinspect.detect.onnx") is not None, reason="ONNX backend exists now")
-def test_onnx_backend_not_there_yet(motor):
-    with pytest.raises(TwinspectError, match="not available yet"):
+def test_onnx_spec_with_missing_file_is_a_clear_error(motor):
+    with pytest.raises(TwinspectError, match="motor.onnx"):
         create_detector("onnx:weights/motor.onnx", motor)
 
 

@@ -13,8 +13,10 @@ app = typer.Typer(no_args_is_help=True)
 
 def _register_pose() -> None:
     from twinspect.cli.pose_cmd import pose
+    from twinspect.cli.train_cmd import bench_detect
 
     app.command("pose")(pose)
+    app.command("detect")(bench_detect)
 
 
 @app.command("render")

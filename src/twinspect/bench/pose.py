@@ -18,6 +18,7 @@ from twinspect.cad.model import Part, TwinModel
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
+from twinspect.synth.motor import COIL_COLORS
 
 __all__ = [
     "SyntheticScene",
@@ -37,10 +38,6 @@ log = logging.getLogger(__name__)
 ADD_THRESHOLDS_MM = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0)
 VGA = CameraIntrinsics(fx=572.4114, fy=573.57043, cx=325.2611, cy=242.04899, width=640, height=480)
 
-_COIL_COLORS = (
-    (200, 40, 40), (230, 130, 30), (225, 205, 40), (120, 190, 40), (30, 150, 70), (40, 190, 180),
-    (40, 120, 210), (60, 60, 180), (140, 60, 190), (210, 70, 170), (150, 100, 60), (235, 235, 235),
-)
 
 
 # --------------------------------------------------------------------------------------------- scene
@@ -75,7 +72,7 @@ def motor_like_model(
         a = 2 * np.pi * i / n_coils
         centre = (coil_radius_mm * np.cos(a), coil_radius_mm * np.sin(a), plate_height_mm + coil_size_mm[2] / 2)
         v, f = _box_part(coil_size_mm, centre, a)
-        col = _COIL_COLORS[i % len(_COIL_COLORS)]
+        col = COIL_COLORS[i % len(COIL_COLORS)]
         items.append((Part(i + 1, f"coil_{i:02d}", f"coil_{i:02d}", col), v, f, np.tile(col, (len(v), 1))))
     return TwinModel.merge(items, name="motor_like", symmetry_order=n_coils)
 

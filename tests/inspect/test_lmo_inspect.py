@@ -25,7 +25,7 @@ def test_lmo_can_occluders_are_not_defects():
     assert not (c.nearer & visible & ~c.occluded).sum() > 0.01 * visible.sum()
     assert all(v.verdict != "deformation" for v in res.verdicts)
     # Known twin-vs-reality gap: the real can's open top shows depth ~5 cm behind the closed CAD lid, which
-    # is flagged as missing material on ~11 % of the visible pixels (see the issue note); nothing else is.
+    # is flagged as missing material on ~11 % of the visible pixels (the RGB shows the opening); nothing else is.
     flagged = (c.nearer | c.farther | c.color) & visible & ~c.occluded
     assert flagged.sum() / (visible & ~c.occluded).sum() < 0.15
     assert np.isfinite(c.depth_threshold_mm)

@@ -142,3 +142,49 @@ def test_symmetric_twin_resolved_by_colour(motor, motor_renderer, motor_scene, p
     res = refine_pose(sc.frame, motor, motor_renderer, twin, box=sc.box, config=ICPConfig(resolve_symmetry=True))
     assert not res.failed, res.reason
     assert add(res.pose, sc.pose_gt, points) < 0.25
+
+
+@pytest.fixture(scope="module")
+def synth_motor_scene():
+    """A view of the synthetic axial-flux motor (12 coils, 12-fold symmetric in geometry, not in colour)."""
+    from twinspect.bench.pose import MotorSceneSimulator
+
+    with MotorSceneSimulator() as sim:
+        return sim.model, sim.scene(8)
+
+
+def _start(gt: Pose, yaw_deg: float, tilt_deg: float, shift_mm: float) -> Pose:
+    from scipy.spatial.transform import Rotation
+
+    from twinspect.pose.scores import rot_z
+
+    tilt = Rotation.from_rotvec([np.deg2rad(tilt_deg), 0.0, 0.0]).as_matrix()
+    return Pose(gt.R @ rot_z(yaw_deg) @ tilt, gt.t_mm + gt.R @ np.array([shift_mm, 0.0, 0.0]))
+
+
+def test_rescue_widens_the_basin(synth_motor_scene):
+    """12 deg yaw, 8 deg tilt, 20 mm shift: plain ICP stalls a slot off; the rescue (level on the support plane,
+    re-centre on the observation, yaw scan, colour check) finds the right coil."""
+    model, sc = synth_motor_scene
+    pts = model.sample_points(2000, seed=0)
+    init = _start(sc.pose_gt, 12.0, 8.0, 20.0)
+    with create_renderer(model) as r:
+        plain = refine_pose(sc.frame, model, r, init, box=sc.box,
+                            config=ICPConfig(yaw_rescue_below_support=0.0, twin_check_yaw_fraction=0.0))
+        assert plain.failed and add(plain.estimate, sc.pose_gt, pts) > 5.0
+        res = refine_pose(sc.frame, model, r, init, box=sc.box)
+    assert not res.failed, res.reason
+    assert add(res.pose, sc.pose_gt, pts) < 0.1 and res.support > 0.95
+
+
+def test_colour_check_picks_the_right_coil(synth_motor_scene):
+    """A start 22 deg off in yaw (beyond half the 30 deg period) converges geometrically onto the neighbouring
+    twin; the colour check, triggered by the 8 deg yaw correction, moves it to the right coil."""
+    model, sc = synth_motor_scene
+    pts = model.sample_points(2000, seed=0)
+    init = _start(sc.pose_gt, 22.0, 0.0, 2.0)
+    with create_renderer(model) as r:
+        twin = refine_pose(sc.frame, model, r, init, box=sc.box, config=ICPConfig(twin_check_yaw_fraction=0.0))
+        res = refine_pose(sc.frame, model, r, init, box=sc.box)
+    assert not twin.failed and add(twin.pose, sc.pose_gt, pts) > 20.0  # geometry alone: the wrong coil
+    assert not res.failed and add(res.pose, sc.pose_gt, pts) < 0.1

@@ -147,3 +147,21 @@ def test_out_of_view_and_unknown_backend(cube, vga_camera):
     with pytest.raises(ValueError, match="unknown render backend"):
         create_renderer(cube, "blender")
     assert set(ENGINES) <= set(BACKENDS)
+
+
+@pytest.mark.parametrize("backend", ["moderngl", "open3d"])
+def test_render_depth_matches_full_render(backend):
+    """The depth-only path (moderngl) and the generic fallback (open3d) give the full render's depth exactly."""
+    from twinspect.bench.pose import motor_like_model
+    from twinspect.render import render_depth
+
+    model = motor_like_model()
+    intr = CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480)
+    pose = Pose.from_rotvec([2.6, 0.3, 0.1], [10.0, -5.0, 450.0])
+    with create_renderer(model, backend) as r:
+        full = r.render(pose, intr).depth_mm
+        fast = render_depth(r, pose, intr)
+        off = render_depth(r, Pose(np.eye(3), [5000.0, 0.0, 450.0]), intr)  # outside the image
+    assert fast.dtype == np.float32 and fast.shape == (480, 640)
+    assert np.array_equal(fast, full) and np.count_nonzero(full) > 1000
+    assert not off.any()

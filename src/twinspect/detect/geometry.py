@@ -206,47 +206,43 @@ def depth_normals(
     s = max(int(step), 1)
     if h <= 2 * s or w <= 2 * s:
         return points, normals, ok
-    # full-resolution point map, padded by the difference step; samples read their neighbours s pixels away
-    pm = np.zeros((h + 2 * s, w + 2 * s, 3), np.float32)
-    pm[s:s + h, s:s + w] = _crop_points(zs, intrinsics, x0, y0)
+    # full-resolution coordinate planes (contiguous, padded by the difference step); samples read their
+    # neighbours s pixels away
+    zp = np.zeros((h + 2 * s, w + 2 * s), np.float32)
+    zp[s:s + h, s:s + w] = zs
+    ur = (np.arange(x0 - s, x0 + w + s, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
+    vr = (np.arange(y0 - s, y0 + h + s, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
+    planes = (zp * ur[None, :], zp * vr[:, None], zp)
     fv_ = np.zeros((h + 2 * s, w + 2 * s), bool)
     fv_[s:s + h, s:s + w] = full
 
     def at(dy: int, dx: int, arr):
         return arr[s + dy:s + dy + h:st, s + dx:s + dx + w:st]
 
-    c = at(0, 0, pm)
-    fu, bu = at(0, s, pm) - c, c - at(0, -s, pm)  # forward / backward differences along u
-    fv, bv = at(s, 0, pm) - c, c - at(-s, 0, pm)
-    du, dv = fu + bu, fv + bv
-    n = _cross(du, dv)
-    norm = np.sqrt(_dot(n, n))
+    du = [at(0, s, a) - at(0, -s, a) for a in planes]  # central differences along u and v (baseline 2 s)
+    dv = [at(s, 0, a) - at(-s, 0, a) for a in planes]
+    n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
+    norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     inner = at(0, 0, fv_) & at(0, s, fv_) & at(0, -s, fv_) & at(s, 0, fv_) & at(-s, 0, fv_) & (points[..., 2] > 0)
     jump = max_jump_mm * 2 * s
-    inner &= (np.abs(du[..., 2]) < jump) & (np.abs(dv[..., 2]) < jump) & (norm > 1e-9)
+    inner &= (np.abs(du[2]) < jump) & (np.abs(dv[2]) < jump) & (norm > 1e-9)
     if max_bend_deg is not None:
         cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
-        for f, b in ((fu, bu), (fv, bv)):
-            fb = _dot(f, b)
-            inner &= (fb > 0) & (fb * fb >= cos_min * cos_min * _dot(f, f) * _dot(b, b))
-    n /= np.maximum(norm, 1e-12)[..., None]
-    flip = _dot(n, c) > 0
-    n[flip] *= -1
-    normals[inner] = n[inner]
+        for dy, dx in ((0, s), (s, 0)):
+            c = [at(0, 0, a) for a in planes]
+            f = [at(dy, dx, a) - ci for a, ci in zip(planes, c, strict=True)]
+            b = [ci - at(-dy, -dx, a) for a, ci in zip(planes, c, strict=True)]
+            fb = f[0] * b[0] + f[1] * b[1] + f[2] * b[2]
+            ff = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+            bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+            inner &= (fb > 0) & (fb * fb >= cos_min * cos_min * ff * bb)
+    c = [at(0, 0, a) for a in planes]
+    towards = n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0  # orient towards the camera (the origin)
+    scale = np.where(inner, np.where(towards, -1.0, 1.0) / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
+    for k in range(3):
+        normals[..., k] = n[k] * scale
     ok[:] = inner
     return points, normals, ok
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.empty_like(a)
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
 
 
 def ring_mask(box: tuple[int, int, int, int], shape: tuple[int, int], margin_px: int) -> np.ndarray:

@@ -105,16 +105,26 @@ class ICPConfig:
     target_max_bend_deg : float or None
         Target pixels on creases (bend above this) are dropped; None keeps them.
     converge_rad, converge_mm : float
-        A scale stops when a step rotates and moves less than these.
+        The final scale stops when a step rotates and moves less than these.
+    converge_scale_power : float
+        Coarser scales stop at these tolerances times ``(max_corr_mm / final max_corr_mm) ** power``: they only
+        have to bring the pose into the next scale's basin (2: 8/40 stops below 0.8 mm, 4/20 below 0.2 mm; this
+        cut the mean iterations from 23.5 to 14.5 with the same accuracy, 300 trials at 10 deg / 10 mm).
     resolve_symmetry : bool
         For a model with ``symmetry_order`` n > 1, compare the rendered albedo at the estimate with its two
         neighbouring twins (+-360/n deg about the model z axis) and, when a twin's colour distance is below
         ``symmetry_colour_ratio`` times the estimate's, refine that twin instead (a start beyond half the symmetry
-        period lands ICP on the neighbouring coil: geometry alone cannot tell). Costs two renders.
+        period lands ICP on the neighbouring coil: geometry alone cannot tell). Costs three renders.
+    twin_check_yaw_fraction : float
+        The same colour check runs also without ``resolve_symmetry`` when ICP turned the pose about the model z
+        axis by more than this fraction of the symmetry period: a start that far off may have been beyond half
+        a period, in the basin of the neighbouring twin (0 disables).
     yaw_rescue_below_support, yaw_rescue_step_deg : float
-        For a model with ``symmetry_order`` > 1 whose final depth support is below this fraction, scan the yaw over
-        one period in this step (render-and-compare only) and refine the best yaw again (0 disables). Only poor
-        fits pay for it; defects lower the support too, so the rescued pose must fit better to be kept.
+        For a model with ``symmetry_order`` > 1 whose final depth support is below this fraction, re-centre the
+        estimate on the observation in the plane of the model's base (centroids of the visible surface above it),
+        scan the yaw over one period in this step around the estimate and the re-centred pose (render-and-compare
+        only) and refine the best (0 disables). Only poor fits pay for it; defects lower the support too, so the
+        rescued pose must fit better to be kept.
     """
 
     scales: tuple[ICPScale, ...] = (
@@ -143,10 +153,12 @@ class ICPConfig:
     target_max_bend_deg: float | None = None
     converge_rad: float = 2e-5
     converge_mm: float = 2e-3
+    converge_scale_power: float = 2.0
     resolve_symmetry: bool = False
     yaw_rescue_below_support: float = 0.93
     yaw_rescue_step_deg: float = 2.0
     symmetry_colour_ratio: float = 0.8
+    twin_check_yaw_fraction: float = 0.2
 
     def __post_init__(self) -> None:
         if not self.scales:
@@ -253,36 +265,53 @@ def _residuals(pp, ns, q, nt, plane: str) -> tuple[np.ndarray, np.ndarray]:
 _MIN_EIGEN_RATIO = 1e-4
 
 
-def _solve_step(J: np.ndarray, w: np.ndarray, r: np.ndarray, offsets: np.ndarray) -> np.ndarray | None:
-    """Weighted Gauss-Newton step (rotation vector, translation mm), degeneracy-aware.
+def _solve_step(A: np.ndarray, b: np.ndarray, rho: float) -> np.ndarray | None:
+    """Gauss-Newton step (rotation vector, translation mm) from the normal equations ``A x = b``, degeneracy-aware.
 
-    The normal equations are solved in units where rotations are scaled by the points' RMS radius, and directions
+    The equations are solved in units where rotations are scaled by the points' RMS radius ``rho``, and directions
     whose eigenvalue is below 1e-4 of the largest (sliding along a plane, turning a cylinder) are left unchanged
     instead of being driven by noise (cf. Zhang et al., ICRA 2016, "On degeneracy of optimization-based state
     estimation problems").
     """
-    rho = max(float(np.sqrt(np.mean(np.einsum("ij,ij->i", offsets, offsets)))), 1.0)
-    Js = J.copy()
-    Js[:, :3] /= rho
-    Jw = Js * w[:, None]
-    A = Jw.T @ Js
-    b = -Jw.T @ r
+    s = np.array([1.0 / rho] * 3 + [1.0] * 3)
+    As = A * s[:, None] * s[None, :]
+    bs = b * s
     try:
-        evals, evecs = np.linalg.eigh(A)
+        evals, evecs = np.linalg.eigh(As)
     except np.linalg.LinAlgError:
         return None
     if not np.all(np.isfinite(evals)) or evals[-1] <= 0:
         return None
     keep = evals > _MIN_EIGEN_RATIO * evals[-1]
-    x = evecs[:, keep] @ ((evecs[:, keep].T @ b) / evals[keep])
-    x[:3] /= rho
-    return x
+    x = evecs[:, keep] @ ((evecs[:, keep].T @ bs) / evals[keep])
+    return x * s
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _point_to_point_system(o: np.ndarray, d: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal equations (6, 6), (6,) of the point-to-point residuals ``d = p - q`` (n, 3) with weights ``w`` (n,)
+    for a rotation about the centroid (``o = p - c``): per point J = [-[o]x, I], summed in closed form."""
+    wo = o * w[:, None]
+    sw, swo = float(w.sum()), wo.sum(0)
+    A = np.zeros((6, 6))
+    A[:3, :3] = np.eye(3) * float(np.einsum("ij,ij->", wo, o)) - wo.T @ o
+    A[:3, 3:] = _skew(swo)
+    A[3:, :3] = -_skew(swo)
+    A[3:, 3:] = np.eye(3) * sw
+    b = -np.concatenate([np.cross(wo, d).sum(0), (d * w[:, None]).sum(0)])
+    return A, b
 
 
 def _icp_numpy(src, R, t, target: ICPTarget, scale: ICPScale, config: ICPConfig):
     """Point-to-plane Gauss-Newton with Tukey weights; returns R, t, iterations, converged."""
     k = scale.max_corr_mm * config.kernel_scale
     cos_normal = np.cos(np.deg2rad(config.max_normal_angle_deg))
+    point_term = config.point_weight > 0 and not scale.projective
+    # coarse scales only bring the pose into the next one's basin: their convergence test scales with their width
+    loose = max(scale.max_corr_mm / config.scales[-1].max_corr_mm, 1.0) ** config.converge_scale_power
     it = 0
     for it in range(1, scale.iterations + 1):  # noqa: B007 - the count is returned
         pp, ns, q, nt = _correspond(src, R, t, target, scale, cos_normal)
@@ -290,20 +319,16 @@ def _icp_numpy(src, R, t, target: ICPTarget, scale: ICPScale, config: ICPConfig)
             return R, t, it, False
         r, J = _residuals(pp, ns, q, nt, config.plane)
         c = pp.mean(0)
+        o = pp - c
         w = (1.0 - (r / k) ** 2) ** 2 * (np.abs(r) < k) if config.kernel == "tukey" else np.ones(len(r))
-        if config.point_weight > 0 and not scale.projective:
+        Jw = J * w[:, None]
+        A, b = Jw.T @ J, -Jw.T @ r
+        if point_term:
             # a weak point-to-point term (nearest neighbours only) pins the directions that planes leave free
-            d = pp - q
-            o = pp - c
-            Jp = np.zeros((3 * len(d), 6))
-            Jp[0::3, 1], Jp[0::3, 2] = o[:, 2], -o[:, 1]
-            Jp[1::3, 0], Jp[1::3, 2] = -o[:, 2], o[:, 0]
-            Jp[2::3, 0], Jp[2::3, 1] = o[:, 1], -o[:, 0]
-            Jp[0::3, 3] = Jp[1::3, 4] = Jp[2::3, 5] = 1.0
-            J = np.vstack([J, Jp])
-            r = np.concatenate([r, d.reshape(-1)])
-            w = np.concatenate([w, config.point_weight * np.repeat(w, 3)])
-        x = _solve_step(J, w, r, pp - c)
+            Ap, bp = _point_to_point_system(o, pp - q, config.point_weight * w)
+            A, b = A + Ap, b + bp
+        rho = max(float(np.sqrt(np.einsum("ij,ij->", o, o) / len(o))), 1.0)
+        x = _solve_step(A, b, rho)
         if x is None:
             return R, t, it, False
         # trust region: no single step beyond the correspondence distance (or ~11 deg)
@@ -311,7 +336,7 @@ def _icp_numpy(src, R, t, target: ICPTarget, scale: ICPScale, config: ICPConfig)
         dR = _rodrigues(x[:3])
         R = dR @ R
         t = dR @ (t - c) + c + x[3:]
-        if np.linalg.norm(x[:3]) < config.converge_rad and np.linalg.norm(x[3:]) < config.converge_mm:
+        if np.linalg.norm(x[:3]) < config.converge_rad * loose and np.linalg.norm(x[3:]) < config.converge_mm * loose:
             return R, t, it, True
     return R, t, it, False
 
@@ -370,28 +395,115 @@ def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float
     return float(np.mean(np.abs(diff) < tolerance_mm)), float(np.mean(diff > tolerance_mm)), n
 
 
-def _yaw_rescue(frame: RGBDFrame, renderer, estimate: Pose, support: float, order: int, config) -> Pose | None:
-    """Scan the yaw about the model z axis over one symmetry period by render-and-compare (depth support).
+def _on_support_plane(frame: RGBDFrame, model: TwinModel, pose: Pose, box, max_tilt_deg: float = 25.0
+                      ) -> Pose | None:
+    """``pose`` turned so the model's z axis is the normal of the support plane around ``box`` (fitted on a ring
+    of pixels outside it) and moved along it until the model's base (``bounds_mm[0, 2]``) lies on the plane.
+
+    None when no plane is found or its normal is more than ``max_tilt_deg`` from the model's z axis (the object
+    does not stand on it).
+    """
+    from twinspect.detect.geometry import backproject_pixels, fit_plane, ring_mask
+
+    x0, y0, x1, y1 = box
+    shape = frame.intrinsics.shape
+    ring = ring_mask(box, shape, max(20, int(0.3 * max(x1 - x0, y1 - y0)))) & (frame.depth_mm > 0)
+    if np.count_nonzero(ring) < 50:
+        return None
+    vs, us = np.nonzero(ring)
+    plane = fit_plane(backproject_pixels(frame.depth_mm, frame.intrinsics, vs, us), 4.0, seed=0,
+                      min_inlier_fraction=0.3)
+    if plane is None:
+        return None
+    up, n = pose.R[:, 2], plane.normal
+    c = float(np.clip(up @ n, -1.0, 1.0))
+    if c < np.cos(np.deg2rad(max_tilt_deg)):
+        return None
+    axis = np.cross(up, n)
+    s_ = float(np.linalg.norm(axis))
+    Ra = _rodrigues(axis / s_ * np.arctan2(s_, c)) if s_ > 1e-12 else np.eye(3)
+    out = Pose(Ra @ pose.R, pose.t_mm)
+    base = out.apply(np.array([[0.0, 0.0, float(model.bounds_mm[0, 2])]]))[0]
+    return Pose(out.R, out.t_mm - float(plane.signed_distance(base[None])[0]) * n)
+
+
+def _recentre(frame: RGBDFrame, renderer, model: TwinModel, pose: Pose, box,
+              above_mm: float = 3.0, iterations: int = 2) -> Pose | None:
+    """Slide ``pose`` in the plane of the model's base (normal = model z axis) until the centroid of the model
+    surface the camera would see above that plane matches the centroid of the frame's points above it in ``box``.
+
+    ICP of a ring of identical coils can stall a slot pitch off in translation (the plate's top holds only the
+    tilt, the coils repeat); the centroids of what is seen do not repeat. Both sides are camera-visible surfaces
+    (rendered pixels only where the frame has depth), so the hidden side biases nothing. None when too few points
+    stand above the base.
+    """
+    from twinspect.render.base import render_depth
+
+    up = pose.R[:, 2]
+    base = pose.apply(np.array([[0.0, 0.0, float(model.bounds_mm[0, 2])]]))[0]
+
+    def in_plane_centroid(pts: np.ndarray) -> np.ndarray | None:
+        h = (pts - base) @ up
+        sel = (h > above_mm) & (h < float(model.diameter_mm))
+        if np.count_nonzero(sel) < 50:
+            return None
+        q = pts[sel]
+        return (q - np.outer((q - base) @ up, up)).mean(0)
+
+    intr = frame.intrinsics
+    x0, y0, x1, y1 = box
+    inside = np.zeros(intr.shape, bool)
+    inside[y0:y1, x0:x1] = True
+    valid = frame.depth_mm > 0
+    observed = in_plane_centroid(intr.backproject(frame.depth_mm, inside & valid).astype(np.float64))
+    if observed is None:
+        return None
+    for _ in range(iterations):
+        try:
+            depth = render_depth(renderer, pose, intr)
+        except RenderError:
+            return None
+        seen = in_plane_centroid(intr.backproject(depth, valid).astype(np.float64))
+        if seen is None:
+            return None
+        shift = observed - seen
+        pose = Pose(pose.R, pose.t_mm + shift)
+        if np.linalg.norm(shift) < 0.2:
+            break
+    return pose
+
+
+def _yaw_rescue(frame: RGBDFrame, renderer, starts: list[tuple[Pose, float]], order: int, config
+                ) -> Pose | None:
+    """Scan the yaw about the model z axis over one symmetry period around each start by render-and-compare
+    (depth support); the best pose when it beats every start's own support by 0.02, else None.
 
     A nearly symmetric part (a ring of coils) has ICP minima half a period off, where the robust kernel ignores
-    the repeated features; the scan finds the yaw where they line up again.
+    the repeated features; the scan finds the yaw where they line up again. ``starts`` holds (pose, support).
     """
     from twinspect.pose.scores import rot_z
+    from twinspect.render.base import render_depth
 
     period = 360.0 / order
-    best, best_pose = support, None
-    for d in np.arange(-period / 2, period / 2 + 1e-9, config.yaw_rescue_step_deg):
-        if abs(d) < 1e-9:
-            continue
-        pose = Pose(estimate.R @ rot_z(float(d)), estimate.t_mm)
-        try:
-            r = renderer.render(pose, frame.intrinsics)
-        except RenderError:
-            continue
-        sup, _, n = render_check(frame, r.depth_mm, config.check_tolerance_mm, config.check_erode_px)
-        if n > 0 and sup > best + 0.02:
-            best, best_pose = sup, pose
+    best = max(sup for _, sup in starts)
+    best_pose = None
+    for start, _ in starts:
+        for d in np.arange(-period / 2, period / 2 + 1e-9, config.yaw_rescue_step_deg):
+            pose = Pose(start.R @ rot_z(float(d)), start.t_mm)
+            try:
+                depth = render_depth(renderer, pose, frame.intrinsics)
+            except RenderError:
+                continue
+            sup, _, n = render_check(frame, depth, config.check_tolerance_mm, config.check_erode_px)
+            if n > 0 and sup > best + 0.02:
+                best, best_pose = sup, pose
     return best_pose
+
+
+def _yaw_moved_deg(a: Pose, b: Pose) -> float:
+    """Rotation about the model z axis between two poses, degrees in [0, 180]."""
+    d = a.R.T @ b.R
+    return float(abs(np.degrees(np.arctan2(d[1, 0] - d[0, 1], d[0, 0] + d[1, 1]))))
 
 
 def refine_pose(
@@ -442,15 +554,15 @@ def refine_pose(
         raise RegistrationError(f"initial_pose must be a Pose, got {type(initial_pose).__name__}")
     if getattr(renderer, "model", model) is not model:
         raise RegistrationError("the renderer was created for another model than the one given to refine_pose")
-    from twinspect.render.base import projected_box
+    from twinspect.render.base import projected_box, render_depth
 
     intr = frame.intrinsics
     shape = intr.shape
     try:
-        r0 = renderer.render(initial_pose, intr)
+        d0 = render_depth(renderer, initial_pose, intr)
     except RenderError as exc:
         raise RegistrationError(f"cannot render the model at the initial pose: {exc}") from None
-    if not r0.mask.any():
+    if not d0.any():
         raise RegistrationError(f"the model is not visible in the image at the initial pose {initial_pose}")
     if target is None:
         if box is not None:
@@ -459,7 +571,7 @@ def refine_pose(
             pb = projected_box(model, initial_pose, intr, margin_px=0) or (0, 0, intr.width, intr.height)
             m = int(0.15 * max(pb[2] - pb[0], pb[3] - pb[1]))
             crop = _grow(pb, m, shape)
-        zr = r0.depth_mm[r0.mask]
+        zr = d0[d0 > 0]
         target = prepare_target(
             frame, crop, (float(zr.min()) - config.depth_margin_mm, float(zr.max()) + config.depth_margin_mm),
             max_target_points=config.max_target_points, smooth_px=config.target_smooth_px,
@@ -468,21 +580,21 @@ def refine_pose(
     radius = 0.5 * model.diameter_mm
     z_mm = float(initial_pose.t_mm[2])
     R, t = initial_pose.R.copy(), initial_pose.t_mm.copy()
-    render, render_pose = r0, initial_pose
+    render, render_pose = d0, initial_pose
     icp = _icp_numpy if config.solver == "numpy" else _icp_open3d
     iterations, converged, lost, src = 0, False, False, (np.zeros((0, 3)), np.zeros((0, 3)))
     for i, scale in enumerate(config.scales):
         pose = Pose(R, t)
         if i > 0 and _moved_mm(pose, render_pose, radius) > config.rerender_mm:
             try:
-                render, render_pose = renderer.render(pose, intr), pose
+                render, render_pose = render_depth(renderer, pose, intr), pose
             except RenderError:  # the estimate left the view (e.g. behind the camera): judged below
                 lost = True
                 break
         rbox = projected_box(model, render_pose, intr, margin_px=1) or (0, 0, intr.width, intr.height)
         if rbox == (0, 0, 0, 0):
             break
-        src = visible_source(render.depth_mm, intr, render_pose, rbox, stride_for(scale.voxel_mm, intr, z_mm),
+        src = visible_source(render, intr, render_pose, rbox, stride_for(scale.voxel_mm, intr, z_mm),
                              config.max_incidence_deg, config.max_source_points)
         if len(src[0]) < 6:
             break
@@ -492,23 +604,34 @@ def refine_pose(
     fitness, rmse = _fit_stats(src, R, t, target, config.scales[-1], config)
     if not lost and _moved_mm(estimate, render_pose, radius) > max(config.rerender_mm, 1.0):
         try:
-            render = renderer.render(estimate, intr)
+            render = render_depth(renderer, estimate, intr)
         except RenderError:
             lost = True
     support, violation, n_px = (0.0, 0.0, 0) if lost else render_check(
-        frame, render.depth_mm, config.check_tolerance_mm, config.check_erode_px)
+        frame, render, config.check_tolerance_mm, config.check_erode_px)
     if (config.yaw_rescue_below_support > 0 and model.symmetry_order > 1 and not lost and n_px > 0
             and support < config.yaw_rescue_below_support):
-        better = _yaw_rescue(frame, renderer, estimate, support, int(model.symmetry_order), config)
+        starts = [(estimate, support)]
+        level = _on_support_plane(frame, model, estimate, target.box)
+        moved = _recentre(frame, renderer, model, level if level is not None else estimate, target.box)
+        if moved is not None:
+            starts.append((moved, 0.0))
+        better = _yaw_rescue(frame, renderer, starts, int(model.symmetry_order), config)
         if better is not None:
-            sub = replace(config, yaw_rescue_below_support=0.0, scales=config.scales[1:] or config.scales)
+            # the scan may land on any symmetric twin: the rescued pose always gets the colour check
+            sub = replace(config, yaw_rescue_below_support=0.0, resolve_symmetry=True,
+                          scales=config.scales[1:] or config.scales)
             res = refine_pose(frame, model, renderer, better, config=sub, target=target)
             if not res.failed and res.support > support:
                 return replace(res, iterations=res.iterations + iterations, time_ms=(time.perf_counter() - t0) * 1e3)
-    if config.resolve_symmetry and model.symmetry_order > 1 and not lost:
-        twin = _better_coloured_twin(frame, renderer, estimate, render, int(model.symmetry_order), config)
+    period = 360.0 / max(int(model.symmetry_order), 1)
+    if (model.symmetry_order > 1 and not lost and (config.resolve_symmetry or (
+            config.twin_check_yaw_fraction > 0
+            and _yaw_moved_deg(initial_pose, estimate) > config.twin_check_yaw_fraction * period))):
+        twin = _better_coloured_twin(frame, renderer, estimate, int(model.symmetry_order), config)
         if twin is not None:
-            sub = replace(config, resolve_symmetry=False, scales=config.scales[1:] or config.scales)
+            sub = replace(config, resolve_symmetry=False, twin_check_yaw_fraction=0.0,
+                          scales=config.scales[1:] or config.scales)
             res = refine_pose(frame, model, renderer, twin, config=sub, target=target)
             return replace(res, iterations=res.iterations + iterations, time_ms=(time.perf_counter() - t0) * 1e3)
     max_rmse = 0.75 * config.scales[-1].max_corr_mm if config.max_rmse_mm is None else config.max_rmse_mm
@@ -536,12 +659,15 @@ def refine_pose(
     )
 
 
-def _better_coloured_twin(frame: RGBDFrame, renderer, estimate: Pose, render, n: int, config: ICPConfig
-                          ) -> Pose | None:
+def _better_coloured_twin(frame: RGBDFrame, renderer, estimate: Pose, n: int, config: ICPConfig) -> Pose | None:
     """The neighbouring symmetric twin of ``estimate`` when its colours match the frame clearly better, else None."""
     from twinspect.pose.scores import colour_distance, rot_z
 
-    d0 = colour_distance(frame, render.rgb, render.depth_mm, config.check_tolerance_mm)
+    try:
+        render = renderer.render(estimate, frame.intrinsics)
+    except RenderError:
+        return None
+    d0 = colour_distance(frame, render.rgb, render.depth_mm, config.check_tolerance_mm, stride=2)
     best, best_d = None, config.symmetry_colour_ratio * d0
     for k in (1, -1):
         twin = Pose(estimate.R @ rot_z(k * 360.0 / n), estimate.t_mm)
@@ -549,7 +675,7 @@ def _better_coloured_twin(frame: RGBDFrame, renderer, estimate: Pose, render, n:
             r = renderer.render(twin, frame.intrinsics)
         except RenderError:
             continue
-        d = colour_distance(frame, r.rgb, r.depth_mm, config.check_tolerance_mm)
+        d = colour_distance(frame, r.rgb, r.depth_mm, config.check_tolerance_mm, stride=2)
         if d < best_d:
             best, best_d = twin, d
     return best

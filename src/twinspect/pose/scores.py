@@ -26,19 +26,27 @@ def depth_score(frame: RGBDFrame, render_depth: np.ndarray, object_mask: np.ndar
 
 
 def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.ndarray, tolerance_mm: float = 5.0,
-                    lightness_weight: float = 0.3) -> float:
+                    lightness_weight: float = 0.3, stride: int = 1) -> float:
     """Mean CIELAB distance between the rendered albedo and the frame where both see the model's surface.
 
     The albedo is first scaled by a per-channel gain (least squares over the pixels), since the frame is lit;
-    L* is weighted by ``lightness_weight``. Returns inf when no pixel is comparable.
+    L* is weighted by ``lightness_weight``. Only every ``stride``-th pixel (both axes) is compared (2 = a quarter
+    of the work, for ranking hypotheses). Returns inf when no pixel is comparable.
     """
     import cv2
 
-    m = (render_depth > 0) & (frame.depth_mm > 0) & (np.abs(frame.depth_mm - render_depth) < tolerance_mm)
+    rows = np.flatnonzero(render_depth.any(axis=1))
+    if len(rows) == 0:
+        return float("inf")
+    cols = np.flatnonzero(render_depth[rows[0]:rows[-1] + 1].any(axis=0))
+    st = max(int(stride), 1)
+    win = np.s_[rows[0]:rows[-1] + 1:st, cols[0]:cols[-1] + 1:st]
+    rd, fd = render_depth[win], frame.depth_mm[win]
+    m = (rd > 0) & (fd > 0) & (np.abs(fd - rd) < tolerance_mm)
     if np.count_nonzero(m) < 20:
         return float("inf")
-    f = frame.rgb[m].astype(np.float32) / 255.0
-    a = render_rgb[m].astype(np.float32) / 255.0
+    f = frame.rgb[win][m].astype(np.float32) / 255.0
+    a = render_rgb[win][m].astype(np.float32) / 255.0
     gain = (f * a).sum(0) / np.maximum((a * a).sum(0), 1e-6)
     a = np.clip(a * gain, 0.0, 1.0)
     lab_f = cv2.cvtColor(f[None], cv2.COLOR_RGB2Lab)[0]

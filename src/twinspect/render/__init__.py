@@ -8,6 +8,8 @@ from twinspect.render.base import (
     clip_range,
     create_renderer,
     projected_box,
+    render_depth,
 )
 
-__all__ = ["BACKENDS", "Render", "Renderer", "available_backends", "clip_range", "create_renderer", "projected_box"]
+__all__ = ["BACKENDS", "Render", "Renderer", "available_backends", "clip_range", "create_renderer", "projected_box",
+           "render_depth"]

@@ -20,6 +20,7 @@ __all__ = [
     "available_backends",
     "clip_range",
     "projected_box",
+    "render_depth",
 ]
 
 BACKENDS = ("moderngl", "pyrender", "open3d")
@@ -59,6 +60,18 @@ class Renderer(Protocol):
     def render(self, pose: Pose, intrinsics: CameraIntrinsics) -> Render: ...
 
     def close(self) -> None: ...
+
+
+def render_depth(renderer: Renderer, pose: Pose, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(H, W) float32 Z-buffer depth in mm (0 = background) of ``renderer`` at ``pose``.
+
+    Uses the backend's depth-only path when it has one (``render_depth``: no colour or part read-back), else
+    :meth:`Renderer.render`.
+    """
+    fast = getattr(renderer, "render_depth", None)
+    if fast is not None:
+        return fast(pose, intrinsics)
+    return renderer.render(pose, intrinsics).depth_mm
 
 
 def clip_range(model: TwinModel, pose: Pose) -> tuple[float, float]:

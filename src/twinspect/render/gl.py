@@ -123,11 +123,11 @@ class ModernGLRenderer:
             self._fbos[key] = ctx.framebuffer(color_attachments=[color, zp], depth_attachment=depth)
         return self._fbos[key]
 
-    def render(self, pose: Pose, intrinsics: CameraIntrinsics) -> Render:
-        """Render albedo, Z-buffer depth (mm) and part ids at ``pose`` (model-to-camera)."""
+    def _setup(self, pose: Pose, intrinsics: CameraIntrinsics):
+        """The projected box and a framebuffer-sized projection for it; None when the model is out of view."""
         box = projected_box(self.model, pose, intrinsics)
         if box == (0, 0, 0, 0):
-            return empty_render(intrinsics)
+            return None
         w, h = intrinsics.width, intrinsics.height
         x0, y0, x1, y1 = box if box is not None else (0, 0, w, h)
         near, far = clip_range(self.model, pose)
@@ -136,10 +136,18 @@ class ModernGLRenderer:
         bw, bh = x1 - x0, y1 - y0
         fw, fh = min(-(-bw // 64) * 64, max(w, 64)), min(-(-bh // 64) * 64, max(h, 64))
         crop = CameraIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - x0, intrinsics.cy - y0, fw, fh)
-        proj = gl_projection(crop, near, far)
+        return (x0, y0, x1, y1), fw, fh, gl_projection(crop, near, far)
+
+    def render(self, pose: Pose, intrinsics: CameraIntrinsics) -> Render:
+        """Render albedo, Z-buffer depth (mm) and part ids at ``pose`` (model-to-camera)."""
+        setup = self._setup(pose, intrinsics)
+        if setup is None:
+            return empty_render(intrinsics)
+        (x0, y0, x1, y1), fw, fh, proj = setup
         with self._ctx:  # make this context current: another GL user (a GUI, a second renderer) may have switched
-            rgba, zp = self._draw(fw, fh, bw, bh, proj, pose)
+            rgba, zp = self._draw(fw, fh, x1 - x0, y1 - y0, proj, pose)
         # the clear value (0) already encodes the background in every channel: copy, no masking
+        w, h = intrinsics.width, intrinsics.height
         rgb = np.zeros((h, w, 3), np.uint8)
         depth = np.zeros((h, w), np.float32)
         part = np.full((h, w), -1, np.int16)
@@ -148,7 +156,20 @@ class ModernGLRenderer:
         part[y0:y1, x0:x1] = (zp[..., 1] + 0.5).astype(np.int16) - 1
         return Render(rgb, depth, part)
 
-    def _draw(self, fw: int, fh: int, bw: int, bh: int, proj: np.ndarray, pose: Pose):
+    def render_depth(self, pose: Pose, intrinsics: CameraIntrinsics) -> np.ndarray:
+        """Only the Z-buffer depth, (H, W) float32 mm (0 = background): what ICP needs, with half the read-back."""
+        w, h = intrinsics.width, intrinsics.height
+        depth = np.zeros((h, w), np.float32)
+        setup = self._setup(pose, intrinsics)
+        if setup is None:
+            return depth
+        (x0, y0, x1, y1), fw, fh, proj = setup
+        with self._ctx:
+            _, z = self._draw(fw, fh, x1 - x0, y1 - y0, proj, pose, depth_only=True)
+        depth[y0:y1, x0:x1] = z
+        return depth
+
+    def _draw(self, fw: int, fh: int, bw: int, bh: int, proj: np.ndarray, pose: Pose, depth_only: bool = False):
         import moderngl
 
         ctx = self._ctx
@@ -168,6 +189,11 @@ class ModernGLRenderer:
         fbo.scissor = vp
         fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)  # every attachment: Z = 0 marks background
         self._vao.render(moderngl.TRIANGLES)
+        if depth_only:
+            z = np.empty((bh, bw), np.float32)
+            fbo.read_into(z, viewport=vp, components=1, attachment=1, dtype="f4")
+            fbo.scissor = None
+            return None, z
         rgba = np.empty((bh, bw, 4), np.uint8)
         zp = np.empty((bh, bw, 2), np.float32)
         fbo.read_into(rgba, viewport=vp, components=4, attachment=0, dtype="f1")

@@ -44,7 +44,17 @@ def test_inspect_single_frame(frame_files, tmp_path, capsys):
         assert (out / name).is_file(), name
 
 
-@pytest.mark.parametrize("case", ["missing", "size", "scale", "unit"])
+def test_inspect_ignore_box(frame_files, tmp_path, capsys):
+    """A don't-care box over the whole motor leaves nothing to judge: every part is unknown, none a defect."""
+    out = tmp_path / "out"
+    args = [*_args(frame_files, out), "--ignore-box", "-200,-200,-50,200,200,100", "--json", "-q"]
+    assert main(["inspect", *args]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["pose_status"] == "ok"
+    assert all(v["verdict"] == "unknown" for v in record["verdicts"]), record["verdicts"]
+
+
+@pytest.mark.parametrize("case", ["missing", "size", "scale", "unit", "ignore_format", "ignore_order"])
 def test_bad_cli_input_is_one_line_exit_2(frame_files, tmp_path, capsys, case):
     import cv2
 
@@ -60,6 +70,12 @@ def test_bad_cli_input_is_one_line_exit_2(frame_files, tmp_path, capsys, case):
     elif case == "scale":
         args = _args(f, tmp_path / "o", **{"--camera": f["camera_noscale"]})
         expect = "unknown depth scale"
+    elif case == "ignore_format":
+        args = [*_args(f, tmp_path / "o"), "--ignore-box", "1,2,3"]
+        expect = "expected 6 comma-separated numbers"
+    elif case == "ignore_order":
+        args = [*_args(f, tmp_path / "o"), "--ignore-box", "0,0,0,1,-1,1"]
+        expect = "must be below max_mm"
     else:
         args = ["bench", "render", "--mesh", str(f["rgb"]), "--mesh-unit", "feet", "--frames", "1"]
         expect = "unknown unit 'feet'"

@@ -105,3 +105,49 @@ def test_thin_slot_survives_in_the_raw_farther_mask(twin):
     assert not (c.farther_raw & ~coil & c.usable & (twin.part_id >= 0)).sum() > 5
     assert np.array_equal(c.depth_tolerance_mm, np.maximum(c.farther_tolerance_mm, c.nearer_tolerance_mm))
     assert (c.farther_tolerance_mm >= c.depth_threshold_mm).all() and (c.nearer_tolerance_mm >= 0).all()
+
+
+def test_ignore_region_is_not_judged(model, twin):
+    """A don't-care box around coil 2 (say the CAD knowingly differs there): its missing coil is not a defect,
+    the box's pixels are marked ``ignored`` (and treated as occluded), the rest of the part map is judged."""
+    from twinspect.cad import IgnoreBox
+    from twinspect.compare import ignore_mask
+
+    frame = _frame(scenes.Mods(removed=(2,)))
+    c0 = compare_frame(twin, frame)
+    assert c0.regions_of("farther") and not c0.ignored.any()
+    centre = scenes.coil_center(2)
+    box = IgnoreBox(tuple(centre - 25.0), tuple(centre + 25.0), "coil 2 area")
+    mask = ignore_mask(twin.depth_mm, scenes.estimated_pose(), scenes.CAMERA, [box])
+    assert mask.any() and not (mask & ~twin.mask).any()
+    c = compare_frame(twin, frame, ignore=mask)
+    assert not c.regions_of("farther") and not c.farther.any()
+    assert np.array_equal(c.ignored, mask) and not (c.occluded ^ mask).any()
+    assert not (c.judged_part_id[mask] >= 0).any() and (c.judged_part_id >= 0).sum() > 1000
+    with pytest.raises(FrameError, match="ignore mask"):
+        compare_frame(twin, frame, ignore=mask[:-1])
+
+
+def test_ignore_box_validation_and_assembly(tmp_path):
+    import json
+
+    from twinspect.cad import IgnoreBox, load_assembly
+    from twinspect.core import ModelError
+
+    with pytest.raises(ModelError, match="below"):
+        IgnoreBox((0, 0, 0), (1, -1, 1))
+    with pytest.raises(ModelError, match="3 finite"):
+        IgnoreBox((0, 0), (1, 1, 1))
+    spec = {"name": "a", "parts": [{"name": "p", "type": "t", "color": [1, 2, 3],
+                                    "primitive": {"kind": "box", "size_mm": [10, 10, 10]}}],
+            "ignore_regions": [{"name": "label", "min_mm": [-1, -1, 4], "max_mm": [1, 1, 6]}]}
+    path = tmp_path / "assembly.json"
+    path.write_text(json.dumps(spec))
+    m = load_assembly(path)
+    assert m.ignore_regions == (IgnoreBox((-1.0, -1.0, 4.0), (1.0, 1.0, 6.0), "label"),)
+    assert m.ignore_regions[0].contains(np.array([[0, 0, 5], [0, 0, 7]])).tolist() == [True, False]
+    spec["ignore_regions"][0]["max_mm"] = [1, 1, 3]
+    path.write_text(json.dumps(spec))
+    with pytest.raises(ModelError, match="below"):
+        load_assembly(path)
+    assert m.with_ignore_regions([((0, 0, 0), (1, 1, 1))]).ignore_regions[0].max_mm == (1.0, 1.0, 1.0)

@@ -29,3 +29,28 @@ def test_lmo_can_occluders_are_not_defects():
     flagged = (c.nearer | c.farther | c.color) & visible & ~c.occluded
     assert flagged.sum() / (visible & ~c.occluded).sum() < 0.15
     assert np.isfinite(c.depth_threshold_mm)
+
+
+@requires_lmo()
+def test_lmo_can_with_its_open_top_declared():
+    """Declaring the CAD's lid (the upward faces at model z 8..27 mm, which the scan put over the real can's
+    opening) as a don't-care region removes the opening from judging; about 1.2 % of the visible pixels stay
+    flagged (scattered Kinect edge pixels), against 11 % without it."""
+    from twinspect.bench.pose import lmo_icp_config
+    from twinspect.cad import IgnoreBox, load_mesh
+    from twinspect.inspect import InspectConfig, Inspector
+    from twinspect.io import load_bop_frame
+
+    frame, gt, _ = load_bop_frame(LMO / "test" / "000002", 3, LMO / "camera.json")
+    can = next(g for g in gt if g.obj_id == 5)
+    model = load_mesh(LMO / "models" / "obj_000005.ply", unit="mm").with_ignore_regions(
+        [IgnoreBox((-40.0, -71.0, 8.0), (41.0, 77.0, 28.0), "open top")])
+    with Inspector(model, InspectConfig(icp=lmo_icp_config())) as ins:
+        res = ins.inspect(frame, initial_pose=can.pose, pose_source="external")
+    assert res.pose_status == "ok", res.reason
+    c = res.comparison
+    visible = res.render.mask & ~(c.occluded & ~c.ignored)  # unoccluded can pixels, the ignored ones included
+    assert (c.ignored & visible).sum() > 0.3 * visible.sum()
+    flagged = (c.nearer | c.farther | c.color) & visible & ~c.occluded
+    assert flagged.sum() / visible.sum() < 0.02
+

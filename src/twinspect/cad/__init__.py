@@ -2,11 +2,12 @@
 
 from twinspect.cad.assembly import AssemblySpec, PartSpec, PoseSpec, primitive_mesh
 from twinspect.cad.loaders import load_assembly, load_mesh, load_mesh_arrays, load_model
-from twinspect.cad.model import UNIT_TO_MM, Part, TwinModel
+from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, TwinModel
 
 __all__ = [
     "UNIT_TO_MM",
     "AssemblySpec",
+    "IgnoreBox",
     "Part",
     "PartSpec",
     "PoseSpec",

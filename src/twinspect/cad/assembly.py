@@ -12,12 +12,14 @@ Example::
         {"name": "coil_00", "type": "coil_A", "color": [200, 60, 40],
          "primitive": {"kind": "box", "size_mm": [20, 12, 8]},
          "pose": {"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t_mm": [60, 0, 9]}}
-      ]
+      ],
+      "ignore_regions": [{"name": "cable exit", "min_mm": [70, -5, 0], "max_mm": [80, 5, 10]}]
     }
 
 Lengths in the file itself carry their unit in the name (``t_mm``, ``size_mm``); ``mesh_unit`` declares the
 unit of the coordinates inside mesh files (``mm``, ``cm``, ``m`` or ``inch``) and is required when a part
-uses a mesh.
+uses a mesh. ``ignore_regions`` (optional) are don't-care boxes in the assembly frame that the inspection does
+not judge.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from twinspect.cad.model import UNIT_TO_MM
 from twinspect.core.errors import ModelError, TwinspectError
 from twinspect.core.pose import check_rotation
 
-__all__ = ["AssemblySpec", "PartSpec", "PoseSpec", "primitive_mesh", "Primitive"]
+__all__ = ["AssemblySpec", "IgnoreBoxSpec", "PartSpec", "PoseSpec", "primitive_mesh", "Primitive"]
 
 Unit = Literal["mm", "cm", "m", "inch"]
 
@@ -141,6 +143,22 @@ class PartSpec(_Strict):
         return self
 
 
+class IgnoreBoxSpec(_Strict):
+    """A don't-care box in the assembly frame (mm): where the CAD knowingly differs from the real part."""
+
+    name: str = ""
+    min_mm: list[float]
+    max_mm: list[float]
+
+    @model_validator(mode="after")
+    def _box(self):
+        if len(self.min_mm) != 3 or len(self.max_mm) != 3:
+            raise ValueError(f"ignore box {self.name!r}: 'min_mm' and 'max_mm' need 3 numbers each")
+        if not all(a < b for a, b in zip(self.min_mm, self.max_mm, strict=True)):
+            raise ValueError(f"ignore box {self.name!r}: 'min_mm' {self.min_mm} must be below 'max_mm' {self.max_mm}")
+        return self
+
+
 class AssemblySpec(_Strict):
     """Top level of ``assembly.json``."""
 
@@ -149,6 +167,7 @@ class AssemblySpec(_Strict):
     mesh_unit: Unit | None = None
     symmetry_order: int = Field(default=1, ge=1)
     parts: list[PartSpec] = Field(min_length=1)
+    ignore_regions: list[IgnoreBoxSpec] = Field(default_factory=list)
 
     @property
     def unit(self) -> str | None:

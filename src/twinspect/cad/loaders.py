@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from twinspect.cad.assembly import AssemblySpec, PartSpec, primitive_mesh
-from twinspect.cad.model import UNIT_TO_MM, Part, TwinModel
+from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, TwinModel
 from twinspect.core.errors import ModelError
 from twinspect.core.pose import Pose
 
@@ -105,7 +105,8 @@ def load_assembly(path: str | os.PathLike) -> TwinModel:
         pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), ps.pose.t_mm)
         v = pose.apply(v).astype(np.float32)
         items.append((Part(n, ps.name, ps.type, tuple(ps.color)), v, f, c))
-    return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order)
+    ignore = tuple(IgnoreBox(tuple(b.min_mm), tuple(b.max_mm), b.name) for b in spec.ignore_regions)
+    return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order, ignore_regions=ignore)
 
 
 def _part_geometry(ps: PartSpec, spec: AssemblySpec, root: Path, where: str):

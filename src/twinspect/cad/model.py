@@ -9,7 +9,7 @@ import numpy as np
 
 from twinspect.core.errors import ModelError
 
-__all__ = ["Part", "TwinModel", "UNIT_TO_MM"]
+__all__ = ["IgnoreBox", "Part", "TwinModel", "UNIT_TO_MM"]
 
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
 
@@ -36,6 +36,42 @@ class Part:
     color_rgb: tuple[int, int, int]
 
 
+@dataclass(frozen=True)
+class IgnoreBox:
+    """A don't-care region of the twin: an axis-aligned box in the model frame, mm.
+
+    Pixels whose twin surface (at the estimated pose) lies inside it are not judged: where the CAD knowingly
+    differs from the real part (an opening the scan closed, a label, a flexible cable).
+
+    Parameters
+    ----------
+    min_mm, max_mm : tuple of 3 float
+        Opposite corners, model frame, mm (``min_mm < max_mm`` on every axis).
+    name : str
+        Why it is ignored (shown in reports).
+    """
+
+    min_mm: tuple[float, float, float]
+    max_mm: tuple[float, float, float]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.min_mm, np.float64), np.asarray(self.max_mm, np.float64)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ModelError(f"ignore box {self.name!r}: min_mm and max_mm must be 3 finite numbers each, got "
+                             f"{self.min_mm} and {self.max_mm}")
+        if not np.all(lo < hi):
+            raise ModelError(f"ignore box {self.name!r}: min_mm {tuple(lo)} must be below max_mm {tuple(hi)} on "
+                             "every axis")
+        object.__setattr__(self, "min_mm", tuple(float(x) for x in lo))
+        object.__setattr__(self, "max_mm", tuple(float(x) for x in hi))
+
+    def contains(self, points_mm: np.ndarray) -> np.ndarray:
+        """(n,) bool: which of the (n, 3) model-frame points (mm) lie inside the box."""
+        p = np.asarray(points_mm)
+        return np.all((p >= np.asarray(self.min_mm)) & (p <= np.asarray(self.max_mm)), axis=-1)
+
+
 @dataclass(frozen=True, eq=False)
 class TwinModel:
     """A CAD model ready for rendering: triangles in mm, albedo per vertex, part per face.
@@ -56,6 +92,8 @@ class TwinModel:
         Model name.
     symmetry_order : int
         Rotational order about the model z axis for the geometry alone (1 = none); informs pose search.
+    ignore_regions : tuple of IgnoreBox
+        Don't-care regions, not judged by the inspection (see :meth:`with_ignore_regions`).
     """
 
     vertices_mm: np.ndarray
@@ -65,6 +103,7 @@ class TwinModel:
     parts: tuple[Part, ...]
     name: str = "model"
     symmetry_order: int = 1
+    ignore_regions: tuple[IgnoreBox, ...] = ()
 
     def __post_init__(self) -> None:
         v = np.ascontiguousarray(self.vertices_mm, dtype=np.float32)
@@ -183,9 +222,16 @@ class TwinModel:
         s = np.sqrt(r1)
         return (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
 
+    def with_ignore_regions(self, regions) -> TwinModel:
+        """This model with ``regions`` (IgnoreBox, or ``(min_mm, max_mm)`` pairs) as its don't-care regions."""
+        from dataclasses import replace
+
+        boxes = tuple(r if isinstance(r, IgnoreBox) else IgnoreBox(tuple(r[0]), tuple(r[1])) for r in regions)
+        return replace(self, ignore_regions=boxes)
+
     @staticmethod
     def merge(parts_meshes: list[tuple[Part, np.ndarray, np.ndarray, np.ndarray]], name: str,
-              symmetry_order: int = 1) -> TwinModel:
+              symmetry_order: int = 1, ignore_regions: tuple[IgnoreBox, ...] = ()) -> TwinModel:
         """Concatenate ``(part, vertices_mm, faces, vertex_colors)`` tuples into one model."""
         verts, faces, cols, fparts, parts = [], [], [], [], []
         offset = 0
@@ -198,5 +244,5 @@ class TwinModel:
             offset += len(v)
         return TwinModel(
             np.concatenate(verts), np.concatenate(faces), np.concatenate(cols), np.concatenate(fparts),
-            tuple(parts), name=name, symmetry_order=symmetry_order,
+            tuple(parts), name=name, symmetry_order=symmetry_order, ignore_regions=tuple(ignore_regions),
         )

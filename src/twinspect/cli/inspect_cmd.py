@@ -9,11 +9,29 @@ import typer
 from twinspect.cli.common import console, fail, print_json, progress_bar
 
 
-def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str):
+def _ignore_boxes(specs: list[str] | None):
+    """``--ignore-box x0,y0,z0,x1,y1,z1`` (model frame, mm) into IgnoreBox objects."""
+    from twinspect.cad import IgnoreBox
+
+    boxes = []
+    for spec in specs or []:
+        try:
+            v = [float(x) for x in spec.split(",")]
+        except ValueError:
+            v = []
+        if len(v) != 6:
+            fail(f"--ignore-box {spec!r}: expected 6 comma-separated numbers x0,y0,z0,x1,y1,z1 (model frame, mm)")
+        boxes.append(IgnoreBox(tuple(v[:3]), tuple(v[3:]), f"--ignore-box {spec}"))
+    return boxes
+
+
+def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None):
     from twinspect.cad import load_model
     from twinspect.inspect import InspectConfig, Inspector
 
     model = load_model(model_path, unit=mesh_unit)
+    if ignore:
+        model = model.with_ignore_regions(model.ignore_regions + tuple(ignore))
     return Inspector(model, InspectConfig(renderer=renderer, detector=detector))
 
 
@@ -31,6 +49,8 @@ def inspect(
     renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
     images: bool = typer.Option(True, help="Write heatmaps and overlays (dataset mode)."),
     resume: bool = typer.Option(True, help="Skip scenes already inspected (dataset mode)."),
+    ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
+                                                     "(repeatable; adds to the assembly's ignore_regions)."),
     json_out: bool = typer.Option(False, "--json"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -42,7 +62,8 @@ def inspect(
 
         if not dataset.is_dir():
             fail(f"--dataset {dataset}: no such folder")
-        ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer)
+        ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
+                         _ignore_boxes(ignore_box))
         with progress_bar(quiet or json_out) as update:
             info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
         if json_out:
@@ -72,7 +93,7 @@ def inspect(
         from twinspect.pose import read_pose_file
 
         initial = read_pose_file(pose)[0]
-    ins = _inspector(model, mesh_unit, detector, renderer)
+    ins = _inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box))
     res = ins.inspect(frame, initial_pose=initial, pose_source="external")
     record = result_record(res, {"rgb": str(rgb), "depth": str(depth)})
     write_frame_images(res, frame, out, "frame")

@@ -115,7 +115,7 @@ class Comparison:
     delta_e : (H, W) float32
         Colour deviation over the twin's unoccluded pixels; NaN elsewhere.
     occluded : (H, W) bool
-        Occluder pixels (excluded from all judging).
+        Occluder pixels and don't-care pixels (``ignored``), excluded from all judging.
     judged_part_id : (H, W) int16
         Part map without the silhouette edge band (-1 = not judged).
     usable : (H, W) bool
@@ -134,6 +134,8 @@ class Comparison:
         Thresholds used (given or automatic).
     gain_rgb : (3,) float64
         White-balance gain fitted in linear RGB (ones in ``"lab"`` mode).
+    ignored : (H, W) bool or None
+        Twin pixels in a don't-care region of the model (not judged); all False when it has none.
     """
 
     depth: DepthDeviation
@@ -152,6 +154,7 @@ class Comparison:
     depth_threshold_mm: float
     delta_e_threshold: float
     gain_rgb: np.ndarray
+    ignored: np.ndarray | None = None
 
     @property
     def agreeing(self) -> np.ndarray:
@@ -170,7 +173,8 @@ class Comparison:
         return [r for r in self.regions if r.kind == kind]
 
 
-def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None = None) -> Comparison:
+def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None = None,
+                  ignore: np.ndarray | None = None) -> Comparison:
     """Compare a camera frame with the twin rendered at the frame's estimated pose.
 
     Parameters
@@ -180,6 +184,9 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     frame : RGBDFrame
         The camera's RGB-D frame.
     config : CompareConfig, optional
+    ignore : (H, W) bool, optional
+        Don't-care pixels (:func:`~twinspect.compare.regions.ignore_mask`): judged like occluded pixels (not at
+        all), and not used for the noise or colour-gain estimates.
 
     Returns
     -------
@@ -188,15 +195,21 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     cfg = config or CompareConfig()
     if render.depth_mm.shape != frame.depth_mm.shape:
         raise FrameError(f"render is {render.depth_mm.shape} but the frame is {frame.depth_mm.shape}")
+    if ignore is not None and np.shape(ignore) != render.depth_mm.shape:
+        raise FrameError(f"ignore mask is {np.shape(ignore)} but the render is {render.depth_mm.shape}")
     k = frame.intrinsics
     dd = depth_deviation(render.depth_mm, frame.depth_mm)
     judged = part_interiors(render.part_id, cfg.edge_band_px)
+    ignored = np.zeros(render.depth_mm.shape, bool) if ignore is None else np.asarray(ignore, bool)
+    if ignore is not None:
+        judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
     twin = render.mask
     # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
     grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k,
                                                       cfg.depth_floor_mm, cfg.depth_ceiling_mm)
     occluded = occlusion_mask(render.depth_mm, frame.depth_mm, cfg.occlusion_mm, grow_mm=grow,
                               margin_px=cfg.occlusion_margin_px)
+    occluded |= ignored  # judged like hidden pixels; ``ignored`` tells them apart from real occluders
     usable = dd.valid & ~occluded
     if cfg.depth_threshold_mm is not None:
         thr = float(cfg.depth_threshold_mm)
@@ -256,4 +269,5 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         depth_threshold_mm=thr,
         delta_e_threshold=de_thr,
         gain_rgb=gain,
+        ignored=ignored,
     )

@@ -296,3 +296,29 @@ def find_regions(
         )
     out.sort(key=lambda r: -r.area_px)
     return out
+
+
+def ignore_mask(render_depth: np.ndarray, pose, intrinsics, regions) -> np.ndarray:
+    """(H, W) bool: twin pixels whose rendered surface point lies in one of the don't-care ``regions``.
+
+    Parameters
+    ----------
+    render_depth : (H, W) float32
+        The twin's Z-buffer depth at ``pose``, mm (0 = background).
+    pose : Pose
+        Model-to-camera pose of the render.
+    intrinsics : CameraIntrinsics
+    regions : sequence of IgnoreBox
+        Model-frame boxes (:class:`twinspect.cad.IgnoreBox`).
+    """
+    out = np.zeros(render_depth.shape, bool)
+    twin = render_depth > 0
+    if not regions or not twin.any():
+        return out
+    pts = intrinsics.backproject(render_depth, twin).astype(np.float64)
+    model_pts = (pts - pose.t_mm) @ pose.R  # R^T (p - t)
+    inside = np.zeros(len(model_pts), bool)
+    for box in regions:
+        inside |= box.contains(model_pts)
+    out[twin] = inside
+    return out

@@ -221,7 +221,12 @@ class Inspector:
             render = self.renderer.render(pose, frame.intrinsics)
             timings["render"] = (time.perf_counter() - t0) * 1000
             t0 = time.perf_counter()
-            comparison = compare_frame(render, frame, self.config.verdicts.compare)
+            ignore = None
+            if self.model.ignore_regions:
+                from twinspect.compare import ignore_mask
+
+                ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
+            comparison = compare_frame(render, frame, self.config.verdicts.compare, ignore=ignore)
             verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison)
             timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         else:

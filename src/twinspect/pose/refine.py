@@ -120,8 +120,9 @@ class ICPConfig:
         axis by more than this fraction of the symmetry period: a start that far off may have been beyond half
         a period, in the basin of the neighbouring twin (0 disables).
     yaw_rescue_below_support, yaw_rescue_step_deg : float
-        For a model with ``symmetry_order`` > 1 whose final depth support is below this fraction, re-centre the
-        estimate on the observation in the plane of the model's base (centroids of the visible surface above it),
+        For a model with ``symmetry_order`` > 1 whose final depth support is below this fraction, level the
+        estimate on the support plane around the box (when one within 25 deg of the model's z axis is found),
+        re-centre it on the observation in the plane of the model's base (centroids of the visible surface above it),
         scan the yaw over one period in this step around the estimate and the re-centred pose (render-and-compare
         only) and refine the best (0 disables). Only poor fits pay for it; defects lower the support too, so the
         rescued pose must fit better to be kept.
@@ -526,7 +527,8 @@ def refine_pose(
     renderer : Renderer
         Renders ``model`` (reuse one for many calls).
     initial_pose : Pose
-        Starting model-to-camera pose (mm); ICP converges from within roughly 10 deg / 10 mm.
+        Starting model-to-camera pose (mm); ICP converges from within roughly 10 deg / 10 mm, a symmetric part
+        standing on a plane from 25 deg / 25 mm with the rescue (``yaw_rescue_below_support``).
     box : (x0, y0, x1, y1), optional
         Detection box (end exclusive); the target is cropped to it (grown by ``config.box_margin_px``).
         Without it, the model's projected box at ``initial_pose`` grown by 15 % is used.

@@ -151,3 +151,24 @@ def test_ignore_box_validation_and_assembly(tmp_path):
     with pytest.raises(ModelError, match="below"):
         load_assembly(path)
     assert m.with_ignore_regions([((0, 0, 0), (1, 1, 1))]).ignore_regions[0].max_mm == (1.0, 1.0, 1.0)
+
+
+def test_bleeding_depth_edges_are_not_missing_material(twin):
+    """A sensor whose depth edges bleed (the 2 px inside the silhouette read the table, 60 mm behind) is
+    recognised: the band is measured, and nothing is reported; with the band off, the rim is reported."""
+    from twinspect.compare import silhouette_distance_px
+
+    frame = _frame()
+    d = silhouette_distance_px(twin.depth_mm)
+    rim = twin.mask & (d <= 2) & (frame.depth_mm > 0)
+    depth = frame.depth_mm.copy()
+    depth[rim] += 60.0
+    bled = RGBDFrame(frame.rgb, depth, frame.intrinsics)
+    c = compare_frame(twin, bled)
+    assert c.silhouette_band_px == 2
+    assert not c.regions_of("farther") and not (c.farther_raw & rim).any()
+    off = compare_frame(twin, bled, CompareConfig(silhouette_band_px=0))
+    assert off.silhouette_band_px == 0 and (off.farther_raw & rim).sum() > 0.5 * rim.sum()
+    assert compare_frame(twin, frame).silhouette_band_px == 0  # the simulated sensor drops edges, no bleeding
+    with pytest.raises(ValueError, match="silhouette_band_px"):
+        CompareConfig(silhouette_band_px=-1)

@@ -108,3 +108,36 @@ def test_find_regions_bad_input():
         find_regions(np.zeros((5, 5), bool), np.zeros((5, 5)), "bigger")
     with pytest.raises(FrameError, match="same"):
         find_regions(np.zeros((5, 5), bool), np.zeros((5, 6)), "nearer")
+
+
+def test_silhouette_distance_counts_outer_and_occluding_edges():
+    from twinspect.compare import silhouette_distance_px
+
+    z = np.zeros((12, 16), np.float32)
+    z[2:10, 2:14] = 500.0
+    z[4:8, 4:8] = 480.0  # a block 20 mm in front of the plate
+    d = silhouette_distance_px(z, jump_mm=10.0)
+    assert (d[z == 0] == 0).all()
+    assert d[2, 6] == 1 and d[3, 10] == 2 and d[5, 10] == 3  # from the outer silhouette
+    assert d[3, 5] == 1 and d[4, 5] == 1  # both sides of the block's occluding edge
+    assert silhouette_distance_px(z, jump_mm=50.0)[4, 5] > 1  # a 20 mm step is no edge at 50 mm
+    assert not silhouette_distance_px(np.zeros((4, 4), np.float32)).any()
+
+
+def test_bleed_band_is_found_only_where_edges_bleed():
+    """Farther pixels concentrated in the 3 px along the silhouette (a sensor's edge bleeding) give a 3 px band;
+    farther pixels spread over the whole depth of a part (a missing part at the edge) give none."""
+    from twinspect.compare import silhouette_bleed_band_px, silhouette_distance_px
+
+    rng = np.random.default_rng(0)
+    z = np.zeros((120, 160), np.float32)
+    z[10:110, 10:150] = 500.0
+    d = silhouette_distance_px(z)
+    usable = z > 0
+    bleed = usable & (d <= 3) & (rng.random(z.shape) < 0.4)
+    assert silhouette_bleed_band_px(d, bleed, usable, max_px=6) == 3
+    missing = np.zeros(z.shape, bool)
+    missing[10:40, 10:40] = True  # a 30 px part gone at a corner: far at every distance into it
+    assert silhouette_bleed_band_px(d, missing, usable, max_px=6) == 0
+    assert silhouette_bleed_band_px(d, np.zeros(z.shape, bool), usable, max_px=6) == 0
+    assert silhouette_bleed_band_px(d, bleed, usable, max_px=0) == 0

@@ -34,8 +34,9 @@ def test_lmo_can_occluders_are_not_defects():
 @requires_lmo()
 def test_lmo_can_with_its_open_top_declared():
     """Declaring the CAD's lid (the upward faces at model z 8..27 mm, which the scan put over the real can's
-    opening) as a don't-care region removes the opening from judging; about 1.2 % of the visible pixels stay
-    flagged (scattered Kinect edge pixels), against 11 % without it."""
+    opening) as a don't-care region removes the opening from judging, and the Kinect's bleeding depth edges are
+    measured (a 2 px band): 0.12 % of the visible pixels stay flagged, against 11 % without the region.
+    Known gap: a 19 px line of see-through depth along the handle and the spout still makes a `crack` verdict."""
     from twinspect.bench.pose import lmo_icp_config
     from twinspect.cad import IgnoreBox, load_mesh
     from twinspect.inspect import InspectConfig, Inspector
@@ -51,6 +52,7 @@ def test_lmo_can_with_its_open_top_declared():
     c = res.comparison
     visible = res.render.mask & ~(c.occluded & ~c.ignored)  # unoccluded can pixels, the ignored ones included
     assert (c.ignored & visible).sum() > 0.3 * visible.sum()
+    assert c.silhouette_band_px >= 1
     flagged = (c.nearer | c.farther | c.color) & visible & ~c.occluded
-    assert flagged.sum() / visible.sum() < 0.02
+    assert flagged.sum() / visible.sum() < 0.01
 

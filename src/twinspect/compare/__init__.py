@@ -24,6 +24,8 @@ from twinspect.compare.regions import (
     part_interiors,
     robust_threshold,
     shift_deviation_bounds_mm,
+    silhouette_bleed_band_px,
+    silhouette_distance_px,
 )
 from twinspect.compare.shading import (
     ColorSpace,
@@ -67,5 +69,7 @@ __all__ = [
     "rgb_to_lab",
     "robust_threshold",
     "shift_deviation_bounds_mm",
+    "silhouette_bleed_band_px",
+    "silhouette_distance_px",
     "srgb_to_linear",
 ]

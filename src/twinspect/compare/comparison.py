@@ -22,6 +22,8 @@ from twinspect.compare.regions import (
     part_interiors,
     robust_threshold,
     shift_deviation_bounds_mm,
+    silhouette_bleed_band_px,
+    silhouette_distance_px,
 )
 from twinspect.core.errors import FrameError
 from twinspect.core.frame import RGBDFrame
@@ -64,6 +66,12 @@ class CompareConfig:
         Dilation of the occluder mask, px.
     edge_band_px : int
         Band along every part's silhouette that is not judged, px.
+    silhouette_band_px : int, optional
+        Band along the twin's depth edges (its silhouette, and steps of more than ``silhouette_jump_mm`` where a
+        part stands in front of another) where depth and colour candidates are dropped, px, because the sensor's
+        depth edges bleed across there (Kinect-class sensors: a few px). ``None`` = measured on the frame
+        (:func:`~twinspect.compare.regions.silhouette_bleed_band_px`, at most ``max_silhouette_band_px``; 0 where
+        the edges do not bleed, as on the synthetic sensor); 0 = off.
     open_px, close_px : int
         Morphological opening / closing radii of the candidate masks, px.
     min_region_px : int
@@ -83,6 +91,9 @@ class CompareConfig:
     occlusion_mm: float = 60.0
     occlusion_margin_px: int = 2
     edge_band_px: int = 2
+    silhouette_band_px: int | None = None
+    max_silhouette_band_px: int = 6
+    silhouette_jump_mm: float = 10.0
     open_px: int = 1
     close_px: int = 1
     min_region_px: int = 20
@@ -97,7 +108,11 @@ class CompareConfig:
         for name in ("noise_k", "pose_tolerance_mm", "lightness_weight", "occlusion_mm"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("occlusion_margin_px", "edge_band_px", "open_px", "close_px", "min_region_px"):
+        if self.silhouette_band_px is not None and (int(self.silhouette_band_px) != self.silhouette_band_px
+                                                    or self.silhouette_band_px < 0):
+            raise ValueError(f"silhouette_band_px must be an integer >= 0 or None, got {self.silhouette_band_px!r}")
+        for name in ("occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px",
+                     "min_region_px"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {getattr(self, name)!r}")
         if self.color_mode not in ("lab", "normalized"):
@@ -136,6 +151,8 @@ class Comparison:
         White-balance gain fitted in linear RGB (ones in ``"lab"`` mode).
     ignored : (H, W) bool or None
         Twin pixels in a don't-care region of the model (not judged); all False when it has none.
+    silhouette_band_px : int
+        Width of the depth-bleeding band inside the twin's silhouette whose candidates were dropped (0 = none).
     """
 
     depth: DepthDeviation
@@ -155,6 +172,7 @@ class Comparison:
     delta_e_threshold: float
     gain_rgb: np.ndarray
     ignored: np.ndarray | None = None
+    silhouette_band_px: int = 0
 
     @property
     def agreeing(self) -> np.ndarray:
@@ -225,6 +243,15 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     with np.errstate(invalid="ignore"):
         nearer_raw = usable & (dd.signed_mm < -near_tol)
         farther_raw = usable & (dd.signed_mm > far_tol)
+    band_px, bleed = 0, None
+    if cfg.silhouette_band_px != 0 and twin.any():
+        dist = silhouette_distance_px(render.depth_mm, cfg.silhouette_jump_mm)
+        band_px = (int(cfg.silhouette_band_px) if cfg.silhouette_band_px is not None else
+                   silhouette_bleed_band_px(dist, farther_raw, usable, cfg.max_silhouette_band_px))
+        if band_px > 0:
+            bleed = twin & (dist <= band_px)
+            nearer_raw &= ~bleed
+            farther_raw &= ~bleed
     nearer = clean_mask(nearer_raw, cfg.open_px, cfg.close_px) & usable
     farther = clean_mask(farther_raw, cfg.open_px, cfg.close_px) & usable
     agree = usable & ~nearer_raw & ~farther_raw
@@ -245,6 +272,8 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
                                   cfg.delta_e_ceiling)
     with np.errstate(invalid="ignore"):
         colour_raw = geometry_ok & (de > de_thr)
+    if bleed is not None:
+        colour_raw &= ~bleed
     colour = clean_mask(colour_raw, cfg.open_px, cfg.close_px) & geometry_ok
 
     regions = (
@@ -270,4 +299,5 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         delta_e_threshold=de_thr,
         gain_rgb=gain,
         ignored=ignored,
+        silhouette_band_px=band_px,
     )

@@ -322,3 +322,73 @@ def ignore_mask(render_depth: np.ndarray, pose, intrinsics, regions) -> np.ndarr
         inside |= box.contains(model_pts)
     out[twin] = inside
     return out
+
+
+def silhouette_distance_px(twin_depth: np.ndarray, jump_mm: float = 10.0) -> np.ndarray:
+    """(H, W) float32: each twin pixel's Euclidean distance (px) to the nearest depth edge of the twin: a
+    non-twin pixel, or a pixel whose 4-neighbour depth steps by more than ``jump_mm`` (a part in front of
+    another). 1 = on the edge; 0 outside the twin; the image border counts as outside.
+
+    Parameters
+    ----------
+    twin_depth : (H, W) float
+        The twin's Z-buffer depth, mm (0 = background).
+    jump_mm : float
+        Depth step between neighbours that is an occluding edge, mm.
+    """
+    import cv2
+
+    twin = twin_depth > 0
+    out = np.zeros(twin.shape, np.float32)
+    rows, cols = np.flatnonzero(twin.any(axis=1)), np.flatnonzero(twin.any(axis=0))
+    if len(rows) == 0:
+        return out
+    y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    z = np.zeros((y1 - y0 + 2, x1 - x0 + 2), np.float32)
+    z[1:-1, 1:-1] = twin_depth[y0:y1, x0:x1]
+    inner = z > 0
+    step_u = np.abs(np.diff(z, axis=1)) > jump_mm  # background (0) next to the twin counts as a step too
+    step_v = np.abs(np.diff(z, axis=0)) > jump_mm
+    edge = np.zeros(z.shape, bool)
+    edge[:, 1:] |= step_u
+    edge[:, :-1] |= step_u
+    edge[1:, :] |= step_v
+    edge[:-1, :] |= step_v
+    free = (inner & ~edge).astype(np.uint8)
+    # edge pixels are 1; the others 1 + their distance to the nearest edge (or background) pixel
+    d = np.where(edge, 1.0, cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) + 1.0)
+    out[y0:y1, x0:x1] = (d * inner)[1:-1, 1:-1]
+    return out
+
+
+def silhouette_bleed_band_px(distance_px: np.ndarray, farther_raw: np.ndarray, usable: np.ndarray, max_px: int,
+                             min_fraction: float = 0.1, min_ring_px: int = 20) -> int:
+    """Width (px) of the band along the twin's depth edges where the sensor's depth bleeds across them.
+
+    Real depth sensors (structured light, ToF) blur or shift depth edges: just inside an object's silhouette, or
+    next to a part standing in front of another, they report the surface behind, which reads as missing
+    material. Per ring of pixels at distance ``d = 1 .. max_px`` from the edges, the share of ``farther_raw``
+    pixels is compared with the median share over the rings ``max_px + 1 .. 2 max_px``; the band is the largest
+    ``d`` whose share exceeds ``max(min_fraction, 3 x reference, reference + 0.05)``. A missing or displaced part
+    at an edge raises the share at every depth into the part, not just at its edge, and leaves the band at 0.
+
+    Parameters
+    ----------
+    distance_px : (H, W) float
+        :func:`silhouette_distance_px` of the twin's depth.
+    farther_raw, usable : (H, W) bool
+        Pixels farther than their tolerance / twin pixels with valid, unoccluded depth.
+    max_px : int
+        Widest band considered.
+    """
+    if max_px <= 0:
+        return 0
+    sel = usable & (distance_px > 0) & (distance_px <= 2 * max_px)
+    ring = np.ceil(distance_px[sel]).astype(np.int64)  # ring d holds distances in (d - 1, d]
+    counts = np.bincount(ring, minlength=2 * max_px + 1)[1:]
+    far = np.bincount(ring[farther_raw[sel]], minlength=2 * max_px + 1)[1:]
+    shares = (far / np.maximum(counts, 1)).tolist()
+    ref = float(np.median(shares[max_px:]))
+    thr = max(min_fraction, 3.0 * ref, ref + 0.05)
+    band = [d for d in range(1, max_px + 1) if counts[d - 1] >= min_ring_px and shares[d - 1] > thr]
+    return max(band, default=0)

@@ -35,8 +35,7 @@ def test_lmo_can_occluders_are_not_defects():
 def test_lmo_can_with_its_open_top_declared():
     """Declaring the CAD's lid (the upward faces at model z 8..27 mm, which the scan put over the real can's
     opening) as a don't-care region removes the opening from judging, and the Kinect's bleeding depth edges are
-    measured (a 2 px band): 0.12 % of the visible pixels stay flagged, against 11 % without the region.
-    Known gap: a 19 px line of see-through depth along the handle and the spout still makes a `crack` verdict."""
+    measured (a 3 px band): no visible pixel stays flagged (11 % without the region) and the can is ``ok``."""
     from twinspect.bench.pose import lmo_icp_config
     from twinspect.cad import IgnoreBox, load_mesh
     from twinspect.inspect import InspectConfig, Inspector
@@ -55,4 +54,5 @@ def test_lmo_can_with_its_open_top_declared():
     assert c.silhouette_band_px >= 1
     flagged = (c.nearer | c.farther | c.color) & visible & ~c.occluded
     assert flagged.sum() / visible.sum() < 0.01
+    assert [v.verdict for v in res.verdicts] == ["ok"]
 

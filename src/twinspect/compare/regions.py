@@ -362,7 +362,7 @@ def silhouette_distance_px(twin_depth: np.ndarray, jump_mm: float = 10.0) -> np.
 
 
 def silhouette_bleed_band_px(distance_px: np.ndarray, farther_raw: np.ndarray, usable: np.ndarray, max_px: int,
-                             min_fraction: float = 0.1, min_ring_px: int = 20) -> int:
+                             min_fraction: float = 0.05, min_ring_px: int = 20) -> int:
     """Width (px) of the band along the twin's depth edges where the sensor's depth bleeds across them.
 
     Real depth sensors (structured light, ToF) blur or shift depth edges: just inside an object's silhouette, or

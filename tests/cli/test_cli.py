@@ -50,7 +50,8 @@ def test_inspect_ignore_box(frame_files, tmp_path, capsys):
     args = [*_args(frame_files, out), "--ignore-box", "-200,-200,-50,200,200,100", "--json", "-q"]
     assert main(["inspect", *args]) == 0
     record = json.loads(capsys.readouterr().out)
-    assert record["pose_status"] == "ok"
+    assert record["pose_status"] == "ok" and record["ignored_px"] > 1000
+    assert record["thresholds"]["silhouette_band_px"] == 0
     assert all(v["verdict"] == "unknown" for v in record["verdicts"]), record["verdicts"]
 
 

@@ -93,7 +93,10 @@ class InspectionResult:
                                            "failed": r.failed, "reason": r.reason},
             "thresholds": None if self.comparison is None else {
                 "depth_mm": float(self.comparison.depth_threshold_mm),
-                "delta_e": float(self.comparison.delta_e_threshold)},
+                "delta_e": float(self.comparison.delta_e_threshold),
+                "silhouette_band_px": int(self.comparison.silhouette_band_px)},
+            "ignored_px": None if self.comparison is None or self.comparison.ignored is None else int(
+                np.count_nonzero(self.comparison.ignored)),
             "verdicts": [{"part_index": v.part_index, "part_name": v.part_name, "part_type": v.part_type,
                           "verdict": v.verdict, "score": float(v.score),
                           "evidence": {k: _jsonable(x) for k, x in v.evidence.items()}} for v in self.verdicts],

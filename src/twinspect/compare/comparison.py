@@ -72,6 +72,10 @@ class CompareConfig:
         depth edges bleed across there (Kinect-class sensors: a few px). ``None`` = measured on the frame
         (:func:`~twinspect.compare.regions.silhouette_bleed_band_px`, at most ``max_silhouette_band_px``; 0 where
         the edges do not bleed, as on the synthetic sensor); 0 = off.
+    max_silhouette_band_px : int
+        Widest band the measurement may return, px.
+    silhouette_jump_mm : float
+        Depth step between neighbouring twin pixels that counts as an occluding edge for the band, mm.
     open_px, close_px : int
         Morphological opening / closing radii of the candidate masks, px.
     min_region_px : int
@@ -152,7 +156,7 @@ class Comparison:
     ignored : (H, W) bool or None
         Twin pixels in a don't-care region of the model (not judged); all False when it has none.
     silhouette_band_px : int
-        Width of the depth-bleeding band inside the twin's silhouette whose candidates were dropped (0 = none).
+        Width of the depth-bleeding band along the twin's depth edges whose candidates were dropped (0 = none).
     """
 
     depth: DepthDeviation

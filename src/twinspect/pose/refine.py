@@ -604,7 +604,7 @@ def refine_pose(
         iterations += n_it
     estimate = Pose(R, t)
     fitness, rmse = _fit_stats(src, R, t, target, config.scales[-1], config)
-    if not lost and _moved_mm(estimate, render_pose, radius) > max(config.rerender_mm, 1.0):
+    if not lost and _moved_mm(estimate, render_pose, radius) > 1.0:
         try:
             render = render_depth(renderer, estimate, intr)
         except RenderError:

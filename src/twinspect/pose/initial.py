@@ -28,8 +28,9 @@ from twinspect.core.errors import RegistrationError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
 from twinspect.detect.base import Detection, check_box, check_frame
-from twinspect.detect.geometry import Plane, backproject_pixels, fit_plane, ring_mask
+from twinspect.detect.geometry import Plane, backproject_pixels, fit_plane
 from twinspect.pose.cloud import ICPTarget, prepare_target
+from twinspect.pose.placement import align_z, fit_support_plane, slide_to_observation
 from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, _safe_refine
 from twinspect.pose.scores import colour_distance, depth_score, rot_z
 
@@ -166,18 +167,6 @@ class InitialPoseResult:
 
 
 # ------------------------------------------------------------------------------------------------ generators
-def _align_z(n: np.ndarray) -> np.ndarray:
-    """A rotation that maps the z axis onto unit vector ``n``."""
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, n)
-    s, c = np.linalg.norm(v), float(z @ n)
-    if s < 1e-9:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
-    ang = np.arctan2(s, c)
-    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * (K @ K)
-
-
 def plane_hypotheses(model: TwinModel, plane: Plane, object_points: np.ndarray, yaw_step_deg: float = 10.0
                      ) -> list[Pose]:
     """Model-to-camera poses with the model z axis on the plane normal, base on the plane, xy at the object's
@@ -188,7 +177,7 @@ def plane_hypotheses(model: TwinModel, plane: Plane, object_points: np.ndarray, 
     base = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
     period = 360.0 / max(int(model.symmetry_order), 1)
     n_yaw = max(3, int(np.ceil(period / yaw_step_deg - 1e-9)))
-    Ra = _align_z(n)
+    Ra = align_z(n)
     poses = []
     for k in range(n_yaw):
         R = Ra @ rot_z(k * period / n_yaw)
@@ -260,13 +249,7 @@ def _prepare_scene(frame: RGBDFrame, model: TwinModel, box, config: InitialPoseC
     valid = depth > 0
     inside = np.zeros(shape, bool)
     inside[y0:y1, x0:x1] = True
-    margin = max(config.ring_px, int(0.3 * max(x1 - x0, y1 - y0)))
-    ring = ring_mask(box, shape, margin) & valid
-    plane = None
-    if np.count_nonzero(ring) >= 50:
-        vs, us = np.nonzero(ring)
-        plane = fit_plane(backproject_pixels(depth, intr, vs, us), config.plane_distance_mm, seed=config.seed,
-                          min_inlier_fraction=0.3)
+    plane = fit_support_plane(frame, box, config.ring_px, config.plane_distance_mm, config.seed)
     vs, us = np.nonzero(inside & valid)
     if len(vs) == 0:
         return f"no valid depth inside the box {box}"
@@ -309,25 +292,11 @@ def _refine_and_score(scene: _Scene, model, renderer, pose: Pose, icp: ICPConfig
 
 def _centre_on_observation(scene: _Scene, model, renderer, pose: Pose, config: InitialPoseConfig,
                            iterations: int = 2) -> Pose:
-    """Slide a plane hypothesis along the plane until the centroid of the model surface the camera would see
-    (rendered, above the plane like the observed points) matches the observed centroid: the observed points
-    lie on the camera-facing side, so their centroid is not the object's centre."""
-    plane = scene.plane
-    observed = plane.project(scene.object_points).mean(0)
-    intr = scene.frame.intrinsics
-    for _ in range(iterations):
-        r = renderer.render(pose, intr)
-        pts = intr.backproject(r.depth_mm)
-        if len(pts) < 50:
-            break
-        pts = pts[plane.signed_distance(pts) > config.above_mm]
-        if len(pts) < 50:
-            break
-        shift = observed - plane.project(pts.astype(np.float64)).mean(0)
-        if np.linalg.norm(shift) < 0.2:
-            break
-        pose = Pose(pose.R, pose.t_mm + shift)
-    return pose
+    """Slide a plane hypothesis along the table until the model surface the camera would see above it is centred
+    on the observed object points (:func:`~twinspect.pose.placement.slide_to_observation`)."""
+    observed = scene.plane.project(scene.object_points).mean(0)
+    return slide_to_observation(renderer, pose, scene.frame.intrinsics, scene.plane, observed, config.above_mm,
+                                iterations=iterations)
 
 
 def _yaw_scan(scene: _Scene, model, renderer, best: PoseCandidate, config: InitialPoseConfig) -> PoseCandidate:

@@ -398,80 +398,54 @@ def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float
 
 def _on_support_plane(frame: RGBDFrame, model: TwinModel, pose: Pose, box, max_tilt_deg: float = 25.0
                       ) -> Pose | None:
-    """``pose`` turned so the model's z axis is the normal of the support plane around ``box`` (fitted on a ring
-    of pixels outside it) and moved along it until the model's base (``bounds_mm[0, 2]``) lies on the plane.
+    """``pose`` turned so the model's z axis is the normal of the support plane around ``box``
+    (:func:`~twinspect.pose.placement.fit_support_plane`) and moved along it until the model's base
+    (``bounds_mm[0, 2]``) lies on the plane.
 
     None when no plane is found or its normal is more than ``max_tilt_deg`` from the model's z axis (the object
     does not stand on it).
     """
-    from twinspect.detect.geometry import backproject_pixels, fit_plane, ring_mask
+    from twinspect.pose.placement import fit_support_plane, rotation_between
 
-    x0, y0, x1, y1 = box
-    shape = frame.intrinsics.shape
-    ring = ring_mask(box, shape, max(20, int(0.3 * max(x1 - x0, y1 - y0)))) & (frame.depth_mm > 0)
-    if np.count_nonzero(ring) < 50:
-        return None
-    vs, us = np.nonzero(ring)
-    plane = fit_plane(backproject_pixels(frame.depth_mm, frame.intrinsics, vs, us), 4.0, seed=0,
-                      min_inlier_fraction=0.3)
+    plane = fit_support_plane(frame, box)
     if plane is None:
         return None
     up, n = pose.R[:, 2], plane.normal
-    c = float(np.clip(up @ n, -1.0, 1.0))
-    if c < np.cos(np.deg2rad(max_tilt_deg)):
+    if float(up @ n) < np.cos(np.deg2rad(max_tilt_deg)):
         return None
-    axis = np.cross(up, n)
-    s_ = float(np.linalg.norm(axis))
-    Ra = _rodrigues(axis / s_ * np.arctan2(s_, c)) if s_ > 1e-12 else np.eye(3)
-    out = Pose(Ra @ pose.R, pose.t_mm)
+    out = Pose(rotation_between(up, n) @ pose.R, pose.t_mm)
     base = out.apply(np.array([[0.0, 0.0, float(model.bounds_mm[0, 2])]]))[0]
     return Pose(out.R, out.t_mm - float(plane.signed_distance(base[None])[0]) * n)
 
 
-def _recentre(frame: RGBDFrame, renderer, model: TwinModel, pose: Pose, box,
-              above_mm: float = 3.0, iterations: int = 2) -> Pose | None:
-    """Slide ``pose`` in the plane of the model's base (normal = model z axis) until the centroid of the model
-    surface the camera would see above that plane matches the centroid of the frame's points above it in ``box``.
+def _recentre(frame: RGBDFrame, renderer, model: TwinModel, pose: Pose, box, above_mm: float = 3.0
+              ) -> Pose | None:
+    """Slide ``pose`` in the plane of the model's base (normal = model z axis) until the model surface the camera
+    would see above that plane is centred on the frame's points above it in ``box``
+    (:func:`~twinspect.pose.placement.slide_to_observation`, rendered pixels only where the frame has depth).
 
     ICP of a ring of identical coils can stall a slot pitch off in translation (the plate's top holds only the
-    tilt, the coils repeat); the centroids of what is seen do not repeat. Both sides are camera-visible surfaces
-    (rendered pixels only where the frame has depth), so the hidden side biases nothing. None when too few points
+    tilt, the coils repeat); the centroids of what is seen do not repeat. None when fewer than 50 frame points
     stand above the base.
     """
-    from twinspect.render.base import render_depth
+    from twinspect.detect.geometry import Plane
+    from twinspect.pose.placement import slide_to_observation
 
     up = pose.R[:, 2]
     base = pose.apply(np.array([[0.0, 0.0, float(model.bounds_mm[0, 2])]]))[0]
-
-    def in_plane_centroid(pts: np.ndarray) -> np.ndarray | None:
-        h = (pts - base) @ up
-        sel = (h > above_mm) & (h < float(model.diameter_mm))
-        if np.count_nonzero(sel) < 50:
-            return None
-        q = pts[sel]
-        return (q - np.outer((q - base) @ up, up)).mean(0)
-
+    plane = Plane(up, -float(up @ base), 0, 0.0)
     intr = frame.intrinsics
     x0, y0, x1, y1 = box
     inside = np.zeros(intr.shape, bool)
     inside[y0:y1, x0:x1] = True
     valid = frame.depth_mm > 0
-    observed = in_plane_centroid(intr.backproject(frame.depth_mm, inside & valid).astype(np.float64))
-    if observed is None:
+    pts = intr.backproject(frame.depth_mm, inside & valid).astype(np.float64)
+    h = plane.signed_distance(pts)
+    pts = pts[(h > above_mm) & (h < float(model.diameter_mm))]
+    if len(pts) < 50:
         return None
-    for _ in range(iterations):
-        try:
-            depth = render_depth(renderer, pose, intr)
-        except RenderError:
-            return None
-        seen = in_plane_centroid(intr.backproject(depth, valid).astype(np.float64))
-        if seen is None:
-            return None
-        shift = observed - seen
-        pose = Pose(pose.R, pose.t_mm + shift)
-        if np.linalg.norm(shift) < 0.2:
-            break
-    return pose
+    return slide_to_observation(renderer, pose, intr, plane, plane.project(pts).mean(0), above_mm,
+                                float(model.diameter_mm), valid)
 
 
 def _yaw_rescue(frame: RGBDFrame, renderer, starts: list[tuple[Pose, float]], order: int, config

@@ -27,7 +27,7 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if s < 1e-9:
         if c > 0:
             return np.eye(3)
-        k = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        k = np.cross(a, [0.0, 1.0, 0.0] if abs(a[1]) < 0.9 else [1.0, 0.0, 0.0])
         k /= np.linalg.norm(k)
         return 2.0 * np.outer(k, k) - np.eye(3)
     K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s

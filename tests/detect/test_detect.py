@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from twinspect.core import CameraIntrinsics, DetectionError, FrameError, RGBDFrame, TwinspectError
-from twinspect.detect import Detection, Detector, PlaneDetector, create_detector, detect_on_plane, fit_plane
+from twinspect.core.geometry import fit_plane
+from twinspect.detect import Detection, Detector, PlaneDetector, create_detector, detect_on_plane
 
 
 def box_iou(a, b) -> float:
@@ -83,5 +84,5 @@ def test_bad_frames(motor, small_camera):
     with pytest.raises(FrameError, match="NaN"):
         det.detect(types.SimpleNamespace(depth_mm=depth, intrinsics=small_camera))
     other = CameraIntrinsics(80, 80, 40, 30, 80, 60)
-    with pytest.raises(FrameError, match="intrinsics"):
+    with pytest.raises(FrameError, match="camera is 80x60"):
         det.detect(types.SimpleNamespace(depth_mm=np.full((h, w), 500.0, np.float32), intrinsics=other))

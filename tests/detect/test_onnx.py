@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from twinspect.core import CameraIntrinsics, DetectionError, RGBDFrame
+from twinspect.core import CameraIntrinsics, ConfigError, DetectionError, RGBDFrame
 from twinspect.detect import create_detector
 from twinspect.detect.yolo_decode import Letterbox, box_iou, decode_yolov8, letterbox, nms
 
@@ -243,9 +243,9 @@ def test_bad_detector_json(tmp_path, content, message):
 def test_config_validation():
     from twinspect.detect.onnx import OnnxDetectorConfig
 
-    with pytest.raises(DetectionError, match="conf_threshold"):
+    with pytest.raises(ConfigError, match="conf_threshold"):
         OnnxDetectorConfig(conf_threshold=1.5)
-    with pytest.raises(DetectionError, match="max_detections"):
+    with pytest.raises(ConfigError, match="max_detections"):
         OnnxDetectorConfig(max_detections=0)
 
 

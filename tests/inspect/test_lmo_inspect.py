@@ -7,10 +7,10 @@ from tests.conftest import LMO, requires_lmo
 
 @requires_lmo()
 def test_lmo_can_occluders_are_not_defects():
-    from twinspect.bench.pose import lmo_icp_config
     from twinspect.cad import load_mesh
     from twinspect.inspect import InspectConfig, Inspector
     from twinspect.io import load_bop_frame
+    from twinspect.synth.real import lmo_icp_config
 
     frame, gt, _ = load_bop_frame(LMO / "test" / "000002", 3, LMO / "camera.json")
     can = next(g for g in gt if g.obj_id == 5)
@@ -36,10 +36,10 @@ def test_lmo_can_with_its_open_top_declared():
     """Declaring the CAD's lid (the upward faces at model z 8..27 mm, which the scan put over the real can's
     opening) as a don't-care region removes the opening from judging, and the Kinect's bleeding depth edges are
     measured (a 3 px band): no visible pixel stays flagged (11 % without the region) and the can is ``ok``."""
-    from twinspect.bench.pose import lmo_icp_config
     from twinspect.cad import IgnoreBox, load_mesh
     from twinspect.inspect import InspectConfig, Inspector
     from twinspect.io import load_bop_frame
+    from twinspect.synth.real import lmo_icp_config
 
     frame, gt, _ = load_bop_frame(LMO / "test" / "000002", 3, LMO / "camera.json")
     can = next(g for g in gt if g.obj_id == 5)

@@ -131,7 +131,7 @@ def test_frame_without_the_assembly_is_unknown(model, twin):
 def test_plate_as_white_balance_reference_and_reused_comparison(model, twin):
     frame = _frame(CASES["type"][0], seed=4, gain=[1.2, 0.9, 0.8])
     cfg = VerdictConfig(gain_reference_part=0)
-    cmp = compare_frame(twin, frame, cfg.compare)
+    cmp = compare_frame(twin, frame)
     assert _verdicts(judge_parts(twin, frame, model, cfg, comparison=cmp)) == {4: "type", 10: "type"}
     with pytest.raises(ModelError, match="gain_reference_part"):
         judge_parts(twin, frame, model, VerdictConfig(gain_reference_part=99), comparison=cmp)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twinspect.bench.pose import SceneSimulator, _box_part, motor_like_model
 from twinspect.cad.model import Part, TwinModel
 from twinspect.render import create_renderer
+from twinspect.synth.scenes import SceneSimulator, box_part, motor_like_model
 
 
 def bracket_model() -> TwinModel:
@@ -16,7 +16,7 @@ def bracket_model() -> TwinModel:
     spec = [((80, 50, 12), (0, 0, 6), (180, 60, 60)), ((12, 50, 50), (34, 0, 37), (60, 160, 60)),
             ((25, 20, 20), (-15, -10, 22), (60, 60, 200))]
     for i, (size, centre, col) in enumerate(spec):
-        v, f = _box_part(size, centre)
+        v, f = box_part(size, centre)
         items.append((Part(i, f"part_{i}", f"part_{i}", col), v, f, np.tile(col, (len(v), 1))))
     return TwinModel.merge(items, "bracket")
 

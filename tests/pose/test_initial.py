@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 
 from tests.pose.conftest import bracket_model
-from twinspect.bench.pose import SceneSimulator
-from twinspect.core import FrameError, Pose, RegistrationError, RGBDFrame
+from twinspect.core import ConfigError, FrameError, Pose, RegistrationError, RGBDFrame
 from twinspect.detect import PlaneDetector
 from twinspect.evaluate import add
 from twinspect.pose import InitialPoseConfig, colour_distance, estimate_initial_pose
 from twinspect.pose.scores import rot_z as _rot_z
 from twinspect.render import create_renderer
+from twinspect.synth.scenes import SceneSimulator
 
 PLANE_ONLY = InitialPoseConfig(methods=("plane",))
 
@@ -70,5 +70,5 @@ def test_bad_input(motor, motor_renderer, motor_scene, cube):
         estimate_initial_pose(sc.frame, cube, motor_renderer, sc.box)
     with pytest.raises(RegistrationError, match="no pixel inside"):
         estimate_initial_pose(sc.frame, motor, motor_renderer, (-50, -50, -10, -10))
-    with pytest.raises(RegistrationError, match="unknown pose generator"):
+    with pytest.raises(ConfigError, match="unknown pose generator"):
         InitialPoseConfig(methods=("ppf",))

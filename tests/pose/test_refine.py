@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 
 from tests.conftest import requires_lmo
-from twinspect.bench.pose import lmo_icp_config, lmo_scene, perturb_pose
-from twinspect.core import CameraIntrinsics, FrameError, Pose, RegistrationError, RGBDFrame
+from twinspect.bench.pose import perturb_pose
+from twinspect.core import CameraIntrinsics, ConfigError, FrameError, Pose, RegistrationError, RGBDFrame
 from twinspect.evaluate import add
 from twinspect.pose import ICPConfig, ICPScale, prepare_target, refine_pose
 from twinspect.render import create_renderer
+from twinspect.synth.real import lmo_icp_config, lmo_scene
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,7 @@ def test_bad_input(motor, motor_renderer, motor_scene, cube):
     with pytest.raises(FrameError, match="NaN"):
         refine_pose(_frame_like(nan, intr), motor, motor_renderer, gt)
     other = CameraIntrinsics(intr.fx, intr.fy, intr.cx, intr.cy, 320, 240)
-    with pytest.raises(FrameError, match="intrinsics are 320x240"):
+    with pytest.raises(FrameError, match="camera is 320x240"):
         refine_pose(_frame_like(sc.frame.depth_mm, other), motor, motor_renderer, gt)
     # empty cloud after cropping: the box holds no valid depth
     holed = sc.frame.depth_mm.copy()
@@ -97,9 +98,9 @@ def test_bad_input(motor, motor_renderer, motor_scene, cube):
         refine_pose(sc.frame, cube, motor_renderer, gt)
     with pytest.raises(RegistrationError, match="Pose"):
         refine_pose(sc.frame, motor, motor_renderer, gt.matrix)
-    with pytest.raises(RegistrationError, match="ICP scale"):
+    with pytest.raises(ConfigError, match="ICPConfig.scales"):
         ICPConfig(scales=(ICPScale(0.0, 2.0, 3),))
-    with pytest.raises(RegistrationError, match="solver"):
+    with pytest.raises(ConfigError, match="solver"):
         ICPConfig(solver="magic")
 
 
@@ -147,7 +148,7 @@ def test_symmetric_twin_resolved_by_colour(motor, motor_renderer, motor_scene, p
 @pytest.fixture(scope="module")
 def synth_motor_scene():
     """A view of the synthetic axial-flux motor (12 coils, 12-fold symmetric in geometry, not in colour)."""
-    from twinspect.bench.pose import MotorSceneSimulator
+    from twinspect.synth.scenes import MotorSceneSimulator
 
     with MotorSceneSimulator() as sim:
         return sim.model, sim.scene(8)

@@ -152,8 +152,8 @@ def test_out_of_view_and_unknown_backend(cube, vga_camera):
 @pytest.mark.parametrize("backend", ["moderngl", "open3d"])
 def test_render_depth_matches_full_render(backend):
     """The depth-only path (moderngl) and the generic fallback (open3d) give the full render's depth exactly."""
-    from twinspect.bench.pose import motor_like_model
     from twinspect.render import render_depth
+    from twinspect.synth.scenes import motor_like_model
 
     model = motor_like_model()
     intr = CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480)

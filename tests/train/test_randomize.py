@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twinspect.bench.pose import motor_like_model
 from twinspect.core import TwinspectError
+from twinspect.synth.scenes import motor_like_model
 from twinspect.train import DomainRandomizer, RandomizationConfig, mask_box, write_yolo_dataset
 from twinspect.train.textures import TEXTURE_KINDS, random_texture, value_noise
 from twinspect.train.yolo_dataset import read_yolo_labels, yolo_label_line

@@ -52,7 +52,7 @@ def test_train_config_validation():
 
 
 def test_missing_train_extra_is_named(monkeypatch, tmp_path):
-    from twinspect.bench.pose import motor_like_model
+    from twinspect.synth.scenes import motor_like_model
     from twinspect.train import train_detector
 
     real = importlib.util.find_spec

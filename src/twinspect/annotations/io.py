@@ -195,6 +195,21 @@ def _part_ref(part: PartLike) -> PartRef:
     return PartRef.model_validate(dict(part))
 
 
+def _segmentation(arr: np.ndarray, geometry: str, annotation_id: int, min_area_px: float) -> Any:
+    """The mask as COCO RLE (``geometry == "mask"``) or as its outline polygons; raises on an empty result."""
+    if area_of_mask(arr) == 0:
+        raise AnnotationError(f"annotation {annotation_id}: mask: expected a non-empty mask, got 0 pixels")
+    if geometry == "mask":
+        return mask_to_rle(arr)
+    polygons = mask_to_polygons(arr, min_area_px=min_area_px)
+    if not polygons:
+        raise AnnotationError(
+            f"annotation {annotation_id}: segmentation: expected at least one polygon of >= {min_area_px:g} "
+            f"px from the mask of {area_of_mask(arr)} px, got none"
+        )
+    return polygons
+
+
 def build_annotation(
     mask: np.ndarray,
     category: int | str,
@@ -247,18 +262,7 @@ def build_annotation(
     if arr.ndim != 2:
         raise AnnotationError(f"annotation {annotation_id}: mask: expected shape (H, W), got {arr.shape}")
     height, width = arr.shape
-    if area_of_mask(arr) == 0:
-        raise AnnotationError(f"annotation {annotation_id}: mask: expected a non-empty mask, got 0 pixels")
-    segmentation: Any
-    if cat.geometry == "mask":
-        segmentation = mask_to_rle(arr)
-    else:
-        segmentation = mask_to_polygons(arr, min_area_px=min_area_px)
-        if not segmentation:
-            raise AnnotationError(
-                f"annotation {annotation_id}: segmentation: expected at least one polygon of >= {min_area_px:g} "
-                f"px from the mask of {area_of_mask(arr)} px, got none"
-            )
+    segmentation = _segmentation(arr, cat.geometry, annotation_id, min_area_px)
     drawn = segmentation_to_mask(segmentation, height, width)
     if isinstance(attributes, Attributes):
         attrs = attributes

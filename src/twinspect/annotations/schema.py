@@ -31,6 +31,8 @@ from pydantic import (
     model_serializer,
 )
 
+from twinspect.core.errors import AnnotationError
+
 __all__ = [
     "FORMAT_VERSION",
     "Geometry",
@@ -129,7 +131,7 @@ class PartRef(BaseModel):
 
 def _check_part_key(value: Any) -> str | int:
     if isinstance(value, bool) or not isinstance(value, str | int):
-        raise ValueError(f"expected a part name (str) or index (int), got {value!r}")
+        raise AnnotationError(f"expected a part name (str) or index (int), got {value!r}")
     return value
 
 
@@ -200,9 +202,9 @@ class RleSegmentation(BaseModel):
 
 def _check_polygon(coords: list[float]) -> list[float]:
     if len(coords) % 2 != 0:
-        raise ValueError(f"expected an even number of coordinates (x, y pairs), got {len(coords)} coordinates")
+        raise AnnotationError(f"expected an even number of coordinates (x, y pairs), got {len(coords)} coordinates")
     if len(coords) < 6:
-        raise ValueError(
+        raise AnnotationError(
             f"expected at least 3 points (6 coordinates), got {len(coords) // 2} points ({len(coords)} coordinates)"
         )
     return coords
@@ -279,7 +281,7 @@ class DefectAnnotation(BaseModel):
     @classmethod
     def _bbox_size(cls, bbox: list[float]) -> list[float]:
         if bbox[2] < 0 or bbox[3] < 0:
-            raise ValueError(f"expected [x, y, w, h] with w, h >= 0, got {bbox}")
+            raise AnnotationError(f"expected [x, y, w, h] with w, h >= 0, got {bbox}")
         return bbox
 
     @model_serializer(mode="wrap")

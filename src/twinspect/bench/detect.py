@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from twinspect.core.errors import DataFormatError
+from twinspect.core.errors import ConfigError, DataFormatError
 
 __all__ = ["average_precision", "match_detections", "bench_detect", "IOU_TARGET"]
 
@@ -40,7 +40,7 @@ def average_precision(scores: np.ndarray, is_tp: np.ndarray, n_gt: int) -> float
     s = np.asarray(scores, np.float64).reshape(-1)
     tp = np.asarray(is_tp, bool).reshape(-1)
     if len(s) != len(tp):
-        raise ValueError(f"scores and is_tp must have one entry per detection, got {len(s)} and {len(tp)}")
+        raise ConfigError(f"scores and is_tp must have one entry per detection, got {len(s)} and {len(tp)}")
     if n_gt <= 0:
         return float("nan")
     if not len(s):
@@ -147,11 +147,6 @@ def bench_detect(
     """
     from twinspect.cad.loaders import load_assembly
     from twinspect.detect.onnx import OnnxDetector, OnnxDetectorConfig
-    from twinspect.detect.yolo_decode import box_iou
-    from twinspect.io.bop import image_path
-    from twinspect.io.images import read_rgb
-    from twinspect.render import create_renderer
-    from twinspect.train.randomize import mask_box
 
     dataset = Path(dataset)
     if not (dataset / "camera.json").is_file():
@@ -165,6 +160,58 @@ def bench_detect(
         frames = frames[:limit]
     if not frames:
         raise DataFormatError(f"{dataset}: no frames")
+    all_scores, all_tp, ious, inf_ms, tot_ms, rows, n_gt = _score_frames(det, model, frames, warmup, conf_threshold,
+                                                                        progress)
+    return _detect_report(onnx_path, dataset, det.imgsz, threads, len(frames), n_gt, all_scores, all_tp, ious,
+                          inf_ms, tot_ms, rows, conf_threshold)
+
+def _detect_report(onnx_path, dataset: Path, imgsz: int, threads: int, n_frames: int, n_gt: int,
+                   all_scores: list, all_tp: list, ious: list, inf_ms: list, tot_ms: list, rows: list,
+                   conf_threshold: float) -> dict:
+    """The JSON report of :func:`bench_detect` from its per-frame measurements."""
+    scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
+    tp = np.concatenate(all_tp) if all_tp else np.zeros(0, bool)
+    iou_arr = np.asarray(ious, np.float64)
+    at_conf = scores >= conf_threshold
+    ms = np.asarray(inf_ms)
+    tot = np.asarray(tot_ms)
+    return {
+        "detector": str(Path(onnx_path)),
+        "dataset": str(dataset),
+        "gt_box": "bbox of the nominal CAD model rendered at the scene_gt pose (projected GT pose)",
+        "imgsz": imgsz,
+        "threads": threads,
+        "n_frames": n_frames,
+        "n_gt": n_gt,
+        "map50": round(average_precision(scores, tp, n_gt), 4),
+        "conf_threshold": conf_threshold,
+        "recall_at_conf": round(float(tp[at_conf].sum()) / max(n_gt, 1), 4),
+        "false_positives_at_conf": int((~tp[at_conf]).sum()),
+        "iou": {
+            "mean": round(float(iou_arr.mean()), 4) if len(iou_arr) else None,
+            "median": round(float(np.median(iou_arr)), 4) if len(iou_arr) else None,
+            f"frac_ge_{IOU_TARGET}": round(float((iou_arr >= IOU_TARGET).mean()), 4) if len(iou_arr) else None,
+            "frac_ge_0.5": round(float((iou_arr >= 0.5).mean()), 4) if len(iou_arr) else None,
+        },
+        "ms": {
+            "inference_median": round(float(np.median(ms)), 2),
+            "inference_p90": round(float(np.percentile(ms, 90)), 2),
+            "total_median": round(float(np.median(tot)), 2),
+            "total_p90": round(float(np.percentile(tot, 90)), 2),
+        },
+        "worst_frames": sorted(rows, key=lambda r: r["iou"])[:5],
+    }
+
+
+
+def _score_frames(det, model, frames: list, warmup: int, conf_threshold: float, progress):
+    """Run the detector on every frame; scores, true-positive flags, box IoUs, timings and per-frame rows."""
+    from twinspect.detect.yolo_decode import box_iou
+    from twinspect.io.bop import image_path
+    from twinspect.io.images import read_rgb
+    from twinspect.render import create_renderer
+    from twinspect.train.randomize import mask_box
+
     all_scores, all_tp, ious, inf_ms, tot_ms, rows = [], [], [], [], [], []
     n_gt = 0
     with create_renderer(model) as renderer:
@@ -191,35 +238,4 @@ def bench_detect(
                 rows.append({"scene": sd.name, "im_id": im_id, "iou": round(iou, 4), "score": round(score, 4)})
             if progress:
                 progress("frames", k + 1, len(frames))
-    scores = np.concatenate(all_scores) if all_scores else np.zeros(0)
-    tp = np.concatenate(all_tp) if all_tp else np.zeros(0, bool)
-    iou_arr = np.asarray(ious, np.float64)
-    at_conf = scores >= conf_threshold
-    ms = np.asarray(inf_ms)
-    tot = np.asarray(tot_ms)
-    return {
-        "detector": str(Path(onnx_path)),
-        "dataset": str(dataset),
-        "gt_box": "bbox of the nominal CAD model rendered at the scene_gt pose (projected GT pose)",
-        "imgsz": det.imgsz,
-        "threads": threads,
-        "n_frames": len(frames),
-        "n_gt": n_gt,
-        "map50": round(average_precision(scores, tp, n_gt), 4),
-        "conf_threshold": conf_threshold,
-        "recall_at_conf": round(float(tp[at_conf].sum()) / max(n_gt, 1), 4),
-        "false_positives_at_conf": int((~tp[at_conf]).sum()),
-        "iou": {
-            "mean": round(float(iou_arr.mean()), 4) if len(iou_arr) else None,
-            "median": round(float(np.median(iou_arr)), 4) if len(iou_arr) else None,
-            f"frac_ge_{IOU_TARGET}": round(float((iou_arr >= IOU_TARGET).mean()), 4) if len(iou_arr) else None,
-            "frac_ge_0.5": round(float((iou_arr >= 0.5).mean()), 4) if len(iou_arr) else None,
-        },
-        "ms": {
-            "inference_median": round(float(np.median(ms)), 2),
-            "inference_p90": round(float(np.percentile(ms, 90)), 2),
-            "total_median": round(float(np.median(tot)), 2),
-            "total_p90": round(float(np.percentile(tot, 90)), 2),
-        },
-        "worst_frames": sorted(rows, key=lambda r: r["iou"])[:5],
-    }
+    return all_scores, all_tp, ious, inf_ms, tot_ms, rows, n_gt

@@ -94,7 +94,6 @@ def bench_render(
         "render_ms_median", "render_ms_p90", "write_ms_median", "rss_delta_mb"}...], "peak_rss_mb"}``.
         ``rss_delta_mb`` is the resident memory the engine added (context, upload, buffers) in this process.
     """
-    from twinspect.io.images import write_depth, write_rgb
     from twinspect.render.base import available_backends, create_renderer
 
     if model is None:
@@ -116,38 +115,8 @@ def bench_render(
     results = []
     with tempfile.TemporaryDirectory(prefix="twinspect-bench-") as tmp:
         for w, h in sizes:
-            cam = _camera_for(w, h)
-            poses = random_view_poses(model, cam, frames, seed=seed)
-            times = {e: [] for e in engines}
-            writes = {e: [] for e in engines}
-            covered = {e: [] for e in engines}
-            for e in engines:  # warm-up: first frame allocates buffers of this size
-                before = _rss_mb()
-                renderers[e].render(poses[0], cam)
-                rss_delta[e] += _rss_mb() - before
-            for i, pose in enumerate(poses):
-                for e in engines:
-                    t0 = time.perf_counter()
-                    r = renderers[e].render(pose, cam)
-                    times[e].append(time.perf_counter() - t0)
-                    covered[e].append(int(r.mask.sum()))
-                    t0 = time.perf_counter()
-                    write_rgb(Path(tmp) / f"{e}_rgb.png", r.rgb)
-                    write_depth(Path(tmp) / f"{e}_depth.png", r.depth_mm, 0.1)
-                    writes[e].append(time.perf_counter() - t0)
-                if progress is not None:
-                    progress(f"{w}x{h}", i + 1, len(poses))
-            for e in engines:
-                t = np.asarray(times[e]) * 1000
-                results.append({
-                    "engine": e, "width": w, "height": h, "frames": frames,
-                    "init_s": round(init_s[e], 4),
-                    "render_ms_median": round(float(np.median(t)), 3),
-                    "render_ms_p90": round(float(np.percentile(t, 90)), 3),
-                    "write_ms_median": round(float(np.median(writes[e]) * 1000), 3),
-                    "mean_object_px": round(float(np.mean(covered[e])), 1),
-                    "rss_delta_mb": round(rss_delta[e], 1),
-                })
+            results += _time_size(model, renderers, engines, w, h, frames, seed, Path(tmp), init_s, rss_delta,
+                                  progress)
     for r in renderers.values():
         r.close()
     by = {(r["engine"], r["width"]): r["render_ms_median"] for r in results}
@@ -165,6 +134,47 @@ def bench_render(
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "cpu_count": os.cpu_count(),
     }
+
+
+def _time_size(model: TwinModel, renderers: dict, engines: list[str], w: int, h: int, frames: int, seed: int,
+               tmp: Path, init_s: dict, rss_delta: dict, progress) -> list[dict]:
+    """One image size: every engine on the same poses, interleaved; a result row per engine."""
+    from twinspect.io.images import write_depth, write_rgb
+
+    cam = _camera_for(w, h)
+    poses = random_view_poses(model, cam, frames, seed=seed)
+    times: dict[str, list[float]] = {e: [] for e in engines}
+    writes: dict[str, list[float]] = {e: [] for e in engines}
+    covered: dict[str, list[int]] = {e: [] for e in engines}
+    for e in engines:  # warm-up: first frame allocates buffers of this size
+        before = _rss_mb()
+        renderers[e].render(poses[0], cam)
+        rss_delta[e] += _rss_mb() - before
+    for i, pose in enumerate(poses):
+        for e in engines:
+            t0 = time.perf_counter()
+            r = renderers[e].render(pose, cam)
+            times[e].append(time.perf_counter() - t0)
+            covered[e].append(int(r.mask.sum()))
+            t0 = time.perf_counter()
+            write_rgb(tmp / f"{e}_rgb.png", r.rgb)
+            write_depth(tmp / f"{e}_depth.png", r.depth_mm, 0.1)
+            writes[e].append(time.perf_counter() - t0)
+        if progress is not None:
+            progress(f"{w}x{h}", i + 1, len(poses))
+    rows = []
+    for e in engines:
+        t = np.asarray(times[e]) * 1000
+        rows.append({
+            "engine": e, "width": w, "height": h, "frames": frames,
+            "init_s": round(init_s[e], 4),
+            "render_ms_median": round(float(np.median(t)), 3),
+            "render_ms_p90": round(float(np.percentile(t, 90)), 3),
+            "write_ms_median": round(float(np.median(writes[e]) * 1000), 3),
+            "mean_object_px": round(float(np.mean(covered[e])), 1),
+            "rss_delta_mb": round(rss_delta[e], 1),
+        })
+    return rows
 
 
 def plot_render_bench(report: dict, path: str | os.PathLike) -> Path:

@@ -62,14 +62,14 @@ class PoseSpec(_Strict):
         try:
             check_rotation(v, name="R")
         except TwinspectError as exc:
-            raise ValueError(str(exc)) from None
+            raise ModelError(str(exc)) from None
         return v
 
     @field_validator("t_mm")
     @classmethod
     def _three(cls, v):
         if len(v) != 3:
-            raise ValueError(f"t_mm must have 3 values, got {len(v)}")
+            raise ModelError(f"t_mm must have 3 values, got {len(v)}")
         return v
 
 
@@ -81,7 +81,7 @@ class BoxPrimitive(_Strict):
     @classmethod
     def _size(cls, v):
         if len(v) != 3 or min(v) <= 0:
-            raise ValueError(f"size_mm must be 3 positive lengths, got {v}")
+            raise ModelError(f"size_mm must be 3 positive lengths, got {v}")
         return v
 
 
@@ -102,7 +102,7 @@ class AnnulusPrimitive(_Strict):
     @model_validator(mode="after")
     def _radii(self):
         if self.inner_radius_mm >= self.outer_radius_mm:
-            raise ValueError("inner_radius_mm must be smaller than outer_radius_mm")
+            raise ModelError("inner_radius_mm must be smaller than outer_radius_mm")
         return self
 
 
@@ -133,13 +133,13 @@ class PartSpec(_Strict):
     @classmethod
     def _color(cls, v):
         if len(v) != 3 or min(v) < 0 or max(v) > 255:
-            raise ValueError(f"color must be 3 integers in 0..255, got {v}")
+            raise ModelError(f"color must be 3 integers in 0..255, got {v}")
         return v
 
     @model_validator(mode="after")
     def _one_geometry(self):
         if (self.mesh is None) == (self.primitive is None):
-            raise ValueError("give exactly one of 'mesh' or 'primitive'")
+            raise ModelError("give exactly one of 'mesh' or 'primitive'")
         return self
 
 
@@ -153,9 +153,9 @@ class IgnoreBoxSpec(_Strict):
     @model_validator(mode="after")
     def _box(self):
         if len(self.min_mm) != 3 or len(self.max_mm) != 3:
-            raise ValueError(f"ignore box {self.name!r}: 'min_mm' and 'max_mm' need 3 numbers each")
+            raise ModelError(f"ignore box {self.name!r}: 'min_mm' and 'max_mm' need 3 numbers each")
         if not all(a < b for a, b in zip(self.min_mm, self.max_mm, strict=True)):
-            raise ValueError(f"ignore box {self.name!r}: 'min_mm' {self.min_mm} must be below 'max_mm' {self.max_mm}")
+            raise ModelError(f"ignore box {self.name!r}: 'min_mm' {self.min_mm} must be below 'max_mm' {self.max_mm}")
         return self
 
 
@@ -178,10 +178,10 @@ class AssemblySpec(_Strict):
         names = [p.name for p in self.parts]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise ValueError(f"part names must be unique, duplicated: {dup}")
+            raise ModelError(f"part names must be unique, duplicated: {dup}")
         for i, p in enumerate(self.parts):
             if p.mesh is not None and p.unit is None and self.mesh_unit is None:
-                raise ValueError(
+                raise ModelError(
                     f"parts[{i}] ({p.name!r}) uses a mesh file but no unit is declared: set 'mesh_unit' "
                     f"(one of {sorted(UNIT_TO_MM)}) at the top or 'unit' in the part"
                 )

@@ -212,15 +212,21 @@ class TwinModel:
             mesh.remove_unreferenced_vertices()
         return mesh
 
-    def sample_points(self, n: int, seed: int = 0) -> np.ndarray:
-        """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
+    def sample_surface(self, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm, and their (n, 3) face
+        normals."""
         rng = np.random.default_rng(seed)
         areas = self.face_areas_mm2
         idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
         tri = self.vertices_mm[self.faces[idx]].astype(np.float64)
         r1, r2 = rng.random((2, n, 1))
         s = np.sqrt(r1)
-        return (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
+        pts = (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
+        return pts, self.face_normals[idx].astype(np.float64)
+
+    def sample_points(self, n: int, seed: int = 0) -> np.ndarray:
+        """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
+        return self.sample_surface(n, seed)[0]
 
     def with_ignore_regions(self, regions) -> TwinModel:
         """This model with ``regions`` (IgnoreBox, or ``(min_mm, max_mm)`` pairs) as its don't-care regions."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,18 @@ def _echo_json(obj: Any) -> None:
 
 def _require_dataset(directory: Path) -> None:
     if not directory.is_dir():
-        fail(escape(f"{directory}: expected a dataset folder, got no such folder"), code=2)
+        fail(f"{directory}: expected a dataset folder, got no such folder", code=2)
+
+
+def _read_valid(directory: Path, read: Callable[[Path], Any]) -> Any:
+    """``read(directory)`` of a dataset whose annotations validate; exit 1 pointing at ``validate`` otherwise."""
+    from twinspect.core.errors import AnnotationError
+
+    _require_dataset(directory)
+    try:
+        return read(directory)
+    except AnnotationError as exc:
+        fail(f"{exc}\n(run 'twinspect annotations validate {directory}' for every error)", code=1)
 
 
 @app.command("validate")
@@ -47,8 +59,8 @@ def validate(
     else:
         for line in report.lines():
             typer.echo(line)
-        typer.echo(f"{len(report.issues)} error(s) in {directory}", err=True)
-    raise typer.Exit(0 if report.ok else 1)
+    if not report.ok:
+        fail(f"{len(report.issues)} error(s) in {directory}", code=1)
 
 
 def _stats_tables(stats: dict[str, Any]) -> list[Table]:
@@ -95,13 +107,8 @@ def stats(
 ) -> None:
     """Count images and defects per category, super-category and scene."""
     from twinspect.annotations import dataset_stats
-    from twinspect.core.errors import AnnotationError
 
-    _require_dataset(directory)
-    try:
-        result = dataset_stats(directory)
-    except AnnotationError as exc:
-        fail(escape(f"{exc}\n(run 'twinspect annotations validate {directory}' for every error)"), code=1)
+    result = _read_valid(directory, dataset_stats)
     if json_out:
         _echo_json(result)
         return
@@ -116,13 +123,8 @@ def flatten(
 ) -> None:
     """Write one COCO file for the whole dataset (ids renumbered, file names relative to DIR)."""
     from twinspect.annotations import to_flat_coco, write_json_atomic
-    from twinspect.core.errors import AnnotationError
 
-    _require_dataset(directory)
-    try:
-        coco = to_flat_coco(directory)
-    except AnnotationError as exc:
-        fail(escape(f"{exc}\n(run 'twinspect annotations validate {directory}' for every error)"), code=1)
+    coco = _read_valid(directory, to_flat_coco)
     write_json_atomic(out, coco, coco_layout=True)
     typer.echo(f"wrote {out}: {len(coco['images'])} images, {len(coco['annotations'])} annotations")
 

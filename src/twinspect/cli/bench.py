@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from twinspect.cli.common import console, print_json, progress_bar
+from twinspect.cli.common import console, fail, print_json, progress_bar
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -36,7 +36,7 @@ def render(
     from twinspect.cad.loaders import load_model
 
     if (width is None) != (height is None):
-        raise typer.BadParameter("give both --width and --height")
+        fail("give both --width and --height")
     if mesh is not None:
         model, name = load_model(mesh, unit=mesh_unit), str(mesh)
     else:

@@ -5,21 +5,33 @@ from __future__ import annotations
 import json
 import sys
 from contextlib import contextmanager
+from typing import NoReturn
 
+import click
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from twinspect.core.errors import TwinspectError
+from twinspect.core.errors import TwinspectError, UsageError
 
 err_console = Console(stderr=True)
 console = Console()
 
 
-def fail(message: str, code: int = 2) -> None:
-    """Print ``error: message`` on one line to stderr and exit with ``code``."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
+class CommandError(UsageError, click.ClickException):
+    """A command stopped on bad usage or input: one line on stderr, exit ``exit_code`` (also when the typer app is
+    run on its own, where click prints it)."""
+
+    def __init__(self, message: str, exit_code: int = 2) -> None:
+        UsageError.__init__(self, message, exit_code)
+        click.ClickException.__init__(self, message)
+        self.exit_code = int(exit_code)
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Stop the command: :func:`run_cli` prints ``error: message`` on one line to stderr and exits with ``code``."""
+    raise CommandError(message, exit_code=code)
 
 
 def print_json(obj) -> None:
@@ -49,20 +61,18 @@ def progress_bar(quiet: bool = False):
         yield update
 
 
-def run_cli(app, argv: list[str]) -> int:
+def run_cli(app: typer.Typer, argv: list[str]) -> int:
+    """Run the typer ``app``; a :class:`TwinspectError` becomes one line on stderr and exit code 2 (or its own)."""
     try:
         rc = app(args=argv, standalone_mode=False, prog_name="twinspect")
     except typer.Exit as exc:
         return exc.exit_code
     except TwinspectError as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        return 2
-    except Exception as exc:  # click usage errors (typer may ship its own copy of click)
-        name = type(exc).__name__
-        if name == "Abort":
-            return 130
-        if hasattr(exc, "show") and hasattr(exc, "exit_code"):
-            exc.show()
-            return 2 if name in ("UsageError", "BadParameter", "NoSuchOption", "MissingParameter") else exc.exit_code
-        raise
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        return int(getattr(exc, "exit_code", 2))
+    except click.exceptions.Abort:
+        return 130
+    except click.exceptions.ClickException as exc:  # usage errors: wrong or missing options
+        exc.show()
+        return 2 if isinstance(exc, click.exceptions.UsageError) else exc.exit_code
     return rc if isinstance(rc, int) else 0

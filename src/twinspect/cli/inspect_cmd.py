@@ -55,21 +55,9 @@ def inspect(
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Inspect one RGB-D frame (--rgb/--depth/--camera/--model) or a whole dataset (--dataset)."""
-    from twinspect.io.atomic import write_json
-
     if dataset is not None:
-        from twinspect.inspect.dataset import inspect_dataset
-
-        if not dataset.is_dir():
-            fail(f"--dataset {dataset}: no such folder")
-        ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
-                         _ignore_boxes(ignore_box))
-        with progress_bar(quiet or json_out) as update:
-            info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
-        if json_out:
-            print_json(info)
-        elif not quiet:
-            console.print(f"inspected {info['inspected']} scenes ({info['skipped']} already done) into [bold]{out}[/]")
+        _inspect_dataset(dataset, out, model, mesh_unit, detector, renderer, images, resume, ignore_box, json_out,
+                         quiet)
         return
     missing = [n for n, v in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth))
                if v is None]
@@ -79,7 +67,6 @@ def inspect(
         if not p.is_file():
             fail(f"{name} {p}: file not found")
     from twinspect.core.frame import RGBDFrame
-    from twinspect.inspect.outputs import result_record, write_frame_images
     from twinspect.io.bop import read_camera_json
     from twinspect.io.images import read_depth, read_rgb
 
@@ -95,27 +82,57 @@ def inspect(
         initial = read_pose_file(pose)[0]
     ins = _inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box))
     res = ins.inspect(frame, initial_pose=initial, pose_source="external")
-    record = result_record(res, {"rgb": str(rgb), "depth": str(depth)})
-    write_frame_images(res, frame, out, "frame")
-    write_json(out / "result.json", record)
-    from twinspect.annotations import new_defect_file, write_defects
-    from twinspect.inspect.verdicts import verdicts_to_annotations
-
-    img = {"id": 0, "file_name": str(rgb.name), "width": intr.width, "height": intr.height, "scene_id": 0, "im_id": 0}
-    write_defects(out / "defects.json", new_defect_file([img], verdicts_to_annotations(res.verdicts, 0, 1, ins.model)))
+    record = _write_frame_outputs(res, frame, ins.model, rgb, depth, out)
     if json_out:
         print_json(record)
     elif not quiet:
-        from rich.table import Table
+        _print_verdicts(res, out)
 
-        t = Table(title=f"pose {res.pose_status} ({res.pose_source}) {res.reason}")
-        for c in ("part", "type", "verdict", "score"):
-            t.add_column(c)
-        for v in res.verdicts:
-            style = "green" if v.verdict == "ok" else ("dim" if v.verdict == "unknown" else "bold red")
-            t.add_row(v.part_name, v.part_type, f"[{style}]{v.verdict}[/]", f"{v.score:.2f}")
-        console.print(t)
-        console.print(f"results in [bold]{out}[/] ({res.timings_ms['total']:.0f} ms)")
+
+def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: str | None, detector: str,
+                     renderer: str, images: bool, resume: bool, ignore_box: list[str] | None, json_out: bool,
+                     quiet: bool) -> None:
+    from twinspect.inspect.dataset import inspect_dataset
+
+    if not dataset.is_dir():
+        fail(f"--dataset {dataset}: no such folder")
+    ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
+                     _ignore_boxes(ignore_box))
+    with progress_bar(quiet or json_out) as update:
+        info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
+    if json_out:
+        print_json(info)
+    elif not quiet:
+        console.print(f"inspected {info['inspected']} scenes ({info['skipped']} already done) into [bold]{out}[/]")
+
+
+def _write_frame_outputs(res, frame, model, rgb: Path, depth: Path, out: Path) -> dict:
+    """``result.json``, ``defects.json`` and the images of a single-frame inspection; returns the record."""
+    from twinspect.annotations import new_defect_file, write_defects
+    from twinspect.inspect.outputs import result_record, write_frame_images
+    from twinspect.inspect.verdicts import verdicts_to_annotations
+    from twinspect.io.atomic import write_json
+
+    record = result_record(res, {"rgb": str(rgb), "depth": str(depth)})
+    write_frame_images(res, frame, out, "frame")
+    write_json(out / "result.json", record)
+    intr = frame.intrinsics
+    img = {"id": 0, "file_name": str(rgb.name), "width": intr.width, "height": intr.height, "scene_id": 0, "im_id": 0}
+    write_defects(out / "defects.json", new_defect_file([img], verdicts_to_annotations(res.verdicts, 0, 1, model)))
+    return record
+
+
+def _print_verdicts(res, out: Path) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"pose {res.pose_status} ({res.pose_source}) {res.reason}")
+    for c in ("part", "type", "verdict", "score"):
+        t.add_column(c)
+    for v in res.verdicts:
+        style = "green" if v.verdict == "ok" else ("dim" if v.verdict == "unknown" else "bold red")
+        t.add_row(v.part_name, v.part_type, f"[{style}]{v.verdict}[/]", f"{v.score:.2f}")
+    console.print(t)
+    console.print(f"results in [bold]{out}[/] ({res.timings_ms['total']:.0f} ms)")
 
 
 def evaluate(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,7 +26,8 @@ from twinspect.compare.regions import (
     silhouette_bleed_band_px,
     silhouette_distance_px,
 )
-from twinspect.core.errors import FrameError
+from twinspect.core.config import check_choice, check_ints, check_non_negative, check_positive
+from twinspect.core.errors import ConfigError, FrameError
 from twinspect.core.frame import RGBDFrame
 from twinspect.render.base import Render
 
@@ -103,24 +105,17 @@ class CompareConfig:
     min_region_px: int = 20
 
     def __post_init__(self) -> None:
-        for name in ("depth_threshold_mm", "delta_e_threshold"):
-            v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be > 0 or None (auto), got {v!r}")
+        check_positive(self, "depth_threshold_mm", "delta_e_threshold", allow_none=True)
+        check_non_negative(self, "noise_k", "pose_tolerance_mm", "lightness_weight", "occlusion_mm", "depth_floor_mm",
+                           "depth_ceiling_mm", "delta_e_floor", "delta_e_ceiling", "silhouette_jump_mm")
         if self.depth_floor_mm > self.depth_ceiling_mm or self.delta_e_floor > self.delta_e_ceiling:
-            raise ValueError("threshold floors must not exceed their ceilings")
-        for name in ("noise_k", "pose_tolerance_mm", "lightness_weight", "occlusion_mm"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if self.silhouette_band_px is not None and (int(self.silhouette_band_px) != self.silhouette_band_px
-                                                    or self.silhouette_band_px < 0):
-            raise ValueError(f"silhouette_band_px must be an integer >= 0 or None, got {self.silhouette_band_px!r}")
-        for name in ("occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px",
-                     "min_region_px"):
-            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {getattr(self, name)!r}")
-        if self.color_mode not in ("lab", "normalized"):
-            raise ValueError(f"color_mode must be 'lab' or 'normalized', got {self.color_mode!r}")
+            raise ConfigError("CompareConfig: threshold floors must not exceed their ceilings, got depth "
+                              f"{self.depth_floor_mm}-{self.depth_ceiling_mm} mm, ΔE "
+                              f"{self.delta_e_floor}-{self.delta_e_ceiling}")
+        check_ints(self, "silhouette_band_px", allow_none=True)
+        check_ints(self, "occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px",
+                   "min_region_px")
+        check_choice(self, "color_mode", ("lab", "normalized"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,12 +214,60 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         raise FrameError(f"render is {render.depth_mm.shape} but the frame is {frame.depth_mm.shape}")
     if ignore is not None and np.shape(ignore) != render.depth_mm.shape:
         raise FrameError(f"ignore mask is {np.shape(ignore)} but the render is {render.depth_mm.shape}")
-    k = frame.intrinsics
     dd = depth_deviation(render.depth_mm, frame.depth_mm)
     judged = part_interiors(render.part_id, cfg.edge_band_px)
     ignored = np.zeros(render.depth_mm.shape, bool) if ignore is None else np.asarray(ignore, bool)
     if ignore is not None:
         judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
+    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg)
+    nearer = clean_mask(dc.nearer_raw, cfg.open_px, cfg.close_px) & dc.usable
+    farther = clean_mask(dc.farther_raw, cfg.open_px, cfg.close_px) & dc.usable
+    agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
+    de, de_thr, gain, colour = _colour_candidates(render, frame, judged, dc.occluded, agree, nearer | farther,
+                                                  dc.bleed, cfg)
+    regions = (
+        find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=cfg.min_region_px)
+        + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=cfg.min_region_px)
+        + find_regions(colour, de, "color", judged, min_area_px=cfg.min_region_px)
+    )
+    return Comparison(
+        depth=dd,
+        delta_e=de,
+        occluded=dc.occluded,
+        judged_part_id=judged,
+        usable=dc.usable,
+        farther_tolerance_mm=dc.far_tol,
+        nearer_tolerance_mm=dc.near_tol,
+        nearer=nearer,
+        farther=farther,
+        color=colour,
+        nearer_raw=dc.nearer_raw,
+        farther_raw=dc.farther_raw,
+        regions=tuple(regions),
+        depth_threshold_mm=dc.threshold_mm,
+        delta_e_threshold=de_thr,
+        gain_rgb=gain,
+        ignored=ignored,
+        silhouette_band_px=dc.band_px,
+    )
+
+
+class _DepthCandidates(NamedTuple):
+    occluded: np.ndarray
+    usable: np.ndarray
+    threshold_mm: float
+    far_tol: np.ndarray
+    near_tol: np.ndarray
+    nearer_raw: np.ndarray
+    farther_raw: np.ndarray
+    bleed: np.ndarray | None
+    band_px: int
+
+
+def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
+                      cfg: CompareConfig) -> _DepthCandidates:
+    """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped)."""
+    k = frame.intrinsics
     twin = render.mask
     # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
     grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k,
@@ -256,10 +299,14 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
             bleed = twin & (dist <= band_px)
             nearer_raw &= ~bleed
             farther_raw &= ~bleed
-    nearer = clean_mask(nearer_raw, cfg.open_px, cfg.close_px) & usable
-    farther = clean_mask(farther_raw, cfg.open_px, cfg.close_px) & usable
-    agree = usable & ~nearer_raw & ~farther_raw
+    return _DepthCandidates(occluded, usable, thr, far_tol, near_tol, nearer_raw, farther_raw, bleed, band_px)
 
+
+def _colour_candidates(render: Render, frame: RGBDFrame, judged: np.ndarray, occluded: np.ndarray, agree: np.ndarray,
+                       depth_defect: np.ndarray, bleed: np.ndarray | None, cfg: CompareConfig
+                       ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """ΔE map, its threshold, the white-balance gain and the cleaned colour mask (where the geometry agrees)."""
+    twin = render.mask
     colour_px = twin & ~occluded
     fit = agree & (judged >= 0)
     if not fit.any():  # no depth to tell agreeing pixels: fit on all judged colour pixels
@@ -268,7 +315,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     de = color_deviation(render.rgb, frame.rgb, colour_px, cfg.color_mode, fit_mask=fit,
                          lightness_weight=cfg.lightness_weight,
                          gain=gain if cfg.color_mode == "normalized" else None)
-    geometry_ok = colour_px & ~nearer & ~farther
+    geometry_ok = colour_px & ~depth_defect
     if cfg.delta_e_threshold is not None:
         de_thr = float(cfg.delta_e_threshold)
     else:
@@ -279,29 +326,4 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     if bleed is not None:
         colour_raw &= ~bleed
     colour = clean_mask(colour_raw, cfg.open_px, cfg.close_px) & geometry_ok
-
-    regions = (
-        find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=cfg.min_region_px)
-        + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=cfg.min_region_px)
-        + find_regions(colour, de, "color", judged, min_area_px=cfg.min_region_px)
-    )
-    return Comparison(
-        depth=dd,
-        delta_e=de,
-        occluded=occluded,
-        judged_part_id=judged,
-        usable=usable,
-        farther_tolerance_mm=far_tol,
-        nearer_tolerance_mm=near_tol,
-        nearer=nearer,
-        farther=farther,
-        color=colour,
-        nearer_raw=nearer_raw,
-        farther_raw=farther_raw,
-        regions=tuple(regions),
-        depth_threshold_mm=thr,
-        delta_e_threshold=de_thr,
-        gain_rgb=gain,
-        ignored=ignored,
-        silhouette_band_px=band_px,
-    )
+    return de, de_thr, gain, colour

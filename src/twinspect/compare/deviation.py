@@ -16,7 +16,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
-from twinspect.core.errors import FrameError
+from twinspect.core.errors import ConfigError, FrameError
 
 __all__ = [
     "DepthDeviation",
@@ -244,9 +244,9 @@ def color_deviation(
     shape = r.shape[:2]
     m = _check_mask(mask, shape, "mask")
     if mode not in ("lab", "normalized"):
-        raise ValueError(f"color mode must be 'lab' or 'normalized', got {mode!r}")
+        raise ConfigError(f"color mode must be 'lab' or 'normalized', got {mode!r}")
     if not np.isfinite(lightness_weight) or lightness_weight < 0:
-        raise ValueError(f"lightness_weight must be a finite number >= 0, got {lightness_weight!r}")
+        raise ConfigError(f"lightness_weight must be a finite number >= 0, got {lightness_weight!r}")
     out = np.full(shape, np.nan, np.float32)
     if not m.any():
         return out
@@ -257,7 +257,7 @@ def color_deviation(
         fm = m if fit_mask is None else _check_mask(fit_mask, shape, "fit_mask") & m
         g = fit_channel_gain(r, f, fm, min_fit_pixels) if gain is None else np.asarray(gain, np.float64)
         if g.shape != (3,):
-            raise ValueError(f"gain must have shape (3,), got {g.shape}")
+            raise FrameError(f"gain must have shape (3,), got {g.shape}")
         gains = np.tile(g, (int(m.sum()), 1))
         if part_id is not None:
             pid = np.asarray(part_id)

@@ -7,7 +7,7 @@ from typing import Literal
 
 import numpy as np
 
-from twinspect.core.errors import FrameError
+from twinspect.core.errors import ConfigError, FrameError
 
 __all__ = [
     "RegionKind",
@@ -251,7 +251,7 @@ def find_regions(
     import cv2
 
     if kind not in _KINDS:
-        raise ValueError(f"region kind must be one of {_KINDS}, got {kind!r}")
+        raise ConfigError(f"region kind must be one of {_KINDS}, got {kind!r}")
     cand = np.asarray(candidates, bool)
     dev = np.abs(np.asarray(deviation, np.float64))
     if cand.ndim != 2 or dev.shape != cand.shape:

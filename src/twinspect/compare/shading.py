@@ -27,7 +27,7 @@ import numpy as np
 
 from twinspect.compare.deviation import delta_e, linear_to_srgb, rgb_to_lab, srgb_to_linear
 from twinspect.core.camera import CameraIntrinsics
-from twinspect.core.errors import FrameError
+from twinspect.core.errors import ConfigError, FrameError
 
 __all__ = [
     "ColorSpace",
@@ -172,7 +172,7 @@ def measure_part_colors(
         Parts with fewer pixels are not measured (``observed`` NaN).
     """
     if space not in _SPACES:
-        raise ValueError(f"colour space must be one of {_SPACES}, got {space!r}")
+        raise ConfigError(f"colour space must be one of {_SPACES}, got {space!r}")
     f = np.asarray(frame_rgb)
     r = np.asarray(render_rgb)
     pid = np.asarray(part_id)
@@ -322,7 +322,7 @@ def fit_shading(
     if sat.shape != alb.shape:
         raise FrameError(f"saturated must be {alb.shape}, got {sat.shape}")
     if space not in _SPACES:
-        raise ValueError(f"colour space must be one of {_SPACES}, got {space!r}")
+        raise ConfigError(f"colour space must be one of {_SPACES}, got {space!r}")
     have = np.all(np.isfinite(obs), axis=1)
     w0 = have.astype(np.float64)
     if not have.any():

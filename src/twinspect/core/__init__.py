@@ -1,10 +1,11 @@
-"""Core types shared by every pipeline stage."""
+"""Core types shared by every pipeline stage: camera, pose, frame, errors, config validators, depth geometry."""
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import (
     AnnotationError,
     BackendUnavailableError,
     CameraError,
+    ConfigError,
     DataFormatError,
     DetectionError,
     FrameError,
@@ -13,8 +14,10 @@ from twinspect.core.errors import (
     RegistrationError,
     RenderError,
     TwinspectError,
+    UsageError,
 )
-from twinspect.core.frame import RGBDFrame
+from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.geometry import Plane, box_mask, check_box, fit_plane, grow_box
 from twinspect.core.pose import Pose, check_rotation
 
 __all__ = [
@@ -22,15 +25,23 @@ __all__ = [
     "BackendUnavailableError",
     "CameraError",
     "CameraIntrinsics",
+    "ConfigError",
     "DataFormatError",
     "DetectionError",
     "FrameError",
     "ModelError",
+    "Plane",
     "Pose",
     "PoseError",
     "RGBDFrame",
     "RegistrationError",
     "RenderError",
     "TwinspectError",
+    "UsageError",
+    "box_mask",
+    "check_box",
+    "check_frame",
     "check_rotation",
+    "fit_plane",
+    "grow_box",
 ]

@@ -18,6 +18,8 @@ __all__ = [
     "AnnotationError",
     "DetectionError",
     "RegistrationError",
+    "ConfigError",
+    "UsageError",
 ]
 
 
@@ -63,3 +65,15 @@ class DetectionError(TwinspectError, ValueError):
 
 class RegistrationError(TwinspectError, ValueError):
     """Pose estimation or refinement was given unusable input."""
+
+
+class ConfigError(TwinspectError, ValueError):
+    """A setting of a config object (ICPConfig, CompareConfig, ...) is out of its range or of the wrong kind."""
+
+
+class UsageError(TwinspectError):
+    """A command line was used wrongly (missing or contradicting options); the CLI exits with ``exit_code``."""
+
+    def __init__(self, message: str, exit_code: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = int(exit_code)

@@ -9,7 +9,7 @@ import numpy as np
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import FrameError
 
-__all__ = ["RGBDFrame"]
+__all__ = ["RGBDFrame", "check_frame"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,3 +56,33 @@ class RGBDFrame:
     def valid(self) -> np.ndarray:
         """(H, W) bool: pixels with a depth measurement."""
         return self.depth_mm > 0
+
+
+def check_frame(frame: object, where: str = "frame") -> np.ndarray:
+    """``frame``'s depth as (H, W) float32 mm, once the frame is known to be usable for geometric work.
+
+    An :class:`RGBDFrame` was validated when it was made (shape, dtype, NaN, sign, size against the intrinsics);
+    any other object with ``depth_mm`` and ``intrinsics`` (and optionally ``rgb``) is validated by building one.
+    What remains to check is that the depth has a valid pixel at all.
+
+    Raises
+    ------
+    FrameError
+        Not a frame, or a frame whose depth fails :class:`RGBDFrame`'s checks or has no valid pixel.
+    """
+    if not isinstance(frame, RGBDFrame):
+        depth = getattr(frame, "depth_mm", None)
+        intr = getattr(frame, "intrinsics", None)
+        if depth is None or not isinstance(intr, CameraIntrinsics):
+            raise FrameError(f"{where}: expected an RGBDFrame, got {type(frame).__name__}")
+        depth = np.asarray(depth)
+        rgb = getattr(frame, "rgb", None)
+        if rgb is None:
+            rgb = np.zeros(depth.shape[:2] + (3,), np.uint8)
+        try:
+            frame = RGBDFrame(rgb, depth, intr)
+        except FrameError as exc:
+            raise FrameError(f"{where}: {exc}") from None
+    if not frame.valid.any():
+        raise FrameError(f"{where}: depth has no valid pixel (all zero)")
+    return frame.depth_mm

@@ -21,9 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from twinspect.cad.model import TwinModel
+from twinspect.core.config import check_fractions, check_ints
 from twinspect.core.errors import DetectionError
 from twinspect.core.frame import RGBDFrame
-from twinspect.detect.base import Detection, box_mask
+from twinspect.core.geometry import box_mask
+from twinspect.detect.base import Detection
 from twinspect.detect.yolo_decode import decode_yolov8, letterbox, nms
 
 __all__ = [
@@ -70,14 +72,9 @@ class OnnxDetectorConfig:
     spinning: bool = False
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.conf_threshold <= 1.0:
-            raise DetectionError(f"conf_threshold must be in [0, 1], got {self.conf_threshold}")
-        if not 0.0 <= self.iou_threshold <= 1.0:
-            raise DetectionError(f"iou_threshold must be in [0, 1], got {self.iou_threshold}")
-        if self.max_detections < 1:
-            raise DetectionError(f"max_detections must be >= 1, got {self.max_detections}")
-        if self.threads < 0:
-            raise DetectionError(f"threads must be >= 0, got {self.threads}")
+        check_fractions(self, "conf_threshold", "iou_threshold")
+        check_ints(self, "max_detections", minimum=1)
+        check_ints(self, "threads")
 
 
 @dataclass(frozen=True)

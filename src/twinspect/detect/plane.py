@@ -14,10 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from twinspect.cad.model import TwinModel
-from twinspect.core.errors import DetectionError
-from twinspect.core.frame import RGBDFrame
-from twinspect.detect.base import Detection, box_mask, check_frame
-from twinspect.detect.geometry import Plane, fit_plane
+from twinspect.core.config import check_fractions, check_ints, check_non_negative, check_positive
+from twinspect.core.errors import ConfigError, DetectionError
+from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.geometry import Plane, box_mask, fit_plane
+from twinspect.detect.base import Detection
 
 __all__ = ["PlaneDetectorConfig", "PlaneDetector", "PlaneDetections", "detect_on_plane"]
 
@@ -63,12 +64,14 @@ class PlaneDetectorConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not 0 < self.min_size_ratio < self.max_size_ratio:
-            raise DetectionError(
-                f"need 0 < min_size_ratio < max_size_ratio, got {self.min_size_ratio}, {self.max_size_ratio}"
-            )
-        if self.plane_distance_mm <= 0 or self.above_mm <= 0:
-            raise DetectionError("plane_distance_mm and above_mm must be > 0 mm")
+        check_positive(self, "plane_distance_mm", "above_mm", "min_size_ratio", "max_size_ratio", "max_jump_mm")
+        check_non_negative(self, "grow_above_mm")
+        if not self.min_size_ratio < self.max_size_ratio:
+            raise ConfigError(f"PlaneDetectorConfig: need min_size_ratio < max_size_ratio, got "
+                              f"{self.min_size_ratio}, {self.max_size_ratio}")
+        check_fractions(self, "min_plane_fraction")
+        check_ints(self, "min_pixels", "seed")
+        check_ints(self, "max_plane_points", "ransac_iterations", minimum=1)
 
 
 @dataclass(frozen=True, eq=False)

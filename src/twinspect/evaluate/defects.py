@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -106,110 +107,137 @@ def _pct(values, q):
     return float(np.percentile(values, q)) if len(values) else None
 
 
+@dataclass
+class _Tally:
+    """What :func:`evaluate_dataset` collects over the scenes."""
+
+    gt_masks: dict = field(default_factory=dict)
+    pred_masks: dict = field(default_factory=dict)
+    pairs: list = field(default_factory=list)
+    clean_frames: list = field(default_factory=list)
+    pose_rows: list = field(default_factory=list)
+    timings: dict = field(default_factory=lambda: defaultdict(list))
+    scene_pairs: list = field(default_factory=list)
+    peak_rss: list = field(default_factory=list)
+
+
+def _scene_truth(scene: Path) -> tuple[dict[int, str], bool]:
+    """Per part index the scene's ground-truth category (from ``scene_info.json``) and whether it is defect-free."""
+    info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
+    truth = {}
+    for d in info.get("defects", []):
+        truth[d["coil"] + 1] = d["category"]
+        if d["category"] == "type":
+            truth[d["swapped_with"] + 1] = "type"
+    return truth, bool(info) and not info.get("defects")
+
+
+def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose, pts) -> dict:
+    """Count one frame's result: verdict pairs, timings, memory, pose error; return its view for combining."""
+    from twinspect.core.pose import Pose
+    from twinspect.evaluate.pose_metrics import add, rotation_error_deg, translation_error_mm
+
+    view, any_defect = {}, False
+    for v in res["verdicts"]:
+        p = v["verdict"]
+        tally.pairs.append((labels.get(v["part_index"], "ok"), p))
+        view[v["part_index"]] = (p, float(v.get("score", 1.0)))
+        any_defect |= p in CATEGORIES
+    if defect_free:
+        tally.clean_frames.append(any_defect)
+    for k, t in res.get("timings_ms", {}).items():
+        tally.timings[k].append(t)
+    if "total" in res.get("timings_ms", {}):
+        tally.timings[f"total[{res.get('pose_source', 'unknown')}]"].append(res["timings_ms"]["total"])
+    if res.get("peak_rss_mb"):
+        tally.peak_rss.append(res["peak_rss_mb"])
+    if res.get("pose") is not None and gt_pose is not None:
+        est = Pose(np.reshape(res["pose"]["R"], (3, 3)), res["pose"]["t_mm"])
+        tally.pose_rows.append((add(est, gt_pose, pts), rotation_error_deg(est.R, gt_pose.R),
+                                translation_error_mm(est.t_mm, gt_pose.t_mm), res.get("pose_source", "")))
+    elif res.get("pose") is None:
+        tally.pose_rows.append((np.inf, np.inf, np.inf, res.get("pose_source", "failed")))
+    return view
+
+
+def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) -> None:
+    from twinspect.annotations import read_defects
+    from twinspect.core.errors import TwinspectError
+    from twinspect.io.bop import read_scene_gt
+
+    gt_file = read_defects(scene / "defects.json", tree)
+    pred_path = predictions / "scenes" / scene.name / "defects.json"
+    if not pred_path.is_file():
+        raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
+    pred_file = read_defects(pred_path, tree)
+    sid = int(scene.name)
+    for im, masks in _masks_by_category(gt_file, tree).items():
+        tally.gt_masks[(sid, im)] = masks
+    for im, masks in _masks_by_category(pred_file, tree).items():
+        tally.pred_masks[(sid, im)] = masks
+    gt_labels = _gt_part_labels(gt_file, tree)
+    scene_gt = read_scene_gt(scene / "scene_gt.json")
+    truth, defect_free = _scene_truth(scene)
+    name_to_index = {p.name: p.index for p in model.parts}
+    views = []
+    for im in gt_file.images:
+        res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
+        if not res_path.is_file():
+            raise TwinspectError(f"{res_path}: result missing; run twinspect inspect --dataset")
+        labels = {name_to_index.get(k[1], -1) if isinstance(k, tuple) else k: v
+                  for k, v in gt_labels.get(im.id, {}).items()}
+        gt_pose = scene_gt[im.im_id][0].pose if im.im_id in scene_gt else None
+        views.append(_add_view(tally, json.loads(res_path.read_text()), labels, defect_free, gt_pose, pts))
+    combined = combine_views(views)
+    for part in range(len(model.parts)):
+        tally.scene_pairs.append((truth.get(part, "ok"), combined.get(part, "unknown")))
+
+
+def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diameter_mm: float) -> dict:
+    rows = tally.pose_rows
+    adds = np.array([r[0] for r in rows]) if rows else np.zeros(0)
+    clean = tally.clean_frames
+    return {
+        "dataset": str(dataset), "predictions": str(predictions), "n_scenes": n_scenes,
+        "mean_iou": category_mean_iou(tally.gt_masks, tally.pred_masks),
+        "verdicts": verdict_scores(tally.pairs),
+        "scene_verdicts": verdict_scores(tally.scene_pairs),
+        "scene_part_accuracy": float(np.mean([g == p for g, p in tally.scene_pairs])) if tally.scene_pairs else None,
+        "defect_free_frames": len(clean),
+        "defect_free_frames_with_false_defect": float(np.mean(clean)) if clean else None,
+        "pose": {
+            "n": len(rows),
+            "failed": int(np.sum(~np.isfinite(adds))),
+            "add_mm_median": _pct(adds[np.isfinite(adds)], 50),
+            "add_mm_p95": _pct(adds[np.isfinite(adds)], 95),
+            "success_add_10pct_diameter": float(np.mean(adds < 0.1 * diameter_mm)) if len(adds) else None,
+            "success_add_1mm": float(np.mean(adds < 1.0)) if len(adds) else None,
+            "rot_deg_median": _pct([r[1] for r in rows if np.isfinite(r[1])], 50),
+            "trans_mm_median": _pct([r[2] for r in rows if np.isfinite(r[2])], 50),
+        },
+        "latency_ms": {k: {"median": _pct(v, 50), "p95": _pct(v, 95), "n": len(v)}
+                       for k, v in sorted(tally.timings.items())},
+        "peak_rss_mb": max(tally.peak_rss) if tally.peak_rss else None,
+        "n_frames": len(rows),
+    }
+
+
 def evaluate_dataset(dataset: str | os.PathLike, predictions: str | os.PathLike, progress=None) -> dict:
     """Compare a prediction folder with a dataset's ground truth; return every number as a dict."""
-    from twinspect.annotations import CategoryTree, read_defects
+    from twinspect.annotations import CategoryTree
     from twinspect.cad.loaders import load_assembly
     from twinspect.core.errors import TwinspectError
-    from twinspect.evaluate.pose_metrics import add, rotation_error_deg, translation_error_mm
-    from twinspect.io.bop import read_scene_gt
 
     dataset, predictions = Path(dataset), Path(predictions)
     tree = CategoryTree.for_dataset(dataset)
     model = load_assembly(dataset / "models" / "assembly.json")
     pts = model.sample_points(2000, seed=0)
-    name_to_index = {p.name: p.index for p in model.parts}
-    gt_all, pred_all = {}, {}
-    pairs, frame_pairs_clean = [], []
-    pose_rows, timings = [], defaultdict(list)
-    scene_pairs = []
-    peak_rss = []
     scenes = sorted((dataset / "scenes").glob("[0-9]*"))
     if not scenes:
         raise TwinspectError(f"{dataset}: no scenes/NNNNNN folders found")
+    tally = _Tally()
     for n_scene, scene in enumerate(scenes):
-        gt_file = read_defects(scene / "defects.json", tree)
-        pred_path = predictions / "scenes" / scene.name / "defects.json"
-        if not pred_path.is_file():
-            raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
-        pred_file = read_defects(pred_path, tree)
-        sid = int(scene.name)
-        for im, masks in _masks_by_category(gt_file, tree).items():
-            gt_all[(sid, im)] = masks
-        for im, masks in _masks_by_category(pred_file, tree).items():
-            pred_all[(sid, im)] = masks
-        gt_labels = _gt_part_labels(gt_file, tree)
-        scene_gt = read_scene_gt(scene / "scene_gt.json")
-        info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
-        scene_truth = {}
-        for d in info.get("defects", []):
-            scene_truth[d["coil"] + 1] = d["category"]
-            if d["category"] == "type":
-                scene_truth[d["swapped_with"] + 1] = "type"
-        defect_free = bool(info) and not info.get("defects")
-        views = []
-        for im in gt_file.images:
-            res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
-            if not res_path.is_file():
-                raise TwinspectError(f"{res_path}: result missing; run twinspect inspect --dataset")
-            res = json.loads(res_path.read_text())
-            labels = {}
-            for k, v in gt_labels.get(im.id, {}).items():
-                labels[name_to_index.get(k[1], -1) if isinstance(k, tuple) else k] = v
-            view = {}
-            any_defect = False
-            for v in res["verdicts"]:
-                g = labels.get(v["part_index"], "ok")
-                p = v["verdict"]
-                pairs.append((g, p))
-                view[v["part_index"]] = (p, float(v.get("score", 1.0)))
-                any_defect |= p in CATEGORIES
-            views.append(view)
-            if defect_free:
-                frame_pairs_clean.append(any_defect)
-            for k, t in res.get("timings_ms", {}).items():
-                timings[k].append(t)
-            if "total" in res.get("timings_ms", {}):
-                timings[f"total[{res.get('pose_source', 'unknown')}]"].append(res["timings_ms"]["total"])
-            if res.get("peak_rss_mb"):
-                peak_rss.append(res["peak_rss_mb"])
-            if res.get("pose") is not None and im.im_id in scene_gt:
-                from twinspect.core.pose import Pose
-
-                est = Pose(np.reshape(res["pose"]["R"], (3, 3)), res["pose"]["t_mm"])
-                gtp = scene_gt[im.im_id][0].pose
-                pose_rows.append((add(est, gtp, pts), rotation_error_deg(est.R, gtp.R),
-                                  translation_error_mm(est.t_mm, gtp.t_mm), res.get("pose_source", "")))
-            elif res.get("pose") is None:
-                pose_rows.append((np.inf, np.inf, np.inf, res.get("pose_source", "failed")))
-        combined = combine_views(views)
-        for part in range(len(model.parts)):
-            scene_pairs.append((scene_truth.get(part, "ok"), combined.get(part, "unknown")))
+        _add_scene(tally, scene, predictions, tree, model, pts)
         if progress:
             progress("evaluate", n_scene + 1, len(scenes))
-    iou = category_mean_iou(gt_all, pred_all)
-    adds = np.array([r[0] for r in pose_rows]) if pose_rows else np.zeros(0)
-    diam = model.diameter_mm
-    report = {
-        "dataset": str(dataset), "predictions": str(predictions), "n_scenes": len(scenes),
-        "mean_iou": iou,
-        "verdicts": verdict_scores(pairs),
-        "scene_verdicts": verdict_scores(scene_pairs),
-        "scene_part_accuracy": float(np.mean([g == p for g, p in scene_pairs])) if scene_pairs else None,
-        "defect_free_frames": len(frame_pairs_clean),
-        "defect_free_frames_with_false_defect": float(np.mean(frame_pairs_clean)) if frame_pairs_clean else None,
-        "pose": {
-            "n": len(pose_rows),
-            "failed": int(np.sum(~np.isfinite(adds))),
-            "add_mm_median": _pct(adds[np.isfinite(adds)], 50),
-            "add_mm_p95": _pct(adds[np.isfinite(adds)], 95),
-            "success_add_10pct_diameter": float(np.mean(adds < 0.1 * diam)) if len(adds) else None,
-            "success_add_1mm": float(np.mean(adds < 1.0)) if len(adds) else None,
-            "rot_deg_median": _pct([r[1] for r in pose_rows if np.isfinite(r[1])], 50),
-            "trans_mm_median": _pct([r[2] for r in pose_rows if np.isfinite(r[2])], 50),
-        },
-        "latency_ms": {k: {"median": _pct(v, 50), "p95": _pct(v, 95), "n": len(v)} for k, v in sorted(timings.items())},
-        "peak_rss_mb": max(peak_rss) if peak_rss else None,
-    }
-    report["n_frames"] = len(pose_rows)
-    return report
+    return _report(tally, dataset, predictions, len(scenes), model.diameter_mm)

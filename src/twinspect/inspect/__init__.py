@@ -1,17 +1,17 @@
-"""Inspection verdicts: one per assembly part (ok, a defect category of paper §3.2, or unknown)."""
+"""Inspection: the whole online pipeline and the per-part verdicts (ok, a defect category of paper §3.2, unknown)."""
 
-from twinspect.inspect.pipeline import InspectConfig, InspectionResult, Inspector
-from twinspect.inspect.verdicts import (
-    VERDICTS,
-    PartVerdict,
-    Verdict,
-    VerdictConfig,
-    judge_parts,
-    verdicts_to_annotations,
-)
+from twinspect.inspect.config import InspectConfig, VerdictConfig
+from twinspect.inspect.pipeline import InspectionResult, Inspector
+from twinspect.inspect.verdicts import VERDICTS, PartVerdict, Verdict, judge_parts, verdicts_to_annotations
 
 __all__ = [
+    "VERDICTS",
     "InspectConfig",
     "InspectionResult",
     "Inspector",
-    "VERDICTS", "PartVerdict", "Verdict", "VerdictConfig", "judge_parts", "verdicts_to_annotations"]
+    "PartVerdict",
+    "Verdict",
+    "VerdictConfig",
+    "judge_parts",
+    "verdicts_to_annotations",
+]

@@ -7,17 +7,15 @@ read it and decide parts in the order of the module docstring of :mod:`~twinspec
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
+from twinspect.inspect.config import VerdictConfig
 from twinspect.render.base import Render
-
-if TYPE_CHECKING:
-    from twinspect.inspect.verdicts import VerdictConfig
 
 __all__ = ["JudgeState", "ramp", "dilate"]
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,23 +19,18 @@ from twinspect.cad.model import TwinModel
 from twinspect.core.errors import FrameError, RegistrationError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
-from twinspect.inspect.verdicts import PartVerdict, VerdictConfig, judge_parts
+from twinspect.inspect.config import InspectConfig
+from twinspect.inspect.verdicts import PartVerdict, judge_parts
+
+if TYPE_CHECKING:
+    from twinspect.compare.comparison import Comparison
+    from twinspect.detect.base import Detection, Detector
+    from twinspect.pose.refine import RefineResult
+    from twinspect.render.base import Render, Renderer
 
 __all__ = ["InspectConfig", "InspectionResult", "Inspector"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class InspectConfig:
-    """Settings of the whole pipeline; each stage keeps its own config."""
-
-    renderer: str = "moderngl"
-    detector: str = "plane"
-    icp: object = None  # twinspect.pose.ICPConfig (default when None)
-    initial: object = None  # twinspect.pose.InitialPoseConfig
-    verdicts: VerdictConfig = field(default_factory=VerdictConfig)
-    refine_external: bool = True  # refine an external/carried pose with ICP (else take it as given)
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +47,9 @@ class InspectionResult:
     reason : str
         Why the pose failed (empty otherwise).
     detection : Detection or None
+        The detection the pose was estimated from (None for an external or carried pose).
+    refine : RefineResult or None
+        The ICP refinement of the final pose.
     render : Render or None
         The twin at ``pose``.
     comparison : Comparison or None
@@ -65,10 +64,10 @@ class InspectionResult:
     pose_status: str
     pose_source: str
     reason: str
-    detection: object
-    refine: object
-    render: object
-    comparison: object
+    detection: Detection | None
+    refine: RefineResult | None
+    render: Render | None
+    comparison: Comparison | None
     verdicts: list[PartVerdict]
     timings_ms: dict[str, float]
     peak_rss_mb: float = 0.0
@@ -133,29 +132,33 @@ class Inspector:
         Overrides ``config.detector`` (e.g. an ONNX detector already loaded).
     """
 
-    def __init__(self, model: TwinModel, config: InspectConfig | None = None, detector=None) -> None:
+    def __init__(self, model: TwinModel, config: InspectConfig | None = None, detector: Detector | None = None
+                 ) -> None:
         from twinspect.detect import create_detector
-        from twinspect.pose import ICPConfig, InitialPoseConfig
         from twinspect.render import create_renderer
 
         self.model = model
         self.config = config or InspectConfig()
-        self._icp = self.config.icp or ICPConfig()
-        self._initial = self.config.initial or InitialPoseConfig()
-        self.renderer = create_renderer(model, self.config.renderer)
-        self.detector = detector if detector is not None else create_detector(self.config.detector, model)
+        self.renderer: Renderer = create_renderer(model, self.config.renderer)
+        if detector is not None:
+            self.detector: Detector = detector
+        elif self.config.detector == "plane":
+            self.detector = create_detector("plane", model, config=self.config.detect)
+        else:
+            self.detector = create_detector(self.config.detector, model)
 
     def close(self) -> None:
         self.renderer.close()
 
-    def __enter__(self):
+    def __enter__(self) -> Inspector:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
     # ------------------------------------------------------------------------------------------------
-    def _from_scratch(self, frame: RGBDFrame, timings: dict):
+    def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]
+                      ) -> tuple[Pose | None, Detection | None, RefineResult | None, str]:
         from twinspect.pose import estimate_initial_pose
 
         t0 = time.perf_counter()
@@ -164,7 +167,7 @@ class Inspector:
         if not dets:
             return None, None, None, "no detection: the object was not found in the frame"
         t0 = time.perf_counter()
-        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self._initial)
+        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial)
         timings["initial_pose"] = (time.perf_counter() - t0) * 1000
         if init.failed or init.pose is None:
             return None, dets[0], init.refine, f"initial pose failed: {init.reason}"
@@ -200,7 +203,7 @@ class Inspector:
             if self.config.refine_external:
                 t0 = time.perf_counter()
                 try:
-                    refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=self._icp)
+                    refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=self.config.icp)
                 except RegistrationError as exc:
                     refine, reason = None, f"refinement failed: {exc}"
                 timings["refine"] = (time.perf_counter() - t0) * 1000
@@ -229,7 +232,7 @@ class Inspector:
                 from twinspect.compare import ignore_mask
 
                 ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
-            comparison = compare_frame(render, frame, self.config.verdicts.compare, ignore=ignore)
+            comparison = compare_frame(render, frame, self.config.compare, ignore=ignore)
             verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison)
             timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         else:

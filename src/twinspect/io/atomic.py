@@ -27,10 +27,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file normal permissions
         os.replace(tmp, path)
-    except BaseException:
+    finally:  # after the rename the temp name is gone; after a failure it must not stay behind
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
     return path
 
 
@@ -47,7 +46,9 @@ def _default(obj: Any):
         return obj.tolist()
     if isinstance(obj, Path):
         return str(obj)
-    raise TypeError(f"cannot serialise {type(obj).__name__} to JSON")
+    from twinspect.core.errors import DataFormatError
+
+    raise DataFormatError(f"cannot serialise {type(obj).__name__} to JSON")
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> Path:

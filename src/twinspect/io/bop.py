@@ -63,12 +63,8 @@ def _field(d: dict, key: str, path: Path, where: str):
 def _wrap(path: Path, where: str, fn, *args):
     try:
         return fn(*args)
-    except DataFormatError:
-        raise
-    except TwinspectError as exc:
-        raise DataFormatError(f"{path}: {where}: {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise DataFormatError(f"{path}: {where}: {exc}") from None
+    except (TwinspectError, TypeError, ValueError) as exc:  # already naming the file when a DataFormatError
+        raise DataFormatError(str(exc) if isinstance(exc, DataFormatError) else f"{path}: {where}: {exc}") from None
 
 
 # Rotations in public BOP files (e.g. LM-O) deviate from orthonormal by up to ~2e-3; accept that much and

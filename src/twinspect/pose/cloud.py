@@ -9,10 +9,9 @@ import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import RegistrationError
-from twinspect.core.frame import RGBDFrame
+from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.geometry import check_box, depth_normals
 from twinspect.core.pose import Pose
-from twinspect.detect.base import check_box, check_frame
-from twinspect.detect.geometry import depth_normals
 
 __all__ = ["ICPTarget", "prepare_target", "visible_source", "stride_for"]
 

@@ -24,15 +24,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twinspect.cad.model import TwinModel
-from twinspect.core.errors import RegistrationError
-from twinspect.core.frame import RGBDFrame
+from twinspect.core.config import check_fractions, check_ints, check_non_negative, check_positive
+from twinspect.core.errors import ConfigError, RegistrationError
+from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.geometry import Plane, backproject_pixels, check_box, fit_plane
 from twinspect.core.pose import Pose
-from twinspect.detect.base import Detection, check_box, check_frame
-from twinspect.detect.geometry import Plane, backproject_pixels, fit_plane
+from twinspect.core.typed import Box
+from twinspect.detect.base import Detection
 from twinspect.pose.cloud import ICPTarget, prepare_target
 from twinspect.pose.placement import align_z, fit_support_plane, slide_to_observation
-from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, _safe_refine
+from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, safe_refine
 from twinspect.pose.scores import colour_distance, depth_score, rot_z
+from twinspect.render.base import Renderer
 
 __all__ = [
     "InitialPoseConfig",
@@ -115,9 +118,14 @@ class InitialPoseConfig:
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in GENERATORS]
         if bad or not self.methods:
-            raise RegistrationError(f"unknown pose generator(s) {bad}; expected some of {GENERATORS}")
-        if self.yaw_step_deg <= 0 or self.keep_best < 1:
-            raise RegistrationError("yaw_step_deg must be > 0 and keep_best >= 1")
+            raise ConfigError(f"InitialPoseConfig.methods: unknown pose generator(s) {bad}; expected some of "
+                              f"{GENERATORS}")
+        check_positive(self, "yaw_step_deg", "plane_distance_mm", "score_tolerance_mm", "fpfh_voxel_mm",
+                       "fpfh_radius_mm")
+        check_non_negative(self, "above_mm", "yaw_scan_step_deg", "lightness_weight")
+        check_fractions(self, "global_if_score_below", "min_score", "ransac_confidence")
+        check_ints(self, "keep_best", "ransac_iterations", minimum=1)
+        check_ints(self, "ring_px", "seed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,17 +193,6 @@ def plane_hypotheses(model: TwinModel, plane: Plane, object_points: np.ndarray, 
     return poses
 
 
-def _sample_with_normals(model: TwinModel, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    areas = model.face_areas_mm2
-    idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
-    tri = model.vertices_mm[model.faces[idx]].astype(np.float64)
-    r1, r2 = rng.random((2, n, 1))
-    s = np.sqrt(r1)
-    pts = (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
-    return pts, model.face_normals[idx].astype(np.float64)
-
-
 def global_hypotheses(model: TwinModel, object_points: np.ndarray, config: InitialPoseConfig = InitialPoseConfig()
                       ) -> list[Pose]:
     """6-DoF hypotheses from FPFH + RANSAC feature matching (Open3D) of model samples to the scene points."""
@@ -203,7 +200,7 @@ def global_hypotheses(model: TwinModel, object_points: np.ndarray, config: Initi
 
     reg = o3d.pipelines.registration
     v = config.fpfh_voxel_mm
-    pts, nrm = _sample_with_normals(model, 30000, config.seed)
+    pts, nrm = model.sample_surface(30000, config.seed)
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     src.normals = o3d.utility.Vector3dVector(nrm)
     src = src.voxel_down_sample(v)
@@ -279,9 +276,9 @@ def _prepare_scene(frame: RGBDFrame, model: TwinModel, box, config: InitialPoseC
     return _Scene(frame, box, plane, obj, object_mask, target)
 
 
-def _refine_and_score(scene: _Scene, model, renderer, pose: Pose, icp: ICPConfig, config: InitialPoseConfig,
-                      method: str) -> PoseCandidate | None:
-    res = _safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target)
+def _refine_and_score(scene: _Scene, model: TwinModel, renderer: Renderer, pose: Pose, icp: ICPConfig,
+                      config: InitialPoseConfig, method: str) -> PoseCandidate | None:
+    res = safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target)
     if res is None:
         return None
     est = res.estimate
@@ -290,7 +287,7 @@ def _refine_and_score(scene: _Scene, model, renderer, pose: Pose, icp: ICPConfig
                          method)
 
 
-def _centre_on_observation(scene: _Scene, model, renderer, pose: Pose, config: InitialPoseConfig,
+def _centre_on_observation(scene: _Scene, model: TwinModel, renderer: Renderer, pose: Pose, config: InitialPoseConfig,
                            iterations: int = 2) -> Pose:
     """Slide a plane hypothesis along the table until the model surface the camera would see above it is centred
     on the observed object points (:func:`~twinspect.pose.placement.slide_to_observation`)."""
@@ -299,7 +296,8 @@ def _centre_on_observation(scene: _Scene, model, renderer, pose: Pose, config: I
                                 iterations=iterations)
 
 
-def _yaw_scan(scene: _Scene, model, renderer, best: PoseCandidate, config: InitialPoseConfig) -> PoseCandidate:
+def _yaw_scan(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCandidate, config: InitialPoseConfig
+              ) -> PoseCandidate:
     period = min(360.0 / max(int(model.symmetry_order), 1), 60.0)
     steps = np.arange(-period / 2, period / 2 + 1e-9, config.yaw_scan_step_deg)
     scored = []
@@ -315,8 +313,8 @@ def _yaw_scan(scene: _Scene, model, renderer, best: PoseCandidate, config: Initi
     return rc if rc is not None and rc.score > best.score else best
 
 
-def _resolve_symmetry(scene: _Scene, model, renderer, best: PoseCandidate, config: InitialPoseConfig
-                      ) -> tuple[list[PoseCandidate], int]:
+def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCandidate,
+                      config: InitialPoseConfig) -> tuple[list[PoseCandidate], int]:
     n = int(model.symmetry_order)
     out = []
     for k in range(n):
@@ -333,11 +331,49 @@ def _resolve_symmetry(scene: _Scene, model, renderer, best: PoseCandidate, confi
     return [out[k] for k in order], order[0]
 
 
+def _generate(scene: _Scene, model: TwinModel, renderer: Renderer, config: InitialPoseConfig
+              ) -> tuple[list[PoseCandidate], int]:
+    """Every generator's hypotheses, each briefly refined and scored; the candidates and the hypothesis count."""
+    cands: list[PoseCandidate] = []
+    n_hyp = 0
+    for method in config.methods:
+        if method == "plane":
+            if scene.plane is None:
+                log.info("no support plane around the box: plane prior skipped")
+                continue
+            hyps = plane_hypotheses(model, scene.plane, scene.object_points, config.yaw_step_deg)
+            hyps = [_centre_on_observation(scene, model, renderer, h, config) for h in hyps]
+        else:
+            if cands and max(c.score for c in cands) >= config.global_if_score_below:
+                continue
+            hyps = global_hypotheses(model, scene.object_points, config)
+        n_hyp += len(hyps)
+        for h in hyps:
+            c = _refine_and_score(scene, model, renderer, h, config.short_icp, config, method)
+            if c is not None:
+                cands.append(c)
+    return cands, n_hyp
+
+
+def _pick_coloured_twin(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCandidate,
+                        config: InitialPoseConfig) -> tuple[PoseCandidate, list[PoseCandidate]]:
+    """The symmetric rotation of ``best`` whose colours fit (refined when it is not ``best`` itself) and the
+    ranking of the rotations."""
+    sym, k_best = _resolve_symmetry(scene, model, renderer, best, config)
+    if k_best == 0:
+        best = PoseCandidate(best.pose, best.score, sym[0].method, sym[0].colour_distance)
+    else:
+        rc = _refine_and_score(scene, model, renderer, sym[0].pose, config.final_icp, config, sym[0].method)
+        if rc is not None and rc.score >= best.score - 0.1:
+            best = PoseCandidate(rc.pose, rc.score, rc.method, sym[0].colour_distance)
+    return best, [best] + sym[1:]
+
+
 def estimate_initial_pose(
     frame: RGBDFrame,
     model: TwinModel,
-    renderer,
-    box: tuple[int, int, int, int] | Detection | None = None,
+    renderer: Renderer,
+    box: Box | Detection | None = None,
     config: InitialPoseConfig = InitialPoseConfig(),
 ) -> InitialPoseResult:
     """Estimate the model-to-camera pose from scratch (zero-shot: CAD model + depth + colour, no training).
@@ -381,24 +417,7 @@ def estimate_initial_pose(
     scene = _prepare_scene(frame, model, box, config)
     if isinstance(scene, str):
         return fail(scene)
-    cands: list[PoseCandidate] = []
-    n_hyp = 0
-    for method in config.methods:
-        if method == "plane":
-            if scene.plane is None:
-                log.info("no support plane around the box: plane prior skipped")
-                continue
-            hyps = plane_hypotheses(model, scene.plane, scene.object_points, config.yaw_step_deg)
-            hyps = [_centre_on_observation(scene, model, renderer, h, config) for h in hyps]
-        else:
-            if cands and max(c.score for c in cands) >= config.global_if_score_below:
-                continue
-            hyps = global_hypotheses(model, scene.object_points, config)
-        n_hyp += len(hyps)
-        for h in hyps:
-            c = _refine_and_score(scene, model, renderer, h, config.short_icp, config, method)
-            if c is not None:
-                cands.append(c)
+    cands, n_hyp = _generate(scene, model, renderer, config)
     if not cands:
         return fail("no hypothesis could be refined", n_hyp)
     cands.sort(key=lambda c: -c.score)
@@ -415,18 +434,11 @@ def estimate_initial_pose(
         best = _yaw_scan(scene, model, renderer, best, config)  # scoring only: not counted as hypotheses
     ranked = [best] + refined[1:]
     if config.resolve_symmetry and model.symmetry_order > 1:
-        sym, k_best = _resolve_symmetry(scene, model, renderer, best, config)
-        n_hyp += len(sym)
-        if k_best == 0:
-            best = PoseCandidate(best.pose, best.score, sym[0].method, sym[0].colour_distance)
-        else:
-            rc = _refine_and_score(scene, model, renderer, sym[0].pose, config.final_icp, config, sym[0].method)
-            if rc is not None and rc.score >= best.score - 0.1:
-                best = PoseCandidate(rc.pose, rc.score, rc.method, sym[0].colour_distance)
-        ranked = [best] + sym[1:]
+        best, ranked = _pick_coloured_twin(scene, model, renderer, best, config)
+        n_hyp += int(model.symmetry_order)
     if best.score < config.min_score:
         return fail(f"best render-and-compare score {best.score:.2f} < {config.min_score}", n_hyp, ranked[:10])
-    final = _safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target)
+    final = safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target)
     if final is None or final.failed:
         why = "not refinable" if final is None else final.reason
         return fail(f"the best candidate failed its final refinement: {why}", n_hyp, ranked[:10])

@@ -10,9 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.errors import RenderError
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.geometry import Plane, backproject_pixels, fit_plane, ring_mask
 from twinspect.core.pose import Pose
-from twinspect.detect.geometry import Plane, backproject_pixels, fit_plane, ring_mask
+from twinspect.render.base import Renderer, render_depth
 
 __all__ = ["rotation_between", "align_z", "fit_support_plane", "slide_to_observation"]
 
@@ -57,7 +59,7 @@ def fit_support_plane(frame: RGBDFrame, box: tuple[int, int, int, int], ring_px:
                      min_inlier_fraction=0.3)
 
 
-def slide_to_observation(renderer, pose: Pose, intrinsics: CameraIntrinsics, plane: Plane,
+def slide_to_observation(renderer: Renderer, pose: Pose, intrinsics: CameraIntrinsics, plane: Plane,
                          observed_centroid: np.ndarray, above_mm: float, max_height_mm: float = np.inf,
                          valid: np.ndarray | None = None, iterations: int = 2) -> Pose:
     """Slide ``pose`` along ``plane`` until the centroid of the model surface the camera would see (rendered,
@@ -68,9 +70,6 @@ def slide_to_observation(renderer, pose: Pose, intrinsics: CameraIntrinsics, pla
     two camera-visible sets is unbiased. ``valid`` (H, W) restricts the rendered pixels (e.g. to those where the
     frame has depth). Stops once a shift is below 0.2 mm, or when fewer than 50 rendered points qualify.
     """
-    from twinspect.core.errors import RenderError
-    from twinspect.render.base import render_depth
-
     for _ in range(iterations):
         try:
             depth = render_depth(renderer, pose, intrinsics)

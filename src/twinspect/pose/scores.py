@@ -6,7 +6,7 @@ import numpy as np
 
 from twinspect.core.frame import RGBDFrame
 
-__all__ = ["depth_score", "colour_distance", "rot_z"]
+__all__ = ["depth_score", "colour_distance", "render_check", "rot_z"]
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -54,3 +54,25 @@ def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.n
     d = lab_f - lab_a
     d[:, 0] *= lightness_weight
     return float(np.mean(np.linalg.norm(d, axis=1)))
+
+
+def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float, erode_px: int = 0
+                 ) -> tuple[float, float, int]:
+    """Render-and-compare in depth: (support, violation, n) over rendered pixels with valid frame depth.
+
+    ``support``: fraction where |frame - render| < tolerance; ``violation``: fraction where the frame is farther
+    than the render by more than the tolerance (the model would fill space the sensor sees through). The rendered
+    mask is eroded by ``erode_px`` first.
+    """
+    m = render_depth > 0
+    if erode_px > 0:
+        import cv2
+
+        k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+        m = cv2.erode(m.astype(np.uint8), k) > 0
+    m &= frame.depth_mm > 0
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return 0.0, 0.0, 0
+    diff = frame.depth_mm[m] - render_depth[m]
+    return float(np.mean(np.abs(diff) < tolerance_mm)), float(np.mean(diff > tolerance_mm)), n

@@ -9,7 +9,7 @@ import numpy as np
 
 from twinspect.cad.model import TwinModel
 from twinspect.core.camera import CameraIntrinsics
-from twinspect.core.errors import BackendUnavailableError, RenderError
+from twinspect.core.errors import BackendUnavailableError, ConfigError, RenderError
 from twinspect.core.pose import Pose
 
 __all__ = [
@@ -148,7 +148,7 @@ def _backend_class(name: str):
         from twinspect.render.raycast import Open3DRenderer
 
         return Open3DRenderer
-    raise ValueError(f"unknown render backend {name!r}; expected one of {BACKENDS}")
+    raise ConfigError(f"unknown render backend {name!r}; expected one of {BACKENDS}")
 
 
 def create_renderer(model: TwinModel, backend: str = "moderngl", **kwargs) -> Renderer:

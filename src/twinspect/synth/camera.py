@@ -64,8 +64,9 @@ class SimShot:
     z_mm: np.ndarray  # (H, W) float32 noiseless Z of the first hit (0 = none)
 
 
-def look_at(eye_mm, target_mm, up=(0.0, 0.0, 1.0)) -> Pose:
-    """World-to-camera pose (OpenCV camera) of a camera at ``eye`` looking at ``target``."""
+def look_at(eye_mm, target_mm, up=(0.0, 0.0, 1.0), roll_rad: float = 0.0) -> Pose:
+    """World-to-camera pose (OpenCV camera: x right, y down, z forward) of a camera at ``eye`` looking at
+    ``target``, the image's down direction towards ``-up``, turned by ``roll_rad`` about the viewing axis."""
     eye, target, up = (np.asarray(x, np.float64) for x in (eye_mm, target_mm, up))
     z = target - eye
     z /= np.linalg.norm(z)
@@ -74,6 +75,9 @@ def look_at(eye_mm, target_mm, up=(0.0, 0.0, 1.0)) -> Pose:
         down = np.array([0.0, 1.0, 0.0]) - z[1] * z
     y = down / np.linalg.norm(down)
     x = np.cross(y, z)
+    if roll_rad:
+        c, s = np.cos(roll_rad), np.sin(roll_rad)
+        x, y = c * x + s * y, -s * x + c * y
     R_c2w = np.stack([x, y, z], axis=1)
     return Pose(R_c2w.T, -R_c2w.T @ eye)
 

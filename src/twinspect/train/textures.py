@@ -8,6 +8,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from twinspect.core.errors import ConfigError
+
 __all__ = ["TEXTURE_KINDS", "random_color", "random_texture", "value_noise"]
 
 TEXTURE_KINDS = ("noise", "gradient", "checker", "stripes", "shapes", "flat")
@@ -121,7 +123,7 @@ def random_texture(rng: np.random.Generator, h: int, w: int, kinds: tuple[str, .
     """
     bad = [k for k in kinds if k not in _MAKERS]
     if bad or not kinds:
-        raise ValueError(f"texture kinds must be a non-empty subset of {TEXTURE_KINDS}, got {kinds}")
+        raise ConfigError(f"texture kinds must be a non-empty subset of {TEXTURE_KINDS}, got {kinds}")
     img = _MAKERS[kinds[int(rng.integers(len(kinds)))]](rng, h, w)
     if rng.random() < blend_p:
         other = _MAKERS[kinds[int(rng.integers(len(kinds)))]](rng, h, w)

@@ -1,4 +1,4 @@
-"""Depth-image geometry shared by detection and pose: crops back-projected, normals, the support plane.
+"""Depth-image geometry used by every stage: pixel boxes, crops back-projected, normals, planes.
 
 Pixel centres sit at integer coordinates (OpenCV), as in :meth:`CameraIntrinsics.backproject` and the renderers.
 """
@@ -10,8 +10,54 @@ from dataclasses import dataclass
 import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.errors import FrameError, TwinspectError
+from twinspect.core.typed import Box, Mask, Shape2
 
-__all__ = ["Plane", "fit_plane", "point_map", "depth_normals", "backproject_pixels", "ring_mask"]
+__all__ = [
+    "Plane",
+    "fit_plane",
+    "point_map",
+    "depth_normals",
+    "backproject_pixels",
+    "ring_mask",
+    "check_box",
+    "box_mask",
+    "grow_box",
+]
+
+
+def check_box(box: object, shape: Shape2, where: str = "box", error: type[TwinspectError] = FrameError) -> Box:
+    """Clip a pixel box ``(x0, y0, x1, y1)`` (end exclusive) to an image of ``shape`` (H, W); raise when empty.
+
+    Raises
+    ------
+    error
+        (default :class:`FrameError`) when ``box`` is not 4 numbers or has no pixel inside the image.
+    """
+    try:
+        x0, y0, x1, y1 = (int(round(float(v))) for v in box)  # type: ignore[attr-defined]
+    except (TypeError, ValueError, OverflowError):
+        raise error(f"{where} must be 4 numbers (x0, y0, x1, y1), got {box!r}") from None
+    h, w = shape
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+    if cx1 <= cx0 or cy1 <= cy0:
+        raise error(f"{where} {(x0, y0, x1, y1)} has no pixel inside the {w}x{h} image")
+    return cx0, cy0, cx1, cy1
+
+
+def box_mask(box: Box, shape: Shape2) -> Mask:
+    """(H, W) bool mask that is true inside ``box`` (end exclusive)."""
+    m = np.zeros(shape, bool)
+    x0, y0, x1, y1 = box
+    m[y0:y1, x0:x1] = True
+    return m
+
+
+def grow_box(box: Box, margin_px: int, shape: Shape2) -> Box:
+    """``box`` grown by ``margin_px`` on every side, clipped to an image of ``shape`` (H, W)."""
+    h, w = shape
+    x0, y0, x1, y1 = box
+    return max(x0 - margin_px, 0), max(y0 - margin_px, 0), min(x1 + margin_px, w), min(y1 + margin_px, h)
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,25 +224,12 @@ def depth_normals(
     ok : (h, w) bool
         Where the sample is valid and has a normal.
     """
-    import cv2
 
     x0, y0, x1, y1 = box
     st = max(int(stride), 1)
     z = depth_mm[y0:y1, x0:x1].astype(np.float32)
     h, w = z.shape
-    if smooth > 1:
-        valid = (z > 0).astype(np.float32)
-        zs = cv2.boxFilter(z, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        cnt = cv2.boxFilter(valid, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        full = cnt > smooth * smooth - 0.5
-        zs = np.where(full, zs / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
-        # no smoothing across a depth discontinuity: windows holding a jump between adjacent pixels are dropped
-        jump = np.zeros(z.shape, np.uint8)
-        jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > max_jump_mm
-        jump[1:, :] |= np.abs(np.diff(z, axis=0)) > max_jump_mm
-        full &= cv2.dilate(jump, np.ones((smooth + 1, smooth + 1), np.uint8)) == 0
-    else:
-        zs, full = z, z > 0
+    zs, full = _box_smoothed(z, smooth, max_jump_mm)
     sub = CameraIntrinsics(intrinsics.fx / st, intrinsics.fy / st, (intrinsics.cx - x0) / st,
                            (intrinsics.cy - y0) / st, max(-(-w // st), 1), max(-(-h // st), 1))
     points = _crop_points(z[::st, ::st], sub, 0, 0)
@@ -206,6 +239,18 @@ def depth_normals(
     s = max(int(step), 1)
     if h <= 2 * s or w <= 2 * s:
         return points, normals, ok
+    normals[:], ok[:] = _plane_normals(zs, full, intrinsics, (x0, y0), st, s, points[..., 2] > 0, max_jump_mm,
+                                       max_bend_deg)
+    return points, normals, ok
+
+
+def _plane_normals(zs: np.ndarray, full: np.ndarray, intrinsics: CameraIntrinsics, origin: tuple[int, int], st: int,
+                   s: int, sampled: np.ndarray, max_jump_mm: float, max_bend_deg: float | None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (towards the camera) and their validity on the ``st``-strided grid of the depth crop ``zs``,
+    from central differences ``s`` pixels apart of its full-resolution coordinate planes."""
+    x0, y0 = origin
+    h, w = zs.shape
     # full-resolution coordinate planes (contiguous, padded by the difference step); samples read their
     # neighbours s pixels away
     zp = np.zeros((h + 2 * s, w + 2 * s), np.float32)
@@ -223,26 +268,50 @@ def depth_normals(
     dv = [at(s, 0, a) - at(-s, 0, a) for a in planes]
     n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
     norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-    inner = at(0, 0, fv_) & at(0, s, fv_) & at(0, -s, fv_) & at(s, 0, fv_) & at(-s, 0, fv_) & (points[..., 2] > 0)
+    inner = at(0, 0, fv_) & at(0, s, fv_) & at(0, -s, fv_) & at(s, 0, fv_) & at(-s, 0, fv_) & sampled
     jump = max_jump_mm * 2 * s
     inner &= (np.abs(du[2]) < jump) & (np.abs(dv[2]) < jump) & (norm > 1e-9)
     if max_bend_deg is not None:
-        cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
-        for dy, dx in ((0, s), (s, 0)):
-            c = [at(0, 0, a) for a in planes]
-            f = [at(dy, dx, a) - ci for a, ci in zip(planes, c, strict=True)]
-            b = [ci - at(-dy, -dx, a) for a, ci in zip(planes, c, strict=True)]
-            fb = f[0] * b[0] + f[1] * b[1] + f[2] * b[2]
-            ff = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
-            bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
-            inner &= (fb > 0) & (fb * fb >= cos_min * cos_min * ff * bb)
+        inner &= _straight(planes, at, s, max_bend_deg)
     c = [at(0, 0, a) for a in planes]
     towards = n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0  # orient towards the camera (the origin)
     scale = np.where(inner, np.where(towards, -1.0, 1.0) / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
-    for k in range(3):
-        normals[..., k] = n[k] * scale
-    ok[:] = inner
-    return points, normals, ok
+    normals = np.stack([n[k] * scale for k in range(3)], axis=-1).astype(np.float32)
+    return normals, inner
+
+
+def _box_smoothed(z: np.ndarray, smooth: int, max_jump_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Depth box-filtered over ``smooth`` px and where that is defined (full window of valid pixels, no jump)."""
+    import cv2
+
+    if smooth <= 1:
+        return z, z > 0
+    valid = (z > 0).astype(np.float32)
+    zs = cv2.boxFilter(z, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    cnt = cv2.boxFilter(valid, -1, (smooth, smooth), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    full = cnt > smooth * smooth - 0.5
+    zs = np.where(full, zs / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
+    # no smoothing across a depth discontinuity: windows holding a jump between adjacent pixels are dropped
+    jump = np.zeros(z.shape, np.uint8)
+    jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > max_jump_mm
+    jump[1:, :] |= np.abs(np.diff(z, axis=0)) > max_jump_mm
+    full &= cv2.dilate(jump, np.ones((smooth + 1, smooth + 1), np.uint8)) == 0
+    return zs, full
+
+
+def _straight(planes, at, s: int, max_bend_deg: float) -> np.ndarray:
+    """Samples where the surface bends by at most ``max_bend_deg`` between backward and forward differences."""
+    cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
+    ok = np.ones(at(0, 0, planes[0]).shape, bool)
+    for dy, dx in ((0, s), (s, 0)):
+        c = [at(0, 0, a) for a in planes]
+        f = [at(dy, dx, a) - ci for a, ci in zip(planes, c, strict=True)]
+        b = [ci - at(-dy, -dx, a) for a, ci in zip(planes, c, strict=True)]
+        fb = f[0] * b[0] + f[1] * b[1] + f[2] * b[2]
+        ff = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+        bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+        ok &= (fb > 0) & (fb * fb >= cos_min * cos_min * ff * bb)
+    return ok
 
 
 def ring_mask(box: tuple[int, int, int, int], shape: tuple[int, int], margin_px: int) -> np.ndarray:

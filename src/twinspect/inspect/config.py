@@ -1,0 +1,192 @@
+"""Settings of the inspection: one slot per pipeline stage (:class:`InspectConfig`) and the verdict rules'
+thresholds (:class:`VerdictConfig`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from twinspect.compare.comparison import CompareConfig
+from twinspect.compare.shading import ColorSpace
+from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative
+from twinspect.core.errors import ConfigError
+from twinspect.detect.plane import PlaneDetectorConfig
+from twinspect.pose.initial import InitialPoseConfig
+from twinspect.pose.refine import ICPConfig
+
+__all__ = ["InspectConfig", "VerdictConfig"]
+
+
+@dataclass(frozen=True)
+class VerdictConfig:
+    """Thresholds of :func:`judge_parts` (units in the names; fractions are of a part's valid pixels).
+
+    Parameters
+    ----------
+    min_expected_px : int
+        A part with fewer judged pixels in view is ``unknown``.
+    min_valid_fraction : float
+        A part (or the assembly) with fewer valid, unoccluded pixels than this fraction of its judged pixels
+        is ``unknown``.
+    min_assembly_agreement : float
+        When fewer of the assembly's valid pixels agree in depth, the pose is taken as failed: all ``unknown``.
+    existence_min_far_fraction : float
+        Farther on at least this fraction (without the nearer pixels of a displaced copy): the part is missing.
+    existence_min_relief_fraction : float
+        ... and farther by at least this fraction of the part's relief over its surroundings.
+    position_min_area_mm2 : float
+        Least farther area on a part to look for its displaced copy, and least nearer area of that copy, mm^2.
+    position_min_near_ratio : float
+        The copy's nearer pixels must number at least this fraction of the part's farther pixels (a missing
+        part shows almost none; a shifted or rotated one about as many as it vacates).
+    position_max_near_ratio : float
+        ... and at most this multiple (more nearer than farther is extra material: a deformation, or a
+        neighbour's).
+    position_min_height_fraction : float
+        Nearer pixels outside the part count for the copy when nearer by at least this fraction of the part's
+        relief (the part's top over the surface it now covers).
+    position_search_mm : float
+        The displaced copy lies within this distance of the expected silhouette, mm.
+    position_close_mm : float
+        The position mask (expected region and the copy) is closed by this radius, mm: the blind band between
+        the two where the tolerance grows at the silhouette.
+    deformation_min_volume_cm3 : float
+        Least extra volume of a deformation, cm^3 (the paper's test defects: 1 and 4 cm^3).
+    deformation_min_height_mm : float
+        Least mean height of extra material, mm.
+    deformation_grow_mm : float
+        A deformation's region grows into adjacent pixels nearer by more than this (its base), mm.
+    deformation_continuity_mm : float
+        Beyond the twin's silhouette a deformation extends over the continuous surface it is seen on:
+        neighbouring pixels whose depths differ by less than this, mm (more is a jump to the background).
+    crack_min_area_mm2 : float
+        Least area of a farther component to be a crack, mm^2 (a 2 mm wide crack across an 18 mm part:
+        ~36 mm^2 in view; noise and pose error leave single pixels).
+    crack_min_depth_mm : float
+        Least mean depth of missing material, mm (the paper's cracks: 3 and 10 mm deep).
+    crack_max_width_mm : float
+        Farther regions at most this wide are cracks at full score; wider ones score lower.
+    crack_grow_mm : float
+        A crack grows into adjacent pixels of the part farther by more than this, or without depth (its walls
+        and the dropouts at a deep slot's edges), mm.
+    defect_grow_mm : float
+        How far (mm) deformation and crack regions grow into their rim.
+    color_tolerance_delta_e : float
+        Observed-vs-nominal ΔE up to which a part's colour is its own (and matches another part's for
+        ``type``).
+    color_lightness_weight : float
+        Weight of the L difference in these ΔE (1 = CIE76; the shading fit already models lightness).
+    color_space : {"srgb", "linear"}
+        Space of the shading fit (:mod:`~twinspect.compare.shading`): ``"srgb"`` when shading acts on
+        display values (tone-mapped cameras, our simulator), ``"linear"`` for a radiometrically linear camera.
+    color_normal_tolerance_deg : float
+        Colours are measured on pixels whose twin normal is within this angle of the assembly's dominant
+        orientation (same incidence: same shading).
+    min_color_px : int
+        A part with fewer such pixels is not judged for colour.
+    color_max_highlight : float
+        Largest neutral highlight of the shading fit, relative to the albedo scale.
+    type_match_ratio : float
+        ``type`` needs ΔE to the other part at most this fraction of the ΔE to the own colour.
+    type_area_tolerance : float
+        Parts are interchangeable when their surface areas agree within this relative tolerance.
+    gain_reference_part : int, optional
+        Fit the shading for part colours on this part only (e.g. the plate; then without highlight);
+        ``None`` = all parts, robustly.
+    max_defective_fraction, min_parts_for_sanity : float, int
+        When at least ``min_parts_for_sanity`` parts are judged and more than this fraction of them come out
+        defective, the twin is taken as misaligned (a failed pose) and every part is ``unknown``.
+    """
+
+    min_expected_px: int = 30
+    min_valid_fraction: float = 0.3
+    min_assembly_agreement: float = 0.5
+    existence_min_far_fraction: float = 0.6
+    existence_min_relief_fraction: float = 0.5
+    position_min_area_mm2: float = 5.0
+    position_min_near_ratio: float = 0.1
+    position_max_near_ratio: float = 4.0
+    position_min_height_fraction: float = 0.5
+    position_search_mm: float = 8.0
+    position_close_mm: float = 2.0
+    deformation_min_volume_cm3: float = 0.25
+    deformation_min_height_mm: float = 2.0
+    deformation_grow_mm: float = 0.6
+    deformation_continuity_mm: float = 4.0
+    crack_min_area_mm2: float = 4.0
+    crack_min_depth_mm: float = 1.5
+    crack_max_width_mm: float = 5.0
+    crack_grow_mm: float = 0.6
+    defect_grow_mm: float = 1.5
+    color_tolerance_delta_e: float = 20.0
+    color_lightness_weight: float = 1.0
+    color_space: ColorSpace = "srgb"
+    color_normal_tolerance_deg: float = 15.0
+    min_color_px: int = 30
+    color_max_highlight: float = 0.6
+    type_match_ratio: float = 0.5
+    type_area_tolerance: float = 0.25
+    gain_reference_part: int | None = None
+    max_defective_fraction: float = 0.5
+    min_parts_for_sanity: int = 4
+
+    def __post_init__(self) -> None:
+        check_fractions(self, "min_valid_fraction", "min_assembly_agreement", "existence_min_far_fraction",
+                        "existence_min_relief_fraction", "position_min_near_ratio", "position_min_height_fraction",
+                        "type_match_ratio", "max_defective_fraction")
+        check_non_negative(self, "position_max_near_ratio", "position_min_area_mm2", "position_search_mm",
+                           "position_close_mm", "deformation_min_volume_cm3", "deformation_min_height_mm",
+                           "deformation_grow_mm", "deformation_continuity_mm", "crack_min_area_mm2",
+                           "crack_min_depth_mm", "crack_max_width_mm", "crack_grow_mm", "defect_grow_mm",
+                           "color_tolerance_delta_e", "color_lightness_weight", "color_normal_tolerance_deg",
+                           "color_max_highlight", "type_area_tolerance")
+        if self.position_max_near_ratio < self.position_min_near_ratio:
+            raise ConfigError(f"VerdictConfig.position_max_near_ratio {self.position_max_near_ratio!r} is below "
+                              f"position_min_near_ratio {self.position_min_near_ratio!r}")
+        check_ints(self, "min_expected_px", "min_color_px", minimum=1)
+        check_ints(self, "min_parts_for_sanity")
+        check_ints(self, "gain_reference_part", allow_none=True)
+        check_choice(self, "color_space", ("srgb", "linear"))
+
+
+@dataclass(frozen=True)
+class InspectConfig:
+    """Settings of the whole pipeline, one slot per stage in the order they run.
+
+    Attributes
+    ----------
+    renderer : {"moderngl", "pyrender", "open3d"}
+        Twin render backend.
+    detector : str
+        ``"plane"`` (training-free) or ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
+    detect : PlaneDetectorConfig
+        Settings of the training-free detector (ignored by a trained one).
+    initial : InitialPoseConfig
+        Zero-shot initial pose from a detection.
+    icp : ICPConfig
+        Refinement of an external, carried or estimated pose.
+    compare : CompareConfig
+        Deviation maps, thresholds, occluders and the edge bands of the twin-vs-frame comparison.
+    verdicts : VerdictConfig
+        The per-part verdict rules.
+    refine_external : bool
+        Refine an external / carried pose with ICP (else take it as given).
+    """
+
+    renderer: str = "moderngl"
+    detector: str = "plane"
+    detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
+    initial: InitialPoseConfig = field(default_factory=InitialPoseConfig)
+    icp: ICPConfig = field(default_factory=ICPConfig)
+    compare: CompareConfig = field(default_factory=CompareConfig)
+    verdicts: VerdictConfig = field(default_factory=VerdictConfig)
+    refine_external: bool = True
+
+    def __post_init__(self) -> None:
+        for name, kind in (("detect", PlaneDetectorConfig), ("initial", InitialPoseConfig), ("icp", ICPConfig),
+                           ("compare", CompareConfig), ("verdicts", VerdictConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
+                                  f"{type(getattr(self, name)).__name__}")
+        if not isinstance(self.detector, str):
+            raise ConfigError(f"InspectConfig.detector must be a spec string ('plane', 'onnx:PATH'), got "
+                              f"{self.detector!r}")

@@ -22,10 +22,12 @@ demo: $(STAMP)
 
 test: $(STAMP) $(TRAIN_STAMP)
 	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests
+	$(VENV)/bin/mypy
 
 bench: $(STAMP)
 	$(VENV)/bin/twinspect bench render --json

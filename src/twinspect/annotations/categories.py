@@ -18,7 +18,7 @@ from functools import lru_cache
 from importlib import resources
 from numbers import Integral
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard, cast
 
 from twinspect.annotations.issues import ValidationIssue, raise_if_issues
 from twinspect.annotations.schema import Category, Geometry
@@ -50,7 +50,7 @@ class _Node:
         return f"category {self.name!r} (id {self.id})"
 
 
-def _is_int(value: Any) -> bool:
+def _is_int(value: object) -> TypeGuard[Integral]:
     return isinstance(value, Integral) and not isinstance(value, bool)
 
 
@@ -72,7 +72,8 @@ def _parse_nodes(raw: Any, file: str) -> tuple[list[_Node], list[ValidationIssue
             msg = f"unknown key {key!r}; expected only {', '.join(_NODE_KEYS)}"
             issues.append(ValidationIssue(file, f"{where}.{key}", msg))
             bad = True
-        ident, name = entry.get("id"), entry.get("name")
+        ident: Any = entry.get("id")
+        name: Any = entry.get("name")
         if not _is_int(ident) or ident < 1:
             issues.append(ValidationIssue(file, f"{where}.id", f"expected an integer >= 1, got {ident!r}"))
             bad = True
@@ -148,7 +149,8 @@ def _resolve(nodes: list[_Node]) -> tuple[tuple[Category, ...], list[ValidationI
                 msg = f"{node.label()}: a root needs a geometry; expected one of {list(_GEOMETRIES)}, got none"
                 issues.append(ValidationIssue(node.file, f"[{node.index}].geometry", msg))
             continue
-        target = by_id.get(int(node.parent)) if _is_int(node.parent) else by_name.get(node.parent)
+        # parents were checked to be an int or a str, so what is not an int is a name
+        target = by_id.get(int(node.parent)) if _is_int(node.parent) else by_name.get(cast(str, node.parent))
         if target is None:
             known = ", ".join(sorted(by_name))
             msg = (
@@ -337,7 +339,7 @@ class CategoryTree:
 
     def __contains__(self, key: object) -> bool:
         if _is_int(key):
-            return int(key) in self._by_id  # type: ignore[arg-type]
+            return int(key) in self._by_id
         return isinstance(key, str) and key in self._by_name
 
     def __iter__(self) -> Iterator[Category]:

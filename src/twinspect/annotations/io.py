@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -283,7 +283,7 @@ def build_annotation(
 
 
 def new_defect_file(
-    images: list[ImageEntry] | list[Mapping[str, Any]],
+    images: Sequence[ImageEntry | Mapping[str, Any]],
     annotations: list[DefectAnnotation] | None = None,
     categories: CategoryTree | None = None,
     info: Mapping[str, Any] | None = None,

@@ -6,6 +6,7 @@ there is one), the field, what was expected and what came. Nothing here touches 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import PurePosixPath
 from typing import Any
 
@@ -52,7 +53,7 @@ def _loc_path(loc: tuple[Any, ...]) -> str:
     return "".join(parts) or "(root)"
 
 
-def _error_message(err: dict[str, Any]) -> str:
+def _error_message(err: Mapping[str, Any]) -> str:
     kind = err["type"]
     if kind == "missing":
         return "missing required field; expected it to be present, got nothing"

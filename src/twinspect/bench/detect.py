@@ -110,9 +110,9 @@ def _pixel_box(box, shape) -> tuple[int, int, int, int]:
 
 
 def bench_detect(
-    onnx_path: str | os.PathLike,
-    dataset: str | os.PathLike,
-    model_path: str | os.PathLike | None = None,
+    onnx_path: str | os.PathLike[str],
+    dataset: str | os.PathLike[str],
+    model_path: str | os.PathLike[str] | None = None,
     conf_threshold: float = 0.25,
     limit: int | None = None,
     warmup: int = 3,

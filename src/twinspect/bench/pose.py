@@ -208,10 +208,11 @@ def bench_initial(frames: int = 20, seed: int = 0, config=None, depth_noise_mm: 
             if res.failed:
                 rows.append((np.nan, np.nan, dt, res.method, res.reason))
             else:
-                e = add(res.pose, sc.pose_gt, points)
-                esym = min(add(Pose(sc.pose_gt.R @ _rot_z(k * 360.0 / n), sc.pose_gt.t_mm), res.pose, points)
-                           for k in range(n))
-                rows.append((e, esym, dt, res.method, ""))
+                est, gt = res.pose, sc.pose_gt
+                assert est is not None and gt is not None  # a pose when not failed; the scene has the object
+                err = add(est, gt, points)
+                esym = min(add(Pose(gt.R @ _rot_z(k * 360.0 / n), gt.t_mm), est, points) for k in range(n))
+                rows.append((err, esym, dt, res.method, ""))
             if progress is not None:
                 progress("initial pose", i + 1, frames)
     e = np.array([r[0] for r in rows], np.float64)
@@ -249,12 +250,14 @@ def plot_pose_bench(report: dict, path: str | Path) -> Path:
     path = Path(path)
     s = report["samples"]
     fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    # matplotlib's stub types ``bins`` as int | Sequence[float] | str; it takes any 1-D array
+    bins: np.ndarray | int
     if "add_before_mm" in s:
         before, after = np.asarray(s["add_before_mm"]), np.asarray(s["add_after_mm"])
         lo = max(min(before.min(), after.min()), 1e-3)
         bins = np.logspace(np.log10(lo), np.log10(max(before.max(), after.max(), 10 * lo)), 50)
-        ax.hist(before, bins=bins, alpha=0.6, label="before ICP (perturbed)", color="tab:red")
-        ax.hist(after, bins=bins, alpha=0.7, label="after ICP", color="tab:green")
+        ax.hist(before, bins=bins, alpha=0.6, label="before ICP (perturbed)", color="tab:red")  # type: ignore[arg-type]
+        ax.hist(after, bins=bins, alpha=0.7, label="after ICP", color="tab:green")  # type: ignore[arg-type]
         for th in report["thresholds_mm"]:
             ax.axvline(th, color="grey", lw=0.6, ls="--")
         ax.set_title(f"pose refinement, {report['scene']}: {report['trials']} trials, "
@@ -263,7 +266,7 @@ def plot_pose_bench(report: dict, path: str | Path) -> Path:
         e = np.asarray(s["add_mm"], np.float64)
         e = e[np.isfinite(e)]
         bins = np.logspace(np.log10(max(e.min(), 1e-3)), np.log10(max(e.max(), 1.0)), 30) if len(e) else 10
-        ax.hist(e, bins=bins, color="tab:green", label="initial pose from scratch")
+        ax.hist(e, bins=bins, color="tab:green", label="initial pose from scratch")  # type: ignore[arg-type]
         ax.axvline(report["success_threshold_mm"], color="grey", ls="--", label="10 % of diameter")
         ax.set_title(f"initial pose, {report['frames']} synthetic frames")
     ax.set_xscale("log")

@@ -177,7 +177,7 @@ def _time_size(model: TwinModel, renderers: dict, engines: list[str], w: int, h:
     return rows
 
 
-def plot_render_bench(report: dict, path: str | os.PathLike) -> Path:
+def plot_render_bench(report: dict, path: str | os.PathLike[str]) -> Path:
     """Bar chart of render and write ms per engine and resolution (PNG, written atomically)."""
     import matplotlib
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -53,12 +53,12 @@ class PoseSpec(_Strict):
 
     @field_validator("R", mode="before")
     @classmethod
-    def _flatten(cls, v):
+    def _flatten(cls, v: Any) -> Any:
         return np.asarray(v, dtype=float).reshape(-1).tolist() if isinstance(v, list) else v
 
     @field_validator("R")
     @classmethod
-    def _rotation(cls, v):
+    def _rotation(cls, v: list[float]) -> list[float]:
         try:
             check_rotation(v, name="R")
         except TwinspectError as exc:
@@ -67,7 +67,7 @@ class PoseSpec(_Strict):
 
     @field_validator("t_mm")
     @classmethod
-    def _three(cls, v):
+    def _three(cls, v: list[float]) -> list[float]:
         if len(v) != 3:
             raise ModelError(f"t_mm must have 3 values, got {len(v)}")
         return v
@@ -79,7 +79,7 @@ class BoxPrimitive(_Strict):
 
     @field_validator("size_mm")
     @classmethod
-    def _size(cls, v):
+    def _size(cls, v: list[float]) -> list[float]:
         if len(v) != 3 or min(v) <= 0:
             raise ModelError(f"size_mm must be 3 positive lengths, got {v}")
         return v
@@ -100,7 +100,7 @@ class AnnulusPrimitive(_Strict):
     sections: int = Field(default=64, ge=3)
 
     @model_validator(mode="after")
-    def _radii(self):
+    def _radii(self) -> AnnulusPrimitive:
         if self.inner_radius_mm >= self.outer_radius_mm:
             raise ModelError("inner_radius_mm must be smaller than outer_radius_mm")
         return self
@@ -131,13 +131,13 @@ class PartSpec(_Strict):
 
     @field_validator("color")
     @classmethod
-    def _color(cls, v):
+    def _color(cls, v: list[int]) -> list[int]:
         if len(v) != 3 or min(v) < 0 or max(v) > 255:
             raise ModelError(f"color must be 3 integers in 0..255, got {v}")
         return v
 
     @model_validator(mode="after")
-    def _one_geometry(self):
+    def _one_geometry(self) -> PartSpec:
         if (self.mesh is None) == (self.primitive is None):
             raise ModelError("give exactly one of 'mesh' or 'primitive'")
         return self
@@ -151,7 +151,7 @@ class IgnoreBoxSpec(_Strict):
     max_mm: list[float]
 
     @model_validator(mode="after")
-    def _box(self):
+    def _box(self) -> IgnoreBoxSpec:
         if len(self.min_mm) != 3 or len(self.max_mm) != 3:
             raise ModelError(f"ignore box {self.name!r}: 'min_mm' and 'max_mm' need 3 numbers each")
         if not all(a < b for a, b in zip(self.min_mm, self.max_mm, strict=True)):
@@ -174,7 +174,7 @@ class AssemblySpec(_Strict):
         return self.mesh_unit
 
     @model_validator(mode="after")
-    def _check(self):
+    def _check(self) -> AssemblySpec:
         names = [p.name for p in self.parts]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -188,7 +188,7 @@ class AssemblySpec(_Strict):
         return self
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike) -> AssemblySpec:
+    def from_file(cls, path: str | os.PathLike[str]) -> AssemblySpec:
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: assembly file not found")
@@ -207,13 +207,13 @@ class AssemblySpec(_Strict):
                 lines.append(f"{loc}: {err['msg']}{got_s}")
             raise ModelError(f"{path}: invalid assembly file: " + "; ".join(lines)) from None
 
-    def to_file(self, path: str | os.PathLike) -> Path:
+    def to_file(self, path: str | os.PathLike[str]) -> Path:
         from twinspect.io.atomic import atomic_write_text
 
         return atomic_write_text(path, self.model_dump_json(indent=2, exclude_none=True) + "\n")
 
 
-def primitive_mesh(prim) -> tuple[np.ndarray, np.ndarray]:
+def primitive_mesh(prim: Primitive) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate a primitive centred at the origin (z up for cylinders/annuli).
 
     Returns

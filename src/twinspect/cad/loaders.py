@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
-from twinspect.cad.assembly import AssemblySpec, PartSpec, primitive_mesh
+from twinspect.cad.assembly import AssemblySpec, PartSpec, Primitive, primitive_mesh
 from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, TwinModel
 from twinspect.core.errors import ModelError
 from twinspect.core.pose import Pose
@@ -17,6 +18,16 @@ __all__ = ["load_mesh_arrays", "load_mesh", "load_assembly", "load_model"]
 _DEFAULT_GREY = (180, 180, 180)
 
 
+def _rgb(color: list[int]) -> tuple[int, int, int]:
+    """``tuple(color)``, typed as the 3 values the assembly schema has already checked."""
+    return cast("tuple[int, int, int]", tuple(color))
+
+
+def _xyz(values: list[float]) -> tuple[float, float, float]:
+    """``tuple(values)``, typed as the 3 values the assembly schema has already checked."""
+    return cast("tuple[float, float, float]", tuple(values))
+
+
 def _unit_scale(unit: str, where: str) -> float:
     if unit not in UNIT_TO_MM:
         raise ModelError(f"{where}: unknown unit {unit!r}; expected one of {sorted(UNIT_TO_MM)}")
@@ -24,7 +35,7 @@ def _unit_scale(unit: str, where: str) -> float:
 
 
 def load_mesh_arrays(
-    path: str | os.PathLike, unit: str, default_color: tuple[int, int, int] | None = None
+    path: str | os.PathLike[str], unit: str, default_color: tuple[int, int, int] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read a mesh file with trimesh; return vertices (mm), faces and per-vertex RGB colours.
 
@@ -66,10 +77,11 @@ def load_mesh_arrays(
         raise ModelError(f"{path}: file contains no triangles")
     colors = None
     if default_color is None:
-        visual = mesh.visual
+        visual: Any = mesh.visual  # ColorVisuals or TextureVisuals, told apart by ``kind`` (the stub's union cannot)
         if getattr(visual, "kind", None) == "face":
             mesh.unmerge_vertices()  # one colour per face -> one per (duplicated) vertex
-            colors = np.repeat(np.asarray(mesh.visual.face_colors)[:, :3], 3, axis=0)
+            face_visual: Any = mesh.visual
+            colors = np.repeat(np.asarray(face_visual.face_colors)[:, :3], 3, axis=0)
         elif getattr(visual, "kind", None) == "vertex":
             colors = np.asarray(visual.vertex_colors)[:, :3]
         elif getattr(visual, "kind", None) == "texture":
@@ -83,16 +95,16 @@ def load_mesh_arrays(
     return verts.astype(np.float32), np.asarray(mesh.faces, np.int64), np.asarray(colors, np.uint8)
 
 
-def load_mesh(path: str | os.PathLike, unit: str, name: str | None = None, type: str = "part") -> TwinModel:
+def load_mesh(path: str | os.PathLike[str], unit: str, name: str | None = None, type: str = "part") -> TwinModel:
     """Load one mesh file as a single-part :class:`TwinModel` (see :func:`load_mesh_arrays`)."""
     path = Path(path)
     v, f, c = load_mesh_arrays(path, unit)
     nm = name or path.stem
-    mean = tuple(int(x) for x in np.median(c, axis=0))
+    mean = cast("tuple[int, int, int]", tuple(int(x) for x in np.median(c, axis=0)))
     return TwinModel(v, f, c, np.zeros(len(f), np.int16), (Part(0, nm, type, mean),), name=nm)
 
 
-def load_assembly(path: str | os.PathLike) -> TwinModel:
+def load_assembly(path: str | os.PathLike[str]) -> TwinModel:
     """Load an ``assembly.json`` (see :class:`twinspect.cad.assembly.AssemblySpec`) into one model.
 
     Mesh paths are relative to the assembly file. Part poses map part to assembly frame (mm).
@@ -102,26 +114,30 @@ def load_assembly(path: str | os.PathLike) -> TwinModel:
     items = []
     for n, ps in enumerate(spec.parts):
         v, f, c = _part_geometry(ps, spec, path.parent, f"{path}: parts[{n}] ({ps.name!r})")
-        pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), ps.pose.t_mm)
+        pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), np.asarray(ps.pose.t_mm, dtype=np.float64))
         v = pose.apply(v).astype(np.float32)
-        items.append((Part(n, ps.name, ps.type, tuple(ps.color)), v, f, c))
-    ignore = tuple(IgnoreBox(tuple(b.min_mm), tuple(b.max_mm), b.name) for b in spec.ignore_regions)
+        items.append((Part(n, ps.name, ps.type, _rgb(ps.color)), v, f, c))
+    ignore = tuple(IgnoreBox(_xyz(b.min_mm), _xyz(b.max_mm), b.name) for b in spec.ignore_regions)
     return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order, ignore_regions=ignore)
 
 
-def _part_geometry(ps: PartSpec, spec: AssemblySpec, root: Path, where: str):
+def _part_geometry(
+    ps: PartSpec, spec: AssemblySpec, root: Path, where: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if ps.mesh is not None:
-        unit = ps.unit or spec.unit
+        # AssemblySpec validation guarantees a unit for every mesh part (an unchecked None fails in _unit_scale)
+        unit = cast(str, ps.unit or spec.unit)
         mesh_path = (root / ps.mesh).resolve()
         try:
-            return load_mesh_arrays(mesh_path, unit, default_color=None if ps.keep_mesh_colors else tuple(ps.color))
+            return load_mesh_arrays(mesh_path, unit, default_color=None if ps.keep_mesh_colors else _rgb(ps.color))
         except ModelError as exc:
             raise ModelError(f"{where}: {exc}") from None
-    v, f = primitive_mesh(ps.primitive)
+    # PartSpec validation guarantees exactly one of mesh / primitive
+    v, f = primitive_mesh(cast("Primitive", ps.primitive))
     return v.astype(np.float32), f, np.tile(np.asarray(ps.color, np.uint8), (len(v), 1))
 
 
-def load_model(path: str | os.PathLike, unit: str | None = None) -> TwinModel:
+def load_model(path: str | os.PathLike[str], unit: str | None = None) -> TwinModel:
     """Load an assembly file (``*.json``) or a single mesh file (``unit`` required for a mesh)."""
     path = Path(path)
     if path.suffix.lower() == ".json":

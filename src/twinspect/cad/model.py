@@ -4,14 +4,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from twinspect.core.errors import ModelError
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    import trimesh
+
 __all__ = ["IgnoreBox", "Part", "TwinModel", "UNIT_TO_MM"]
 
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
+
+
+def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
+    """``tuple(values)``, typed as 3 values (:class:`IgnoreBox` checks the count)."""
+    return cast("tuple[float, float, float]", tuple(values))
 
 
 @dataclass(frozen=True)
@@ -69,7 +80,8 @@ class IgnoreBox:
     def contains(self, points_mm: np.ndarray) -> np.ndarray:
         """(n,) bool: which of the (n, 3) model-frame points (mm) lie inside the box."""
         p = np.asarray(points_mm)
-        return np.all((p >= np.asarray(self.min_mm)) & (p <= np.asarray(self.max_mm)), axis=-1)
+        inside: np.ndarray = np.all((p >= np.asarray(self.min_mm)) & (p <= np.asarray(self.max_mm)), axis=-1)
+        return inside
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +157,8 @@ class TwinModel:
     @cached_property
     def extent_mm(self) -> np.ndarray:
         """(3,) box size in mm."""
-        return self.bounds_mm[1] - self.bounds_mm[0]
+        ext: np.ndarray = self.bounds_mm[1] - self.bounds_mm[0]
+        return ext
 
     @cached_property
     def diameter_mm(self) -> float:
@@ -172,12 +185,14 @@ class TwinModel:
         tri = self.vertices_mm[self.faces].astype(np.float64)
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         norm = np.linalg.norm(n, axis=1, keepdims=True)
-        return (n / np.maximum(norm, 1e-12)).astype(np.float32)
+        unit: np.ndarray = (n / np.maximum(norm, 1e-12)).astype(np.float32)
+        return unit
 
     @cached_property
     def face_areas_mm2(self) -> np.ndarray:
         tri = self.vertices_mm[self.faces].astype(np.float64)
-        return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        areas: np.ndarray = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        return areas
 
     @cached_property
     def orientation(self) -> int:
@@ -200,7 +215,7 @@ class TwinModel:
                 return p.index
         raise ModelError(f"model '{self.name}' has no part named {name!r}; parts: {[p.name for p in self.parts]}")
 
-    def to_trimesh(self, part: int | None = None):
+    def to_trimesh(self, part: int | None = None) -> trimesh.Trimesh:
         """The model (or one part) as a ``trimesh.Trimesh`` with vertex colours."""
         import trimesh
 
@@ -228,11 +243,13 @@ class TwinModel:
         """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
         return self.sample_surface(n, seed)[0]
 
-    def with_ignore_regions(self, regions) -> TwinModel:
+    def with_ignore_regions(
+        self, regions: Iterable[IgnoreBox | tuple[Sequence[float], Sequence[float]]]
+    ) -> TwinModel:
         """This model with ``regions`` (IgnoreBox, or ``(min_mm, max_mm)`` pairs) as its don't-care regions."""
         from dataclasses import replace
 
-        boxes = tuple(r if isinstance(r, IgnoreBox) else IgnoreBox(tuple(r[0]), tuple(r[1])) for r in regions)
+        boxes = tuple(r if isinstance(r, IgnoreBox) else IgnoreBox(_xyz(r[0]), _xyz(r[1])) for r in regions)
         return replace(self, ignore_regions=boxes)
 
     @staticmethod

@@ -41,7 +41,7 @@ def render(
         model, name = load_model(mesh, unit=mesh_unit), str(mesh)
     else:
         model, name = default_benchmark_model()
-    sizes = [(width, height)] if width else None
+    sizes = [(width, height)] if width and height is not None else None  # both or neither, checked above
     with progress_bar(quiet or json_out) as update:
         report = bench_render(model, name, sizes=sizes, frames=frames, engines=engine or None, progress=update)
     if plot is not None:

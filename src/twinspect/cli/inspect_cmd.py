@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import typer
 
@@ -21,7 +22,8 @@ def _ignore_boxes(specs: list[str] | None):
             v = []
         if len(v) != 6:
             fail(f"--ignore-box {spec!r}: expected 6 comma-separated numbers x0,y0,z0,x1,y1,z1 (model frame, mm)")
-        boxes.append(IgnoreBox(tuple(v[:3]), tuple(v[3:]), f"--ignore-box {spec}"))
+        lo, hi = cast("tuple[float, float, float]", tuple(v[:3])), cast("tuple[float, float, float]", tuple(v[3:]))
+        boxes.append(IgnoreBox(lo, hi, f"--ignore-box {spec}"))
     return boxes
 
 
@@ -63,6 +65,7 @@ def inspect(
                if v is None]
     if missing:
         fail(f"give {', '.join(missing)} (or --dataset DIR)")
+    assert model is not None and camera is not None and rgb is not None and depth is not None  # fail() raised
     for name, p in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth)):
         if not p.is_file():
             fail(f"{name} {p}: file not found")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -46,7 +47,7 @@ def train_detector(
                       time_limit_h=None if time_limit_min is None else time_limit_min / 60.0)
     with progress_bar(quiet or json_out) as update:
         res = run_training(twin, out, cfg, progress=update, verbose=not quiet)
-    summary = {
+    summary: dict[str, Any] = {
         "onnx": str(res.onnx_path), "detector_json": str(res.detector_json), "dataset": str(res.dataset.root),
         "images": images, "epochs": epochs, "imgsz": imgsz,
         "seconds": {"render": round(res.render_s, 1), "train": round(res.train_s, 1),

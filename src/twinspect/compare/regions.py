@@ -210,7 +210,7 @@ def clean_mask(mask: np.ndarray, open_px: int = 1, close_px: int = 1) -> np.ndar
     m = np.asarray(mask)
     if m.ndim != 2:
         raise FrameError(f"mask must have shape (H, W), got {m.shape}")
-    out = m.astype(np.uint8)
+    out: np.ndarray = m.astype(np.uint8)
     if open_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))
         out = cv2.morphologyEx(out, cv2.MORPH_OPEN, k)

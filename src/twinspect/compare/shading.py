@@ -143,7 +143,7 @@ class PartColors:
     albedo: np.ndarray
     saturated: np.ndarray
     pixels: np.ndarray
-    space: str
+    space: ColorSpace
 
 
 def measure_part_colors(
@@ -224,7 +224,7 @@ class ShadingFit:
     highlight: float
     weights: np.ndarray
     residual: float
-    space: str
+    space: ColorSpace
 
     def apparent_albedo(self, observed: np.ndarray) -> np.ndarray:
         """(..., 3) albedo that explains ``observed`` under this fit (the inverse model)."""

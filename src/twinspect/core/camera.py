@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from twinspect.core.errors import CameraError, FrameError
 
@@ -49,7 +50,7 @@ class CameraIntrinsics:
             object.__setattr__(self, name, float(getattr(self, name)))
 
     @classmethod
-    def from_K(cls, K, width: int, height: int) -> CameraIntrinsics:
+    def from_K(cls, K: ArrayLike, width: int, height: int) -> CameraIntrinsics:
         """Build from a 3x3 camera matrix ``K`` (or its 9 values, row-major)."""
         arr = np.asarray(K, dtype=np.float64)
         if arr.size != 9:

@@ -5,6 +5,7 @@ Pixel centres sit at integer coordinates (OpenCV), as in :meth:`CameraIntrinsics
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,12 +87,14 @@ class Plane:
 
     def signed_distance(self, points_mm: np.ndarray) -> np.ndarray:
         """(n,) mm above the plane (positive on the camera's side) of (n, 3) camera-space points."""
-        return np.asarray(points_mm, np.float64) @ self.normal + self.d_mm
+        out: np.ndarray = np.asarray(points_mm, np.float64) @ self.normal + self.d_mm
+        return out
 
     def project(self, points_mm: np.ndarray) -> np.ndarray:
         """(n, 3) orthogonal projections of (n, 3) points onto the plane."""
         p = np.asarray(points_mm, np.float64)
-        return p - self.signed_distance(p)[:, None] * self.normal
+        out: np.ndarray = p - self.signed_distance(p)[:, None] * self.normal
+        return out
 
 
 def fit_plane(
@@ -133,7 +136,7 @@ def fit_plane(
     if len(inliers) < max(3, min_inlier_fraction * len(p)):
         return None
     n = np.asarray(model[:3], np.float64)
-    d = float(model[3]) / np.linalg.norm(n)
+    d = float(model[3]) / float(np.linalg.norm(n))
     n = n / np.linalg.norm(n)
     # least squares on the inliers (SVD of the centred points), then re-collect inliers once
     for _ in range(2):
@@ -148,9 +151,9 @@ def fit_plane(
     if d < 0:  # orient towards the camera (the origin)
         n, d = -n, -d
     dist = np.abs(p @ n + d)
-    inl = dist < distance_mm
-    n_in = int(np.count_nonzero(inl))
-    return Plane(n, d, n_in, n_in / len(p), float(np.sqrt(np.mean(dist[inl] ** 2))) if n_in else 0.0)
+    in_mask = dist < distance_mm
+    n_in = int(np.count_nonzero(in_mask))
+    return Plane(n, d, n_in, n_in / len(p), float(np.sqrt(np.mean(dist[in_mask] ** 2))) if n_in else 0.0)
 
 
 def backproject_pixels(
@@ -261,7 +264,7 @@ def _plane_normals(zs: np.ndarray, full: np.ndarray, intrinsics: CameraIntrinsic
     fv_ = np.zeros((h + 2 * s, w + 2 * s), bool)
     fv_[s:s + h, s:s + w] = full
 
-    def at(dy: int, dx: int, arr):
+    def at(dy: int, dx: int, arr: np.ndarray) -> np.ndarray:
         return arr[s + dy:s + dy + h:st, s + dx:s + dx + w:st]
 
     du = [at(0, s, a) - at(0, -s, a) for a in planes]  # central differences along u and v (baseline 2 s)
@@ -299,7 +302,12 @@ def _box_smoothed(z: np.ndarray, smooth: int, max_jump_mm: float) -> tuple[np.nd
     return zs, full
 
 
-def _straight(planes, at, s: int, max_bend_deg: float) -> np.ndarray:
+def _straight(
+    planes: tuple[np.ndarray, np.ndarray, np.ndarray],
+    at: Callable[[int, int, np.ndarray], np.ndarray],
+    s: int,
+    max_bend_deg: float,
+) -> np.ndarray:
     """Samples where the surface bends by at most ``max_bend_deg`` between backward and forward differences."""
     cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
     ok = np.ones(at(0, 0, planes[0]).shape, bool)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from twinspect.core.errors import PoseError
 
@@ -13,7 +14,7 @@ __all__ = ["Pose", "check_rotation"]
 _ROT_TOL = 1e-3  # BOP files round rotations to ~8 digits; a few 1e-4 of drift is common
 
 
-def check_rotation(R, name: str = "R", tol: float = _ROT_TOL) -> np.ndarray:
+def check_rotation(R: ArrayLike, name: str = "R", tol: float = _ROT_TOL) -> np.ndarray:
     """Return ``R`` as a (3, 3) float64 rotation or raise :class:`PoseError`.
 
     A matrix passes when ``R^T R = I`` within ``tol`` (max abs) and ``det R = +1``; it is then
@@ -72,7 +73,7 @@ class Pose:
         return cls(np.eye(3), np.zeros(3))
 
     @classmethod
-    def from_matrix(cls, T) -> Pose:
+    def from_matrix(cls, T: ArrayLike) -> Pose:
         """Build from a 4x4 homogeneous matrix (translation in mm)."""
         arr = np.asarray(T, dtype=np.float64)
         if arr.shape != (4, 4):
@@ -82,12 +83,12 @@ class Pose:
         return cls(arr[:3, :3], arr[:3, 3])
 
     @classmethod
-    def from_rotvec(cls, rotvec_rad, t_mm) -> Pose:
+    def from_rotvec(cls, rotvec_rad: ArrayLike, t_mm: ArrayLike) -> Pose:
         """Build from an axis-angle vector (radians) and a translation in mm."""
         import cv2
 
         R, _ = cv2.Rodrigues(np.asarray(rotvec_rad, dtype=np.float64).reshape(3, 1))
-        return cls(R, t_mm)
+        return cls(R, np.asarray(t_mm, dtype=np.float64))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -112,7 +113,8 @@ class Pose:
         p = np.asarray(points_mm, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3:
             raise PoseError(f"points must have shape (n, 3), got {p.shape}")
-        return p @ self.R.T + self.t_mm
+        out: np.ndarray = p @ self.R.T + self.t_mm
+        return out
 
     def __repr__(self) -> str:
         return f"Pose(R={np.round(self.R, 6).tolist()}, t_mm={np.round(self.t_mm, 4).tolist()})"

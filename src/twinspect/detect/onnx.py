@@ -111,7 +111,7 @@ class OnnxPrediction:
     postprocess_ms: float
 
 
-def read_detector_json(path: str | os.PathLike) -> DetectorInfo:
+def read_detector_json(path: str | os.PathLike[str]) -> DetectorInfo:
     """Read and check a ``detector.json``; raise :class:`DetectionError` naming the file and the bad field."""
     path = Path(path)
     if not path.is_file():
@@ -163,7 +163,7 @@ class OnnxDetector:
 
     name = "onnx"
 
-    def __init__(self, path: str | os.PathLike, model: TwinModel | None = None,
+    def __init__(self, path: str | os.PathLike[str], model: TwinModel | None = None,
                  config: OnnxDetectorConfig | None = None) -> None:
         self.path = Path(path)
         self.model = model

@@ -157,7 +157,7 @@ def detect_on_plane(frame: RGBDFrame, model: TwinModel, config: PlaneDetectorCon
     edge = np.zeros((h, w), bool)
     edge[:, 1:] |= dz_x
     edge[1:, :] |= dz_y
-    fg = (above & ~edge).astype(np.uint8)
+    fg: np.ndarray = (above & ~edge).astype(np.uint8)
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
     height_map = np.zeros((h, w), np.float64)

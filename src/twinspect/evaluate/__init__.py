@@ -1,4 +1,4 @@
-"""Evaluation metrics."""
+"""Evaluation: defect masks and verdicts against ground truth (paper Table 1), pose errors (ADD, BOP metrics)."""
 
 from twinspect.evaluate.pose_metrics import (
     add,

@@ -52,9 +52,9 @@ def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
     return {c: {"mean_iou": float(np.mean(v)), "n_images": len(v)} for c, v in sorted(ious.items())}
 
 
-def _gt_part_labels(defect_file, tree) -> dict[int, dict[int, str]]:
+def _gt_part_labels(defect_file, tree) -> dict[int, dict[int | tuple[str, str], str]]:
     """Per image: part index -> ground-truth category (type swaps mark both parts)."""
-    labels: dict[int, dict[int, str]] = defaultdict(dict)
+    labels: dict[int, dict[int | tuple[str, str], str]] = defaultdict(dict)
     for ann in defect_file.annotations:
         name = tree.get(ann.category_id).name
         labels[ann.image_id][ann.part.index] = name
@@ -99,7 +99,7 @@ def combine_views(verdicts_per_view: list[dict[int, tuple[str, float]]]) -> dict
         defects = {k: s for k, s in votes.items() if k != "ok"}
         n_judged = sum(1 for v in verdicts_per_view if p in v and v[p][0] != "unknown")
         n_defect = sum(1 for v in verdicts_per_view if p in v and v[p][0] not in ("ok", "unknown"))
-        out[p] = max(defects, key=defects.get) if defects and n_defect * 2 >= n_judged else "ok"
+        out[p] = max(defects, key=lambda k: defects[k]) if defects and n_defect * 2 >= n_judged else "ok"
     return out
 
 
@@ -171,10 +171,10 @@ def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) 
         raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
     pred_file = read_defects(pred_path, tree)
     sid = int(scene.name)
-    for im, masks in _masks_by_category(gt_file, tree).items():
-        tally.gt_masks[(sid, im)] = masks
-    for im, masks in _masks_by_category(pred_file, tree).items():
-        tally.pred_masks[(sid, im)] = masks
+    for im_id, masks in _masks_by_category(gt_file, tree).items():
+        tally.gt_masks[(sid, im_id)] = masks
+    for im_id, masks in _masks_by_category(pred_file, tree).items():
+        tally.pred_masks[(sid, im_id)] = masks
     gt_labels = _gt_part_labels(gt_file, tree)
     scene_gt = read_scene_gt(scene / "scene_gt.json")
     truth, defect_free = _scene_truth(scene)
@@ -222,7 +222,7 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
     }
 
 
-def evaluate_dataset(dataset: str | os.PathLike, predictions: str | os.PathLike, progress=None) -> dict:
+def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], progress=None) -> dict:
     """Compare a prediction folder with a dataset's ground truth; return every number as a dict."""
     from twinspect.annotations import CategoryTree
     from twinspect.cad.loaders import load_assembly

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from twinspect.core.errors import DataFormatError
 from twinspect.inspect.pipeline import Inspector
+
+if TYPE_CHECKING:
+    from twinspect.annotations.schema import DefectAnnotation
 
 __all__ = ["inspect_dataset", "scene_done"]
 
@@ -28,7 +32,7 @@ def _ground_truth_labels(scene_dir: Path, tree) -> dict[int, list[str]]:
     return out
 
 
-def inspect_dataset(dataset: str | os.PathLike, out: str | os.PathLike, inspector: Inspector,
+def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str], inspector: Inspector,
                     images: bool = True, resume: bool = True, multiview: bool = True, progress=None,
                     scenes: list[int] | None = None) -> dict:
     """Inspect all scenes; write ``out/scenes/NNNNNN/{defects.json, results/, images/}``.
@@ -75,7 +79,8 @@ def inspect_dataset(dataset: str | os.PathLike, out: str | os.PathLike, inspecto
             frames.append(RGBDFrame(rgb, depth, cams[k].intrinsics))
         w2c = [cams[k].world_to_camera if multiview else None for k in ids]
         results = inspector.inspect_views(frames, w2c)
-        image_entries, anns = [], []
+        image_entries: list[dict[str, Any]] = []
+        anns: list[DefectAnnotation] = []
         for k, frame, res in zip(ids, frames, results, strict=True):
             extra = {"scene_id": int(scene_dir.name), "im_id": k, "ground_truth": gt_labels.get(k, [])}
             if res.pose is not None and k in gt and gt[k]:

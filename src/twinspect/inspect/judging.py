@@ -7,7 +7,7 @@ read it and decide parts in the order of the module docstring of :mod:`~twinspec
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -16,6 +16,9 @@ from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
 from twinspect.inspect.config import VerdictConfig
 from twinspect.render.base import Render
+
+if TYPE_CHECKING:  # verdicts imports this module
+    from twinspect.inspect.verdicts import Verdict
 
 __all__ = ["JudgeState", "ramp", "dilate"]
 
@@ -62,7 +65,7 @@ class JudgeState:
         self.render, self.frame, self.model, self.cmp, self.cfg = render, frame, model, cmp, cfg
         self.n = len(model.parts)
         self.shape = render.part_id.shape
-        self.verdict: dict[int, tuple[str, float, np.ndarray, dict]] = {}
+        self.verdict: dict[int, tuple[Verdict, float, np.ndarray, dict[str, Any]]] = {}
         self.explained = np.zeros(self.shape, bool)
         k = frame.intrinsics
         self.focal_px = float(np.sqrt(k.fx * k.fy))
@@ -129,7 +132,7 @@ class JudgeState:
             "depth_threshold_mm": c.depth_threshold_mm,
         } for p in range(n)]
 
-    def decide(self, p: int, verdict: str, score: float, mask: np.ndarray, **extra: Any) -> None:
+    def decide(self, p: int, verdict: Verdict, score: float, mask: np.ndarray, **extra: Any) -> None:
         self.verdict[p] = (verdict, float(np.clip(score, 0.0, 1.0)), mask, extra)
 
     def area_px(self, area_mm2: float, p: int) -> float:

@@ -98,9 +98,9 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         n_valid = int((exp & cmp.usable[win]).sum())
         info[p] = (win, exp, far, own, ring_near, n_far, n_near, n_far / max(n_valid, 1), relief[p])
     for p in sorted(info, key=lambda q: -info[q][7]):
-        win, exp, far, own, ring_near, n_far, n_near, far_frac, relief = info[p]
+        win, exp, far, own, ring_near, n_far, n_near, far_frac, relief_p = info[p]
         far_dev = float(np.nanmean(st.signed[win][far]))
-        common = {"far_fraction": far_frac, "farther_mean_mm": far_dev, "relief_mm": relief,
+        common = {"far_fraction": far_frac, "farther_mean_mm": far_dev, "relief_mm": relief_p,
                   "farther_raw_px": n_far, "nearer_owned_px": n_near}
         full = np.zeros(st.shape, bool)
         min_near = max(st.area_px(cfg.position_min_area_mm2, p), cfg.position_min_near_ratio * n_far)
@@ -117,9 +117,9 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         elif far_frac >= cfg.existence_min_far_fraction:
             full[win] = exp
             score = ramp(far_frac, cfg.existence_min_far_fraction, 1.0)
-            if np.isfinite(relief) and relief > 0 and far_dev < cfg.existence_min_relief_fraction * relief:
+            if np.isfinite(relief_p) and relief_p > 0 and far_dev < cfg.existence_min_relief_fraction * relief_p:
                 st.decide(p, "position", score, full, offset_mm=far_dev, **common,
-                          reason=f"farther by {far_dev:.1f} mm only (relief {relief:.1f} mm): sits lower")
+                          reason=f"farther by {far_dev:.1f} mm only (relief {relief_p:.1f} mm): sits lower")
             else:
                 st.decide(p, "existence", score, full, **common,
                           reason=f"surface behind the part seen on {far_frac:.0%} of its pixels")
@@ -179,7 +179,7 @@ def judge_colors(st: JudgeState) -> None:
                               cfg.color_lightness_weight)
         de_own = float(des[0])
         de_other = {q: float(d) for q, d in zip(cands, des[1:], strict=True)}
-        best = min(de_other, key=de_other.get) if de_other else None
+        best = min(de_other, key=lambda q: de_other[q]) if de_other else None
         app = np.clip(fit.apparent_albedo(meas.observed[p]), 0.0, 1.0)
         app = app if fit.space == "srgb" else linear_to_srgb(app)
         info = {"observed_color_rgb": [int(round(255 * float(v))) for v in app],

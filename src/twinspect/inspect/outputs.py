@@ -20,7 +20,7 @@ def result_record(res: InspectionResult, extra: dict | None = None) -> dict:
     return d
 
 
-def write_frame_images(res: InspectionResult, frame: RGBDFrame, out_dir: str | os.PathLike, stem: str,
+def write_frame_images(res: InspectionResult, frame: RGBDFrame, out_dir: str | os.PathLike[str], stem: str,
                        masks: bool = True) -> list[Path]:
     """Camera RGB, twin render, depth / colour deviation heatmaps (colour bars in mm / ΔE), overlay, masks."""
     from twinspect.io.images import write_rgb

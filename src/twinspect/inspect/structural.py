@@ -18,11 +18,12 @@ def grow(seed: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
     """Geodesic dilation: ``seed`` grown ``steps`` times by one pixel (8-neighbours) into ``allowed``."""
     import cv2
 
-    out = seed.astype(np.uint8)
+    out: np.ndarray = seed.astype(np.uint8)
     ok = allowed.astype(np.uint8)
     k = np.ones((3, 3), np.uint8)
     for _ in range(max(int(steps), 0)):
-        nxt = cv2.dilate(out, k) & (ok | out)
+        grown: np.ndarray = cv2.dilate(out, k)
+        nxt = grown & (ok | out)
         if np.array_equal(nxt, out):
             break
         out = nxt

@@ -13,7 +13,7 @@ import numpy as np
 __all__ = ["atomic_write_bytes", "atomic_write_text", "write_json", "read_json"]
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically (temp file + ``os.replace``); create parent folders."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -33,11 +33,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _default(obj: Any):
+def _default(obj: Any) -> Any:
     if isinstance(obj, np.integer):
         return int(obj)
     if isinstance(obj, np.floating):
@@ -51,12 +51,12 @@ def _default(obj: Any):
     raise DataFormatError(f"cannot serialise {type(obj).__name__} to JSON")
 
 
-def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> Path:
+def write_json(path: str | os.PathLike[str], obj: Any, indent: int | None = 2) -> Path:
     """Serialise ``obj`` (numpy scalars/arrays allowed) to ``path`` atomically."""
     return atomic_write_text(path, json.dumps(obj, indent=indent, default=_default) + "\n")
 
 
-def read_json(path: str | os.PathLike) -> Any:
+def read_json(path: str | os.PathLike[str]) -> Any:
     """Read a JSON file; a missing or malformed file raises :class:`DataFormatError` naming it."""
     from twinspect.core.errors import DataFormatError
 

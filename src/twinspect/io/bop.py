@@ -6,8 +6,10 @@ Units as BOP defines them: translations in mm, ``depth_scale`` = mm per stored d
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -33,6 +35,8 @@ __all__ = [
     "load_bop_frame",
 ]
 
+_T = TypeVar("_T")
+
 
 @dataclass(frozen=True)
 class SceneCamera:
@@ -54,13 +58,13 @@ class GTInstance:
     pose: Pose
 
 
-def _field(d: dict, key: str, path: Path, where: str):
+def _field(d: Any, key: str, path: Path, where: str) -> Any:
     if not isinstance(d, dict) or key not in d:
         raise DataFormatError(f"{path}: {where} is missing the field '{key}'")
     return d[key]
 
 
-def _wrap(path: Path, where: str, fn, *args):
+def _wrap(path: Path, where: str, fn: Callable[..., _T], *args: Any) -> _T:
     try:
         return fn(*args)
     except (TwinspectError, TypeError, ValueError) as exc:  # already naming the file when a DataFormatError
@@ -72,11 +76,11 @@ def _wrap(path: Path, where: str, fn, *args):
 _FILE_ROT_TOL = 1e-2
 
 
-def _file_pose(R, t) -> Pose:
+def _file_pose(R: Any, t: Any) -> Pose:
     return Pose(check_rotation(R, tol=_FILE_ROT_TOL), t)
 
 
-def _positive_scale(value, path: Path, where: str) -> float:
+def _positive_scale(value: Any, path: Path, where: str) -> float:
     try:
         scale = float(value)
     except (TypeError, ValueError):
@@ -86,7 +90,7 @@ def _positive_scale(value, path: Path, where: str) -> float:
     return scale
 
 
-def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float | None]:
+def read_camera_json(path: str | os.PathLike[str]) -> tuple[CameraIntrinsics, float | None]:
     """Read a BOP ``camera.json``: intrinsics and ``depth_scale`` (None when the file has none)."""
     path = Path(path)
     d = read_json(path)
@@ -96,7 +100,7 @@ def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float |
     return intr, (None if scale is None else _positive_scale(scale, path, "camera"))
 
 
-def write_camera_json(path: str | os.PathLike, intrinsics: CameraIntrinsics, depth_scale: float) -> Path:
+def write_camera_json(path: str | os.PathLike[str], intrinsics: CameraIntrinsics, depth_scale: float) -> Path:
     i = intrinsics
     return write_json(
         path,
@@ -105,7 +109,7 @@ def write_camera_json(path: str | os.PathLike, intrinsics: CameraIntrinsics, dep
     )
 
 
-def read_scene_camera(path: str | os.PathLike, width: int, height: int) -> dict[int, SceneCamera]:
+def read_scene_camera(path: str | os.PathLike[str], width: int, height: int) -> dict[int, SceneCamera]:
     """Read ``scene_camera.json``; ``width``/``height`` come from ``camera.json`` (BOP keeps them there)."""
     path = Path(path)
     d = read_json(path)
@@ -126,7 +130,7 @@ def read_scene_camera(path: str | os.PathLike, width: int, height: int) -> dict[
     return dict(sorted(out.items()))
 
 
-def write_scene_camera(path: str | os.PathLike, cameras: dict[int, SceneCamera]) -> Path:
+def write_scene_camera(path: str | os.PathLike[str], cameras: dict[int, SceneCamera]) -> Path:
     d = {}
     for im_id, cam in sorted(cameras.items()):
         entry = {"cam_K": cam.intrinsics.K.reshape(-1).tolist(), "depth_scale": float(cam.depth_scale)}
@@ -137,7 +141,7 @@ def write_scene_camera(path: str | os.PathLike, cameras: dict[int, SceneCamera])
     return write_json(path, d)
 
 
-def read_scene_gt(path: str | os.PathLike) -> dict[int, list[GTInstance]]:
+def read_scene_gt(path: str | os.PathLike[str]) -> dict[int, list[GTInstance]]:
     """Read ``scene_gt.json``: per image id, the object instances with model-to-camera poses (mm)."""
     path = Path(path)
     d = read_json(path)
@@ -159,7 +163,7 @@ def read_scene_gt(path: str | os.PathLike) -> dict[int, list[GTInstance]]:
     return dict(sorted(out.items()))
 
 
-def write_scene_gt(path: str | os.PathLike, gt: dict[int, list[GTInstance]]) -> Path:
+def write_scene_gt(path: str | os.PathLike[str], gt: dict[int, list[GTInstance]]) -> Path:
     d = {
         str(im_id): [
             {"cam_R_m2c": g.pose.R.reshape(-1).tolist(), "cam_t_m2c": g.pose.t_mm.tolist(), "obj_id": g.obj_id}
@@ -170,7 +174,7 @@ def write_scene_gt(path: str | os.PathLike, gt: dict[int, list[GTInstance]]) -> 
     return write_json(path, d)
 
 
-def read_models_info(path: str | os.PathLike) -> dict[int, dict]:
+def read_models_info(path: str | os.PathLike[str]) -> dict[int, dict[str, Any]]:
     """Read ``models_info.json`` (diameter and extents in mm) keyed by object id."""
     path = Path(path)
     d = read_json(path)
@@ -181,11 +185,11 @@ def read_models_info(path: str | os.PathLike) -> dict[int, dict]:
     return dict(sorted(out.items()))
 
 
-def write_models_info(path: str | os.PathLike, info: dict[int, dict]) -> Path:
+def write_models_info(path: str | os.PathLike[str], info: dict[int, dict[str, Any]]) -> Path:
     return write_json(path, {str(k): v for k, v in sorted(info.items())})
 
 
-def image_path(scene_dir: str | os.PathLike, kind: str, im_id: int) -> Path:
+def image_path(scene_dir: str | os.PathLike[str], kind: str, im_id: int) -> Path:
     """Path of ``rgb``/``depth`` image ``im_id`` in a BOP scene folder (PNG, or JPEG for rgb)."""
     scene_dir = Path(scene_dir)
     p = scene_dir / kind / f"{im_id:06d}.png"
@@ -197,7 +201,7 @@ def image_path(scene_dir: str | os.PathLike, kind: str, im_id: int) -> Path:
 
 
 def load_bop_frame(
-    scene_dir: str | os.PathLike, im_id: int, camera_json: str | os.PathLike
+    scene_dir: str | os.PathLike[str], im_id: int, camera_json: str | os.PathLike[str]
 ) -> tuple[RGBDFrame, list[GTInstance], SceneCamera]:
     """Load image ``im_id`` of a BOP scene: the frame (depth in mm), its GT instances and camera entry."""
     scene_dir = Path(scene_dir)

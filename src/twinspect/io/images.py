@@ -24,7 +24,7 @@ def _read(path: Path, flags: int) -> np.ndarray:
     return img
 
 
-def read_rgb(path: str | os.PathLike, intrinsics: CameraIntrinsics | None = None) -> np.ndarray:
+def read_rgb(path: str | os.PathLike[str], intrinsics: CameraIntrinsics | None = None) -> np.ndarray:
     """Read a colour image as (H, W, 3) uint8 RGB; check its size against ``intrinsics`` if given."""
     path = Path(path)
     img = _read(path, cv2.IMREAD_UNCHANGED)
@@ -56,7 +56,7 @@ def encode_png(image: np.ndarray, compression: int = 1) -> bytes:
     return buf.tobytes()
 
 
-def write_rgb(path: str | os.PathLike, rgb: np.ndarray, compression: int = 1) -> Path:
+def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray, compression: int = 1) -> Path:
     """Write (H, W, 3) uint8 RGB to ``path`` (PNG; JPEG for .jpg) atomically."""
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FrameError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
@@ -70,7 +70,7 @@ def write_rgb(path: str | os.PathLike, rgb: np.ndarray, compression: int = 1) ->
 
 
 def read_depth(
-    path: str | os.PathLike, depth_scale: float, intrinsics: CameraIntrinsics | None = None
+    path: str | os.PathLike[str], depth_scale: float, intrinsics: CameraIntrinsics | None = None
 ) -> np.ndarray:
     """Read a 16-bit depth PNG and convert it to mm.
 
@@ -107,7 +107,7 @@ def read_depth(
     return depth
 
 
-def write_depth(path: str | os.PathLike, depth_mm: np.ndarray, depth_scale: float, compression: int = 1) -> Path:
+def write_depth(path: str | os.PathLike[str], depth_mm: np.ndarray, depth_scale: float, compression: int = 1) -> Path:
     """Write depth in mm as a 16-bit PNG with stored = round(depth_mm / depth_scale).
 
     Raises :class:`FrameError` when a value does not fit in uint16 at this scale.

@@ -167,7 +167,8 @@ def icp_numpy(src, R, t, target: ICPTarget, scale: ICPScale, config: ICPConfig):
         if x is None:
             return R, t, it, False
         # trust region: no single step beyond the correspondence distance (or ~11 deg)
-        x *= min(1.0, 0.2 / max(np.linalg.norm(x[:3]), 1e-12), scale.max_corr_mm / max(np.linalg.norm(x[3:]), 1e-12))
+        x *= min(1.0, 0.2 / max(float(np.linalg.norm(x[:3])), 1e-12),
+                 scale.max_corr_mm / max(float(np.linalg.norm(x[3:])), 1e-12))
         dR = _rodrigues(x[:3])
         R = dR @ R
         t = dR @ (t - c) + c + x[3:]

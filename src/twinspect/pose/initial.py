@@ -211,8 +211,9 @@ def global_hypotheses(model: TwinModel, object_points: np.ndarray, config: Initi
     tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=30))
     tgt.orient_normals_towards_camera_location(np.zeros(3))
     param = o3d.geometry.KDTreeSearchParamHybrid(radius=config.fpfh_radius_mm, max_nn=100)
-    f_src = reg.compute_fpfh_feature(src, param)
-    f_tgt = reg.compute_fpfh_feature(tgt, param)
+    # open3d's generated stub drops the default of ``indices`` (empty: every point)
+    f_src = reg.compute_fpfh_feature(src, param)  # type: ignore[call-arg]
+    f_tgt = reg.compute_fpfh_feature(tgt, param)  # type: ignore[call-arg]
     o3d.utility.random.seed(int(config.seed))
     dist = 1.5 * v
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -291,8 +292,10 @@ def _centre_on_observation(scene: _Scene, model: TwinModel, renderer: Renderer, 
                            iterations: int = 2) -> Pose:
     """Slide a plane hypothesis along the table until the model surface the camera would see above it is centred
     on the observed object points (:func:`~twinspect.pose.placement.slide_to_observation`)."""
-    observed = scene.plane.project(scene.object_points).mean(0)
-    return slide_to_observation(renderer, pose, scene.frame.intrinsics, scene.plane, observed, config.above_mm,
+    plane = scene.plane
+    assert plane is not None  # the plane prior (the only caller) is skipped when no support plane was found
+    observed = plane.project(scene.object_points).mean(0)
+    return slide_to_observation(renderer, pose, scene.frame.intrinsics, plane, observed, config.above_mm,
                                 iterations=iterations)
 
 
@@ -317,6 +320,7 @@ def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best:
                       config: InitialPoseConfig) -> tuple[list[PoseCandidate], int]:
     n = int(model.symmetry_order)
     out = []
+    cds: list[float] = []
     for k in range(n):
         R = best.pose.R @ rot_z(k * 360.0 / n)
         pose = Pose(R, best.pose.t_mm)
@@ -324,10 +328,11 @@ def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best:
         score = depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm)
         cd = colour_distance(scene.frame, r.rgb, r.depth_mm, config.score_tolerance_mm, config.lightness_weight)
         out.append(PoseCandidate(pose, score, best.method + "+colour", cd))
+        cds.append(cd)
     # geometry first (a rotation that does not fit the depth is out), then colour; index 0 = the unrotated pose
     top = max(c.score for c in out)
     ok = [k for k, c in enumerate(out) if c.score >= top - 0.1]
-    order = sorted(ok, key=lambda k: out[k].colour_distance) + [k for k in range(n) if k not in ok]
+    order = sorted(ok, key=lambda k: cds[k]) + [k for k in range(n) if k not in ok]
     return [out[k] for k in order], order[0]
 
 

@@ -70,7 +70,7 @@ def parse_poses(data, where: str = "poses", im_id: int | None = None, obj_id: in
     )
 
 
-def read_pose_file(path: str | os.PathLike, im_id: int | None = None, obj_id: int | None = None) -> list[Pose]:
+def read_pose_file(path: str | os.PathLike[str], im_id: int | None = None, obj_id: int | None = None) -> list[Pose]:
     """Read model-to-camera poses from a JSON file (layouts in the module docstring).
 
     Parameters

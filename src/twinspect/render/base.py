@@ -61,6 +61,10 @@ class Renderer(Protocol):
 
     def close(self) -> None: ...
 
+    def __enter__(self) -> Renderer: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
 
 def render_depth(renderer: Renderer, pose: Pose, intrinsics: CameraIntrinsics) -> np.ndarray:
     """(H, W) float32 Z-buffer depth in mm (0 = background) of ``renderer`` at ``pose``.

@@ -104,7 +104,8 @@ class ModernGLRenderer:
             raise BackendUnavailableError("the moderngl backend needs the 'moderngl' package") from exc
         try:
             if egl:
-                return moderngl.create_standalone_context(require=330, backend="egl")
+                # moderngl's stub types **settings as dict values; the backend name is a str
+                return moderngl.create_standalone_context(require=330, backend="egl")  # type: ignore[arg-type]
             return moderngl.create_standalone_context(require=330)
         except Exception as exc:
             raise RenderError(f"could not create a headless OpenGL 3.3 context with EGL: {exc}") from None

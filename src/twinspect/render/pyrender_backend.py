@@ -29,7 +29,7 @@ _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 def _import_pyrender():
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     if not hasattr(np, "infty"):  # pyrender still uses the alias numpy 2 removed
-        np.inf = np.inf
+        setattr(np, "infty", np.inf)  # noqa: B010 - a literal ``np.infty`` would be rewritten by ruff's NPY201
     try:
         import pyrender
     except Exception as exc:
@@ -67,7 +67,7 @@ class PyrenderRenderer:
             self._seg_map[node] = self._encode(part.index)
         self._cam_node = None
         self._renderer = None
-        self._size = None
+        self._size: tuple[int, int] | None = None
         self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="twinspect-pyrender")
 
     @staticmethod

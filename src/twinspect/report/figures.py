@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,7 @@ def save_png_bytes(fig) -> bytes:
     return buf.getvalue()
 
 
-def heatmap_png(values: np.ndarray, path: str | os.PathLike, label: str, vmax: float | None = None,
+def heatmap_png(values: np.ndarray, path: str | os.PathLike[str], label: str, vmax: float | None = None,
                 background: np.ndarray | None = None, cmap: str = "inferno", title: str | None = None) -> Path:
     """Write a heatmap of ``values`` (NaN = not judged, shown as the dimmed background) with a colour bar.
 
@@ -59,7 +60,7 @@ def heatmap_png(values: np.ndarray, path: str | os.PathLike, label: str, vmax: f
     return atomic_write_bytes(path, save_png_bytes(fig))
 
 
-def overlay_png(rgb: np.ndarray, regions: list[tuple[np.ndarray, str, str]], path: str | os.PathLike,
+def overlay_png(rgb: np.ndarray, regions: Sequence[tuple[np.ndarray, str, str]], path: str | os.PathLike[str],
                 title: str | None = None) -> Path:
     """Camera image with defect masks tinted by verdict and labelled with the part name.
 
@@ -69,10 +70,10 @@ def overlay_png(rgb: np.ndarray, regions: list[tuple[np.ndarray, str, str]], pat
 
     from twinspect.io.images import write_rgb
 
-    out = rgb.astype(np.float32).copy()
+    out: np.ndarray = rgb.astype(np.float32).copy()
     for mask, verdict, _ in regions:
-        col = np.array(VERDICT_COLORS.get(verdict, (255, 255, 255)), np.float32)
-        out[mask] = 0.45 * out[mask] + 0.55 * col
+        tint = np.array(VERDICT_COLORS.get(verdict, (255, 255, 255)), np.float32)
+        out[mask] = 0.45 * out[mask] + 0.55 * tint
     out = out.astype(np.uint8)
     for mask, verdict, name in regions:
         if not mask.any():
@@ -90,7 +91,7 @@ def overlay_png(rgb: np.ndarray, regions: list[tuple[np.ndarray, str, str]], pat
     return write_rgb(path, out)
 
 
-def histogram_png(series: dict[str, np.ndarray], path: str | os.PathLike, xlabel: str, title: str = "",
+def histogram_png(series: dict[str, np.ndarray], path: str | os.PathLike[str], xlabel: str, title: str = "",
                   log_x: bool = True) -> Path:
     """Overlaid histograms (e.g. ADD before / after refinement)."""
     from twinspect.io.atomic import atomic_write_bytes

@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,8 +35,8 @@ def _env():
     return Environment(loader=PackageLoader("twinspect.report", "templates"), autoescape=select_autoescape())
 
 
-def build_report(dataset: str | os.PathLike, predictions: str | os.PathLike, evaluation: dict,
-                 out_dir: str | os.PathLike, bench_plot: str | os.PathLike | None = None,
+def build_report(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], evaluation: dict,
+                 out_dir: str | os.PathLike[str], bench_plot: str | os.PathLike[str] | None = None,
                  max_frames: int | None = None) -> Path:
     """Write ``out_dir/index.html`` (summary) and ``out_dir/frames/*.html`` (one per frame); return index path."""
     from twinspect import __version__
@@ -46,7 +47,8 @@ def build_report(dataset: str | os.PathLike, predictions: str | os.PathLike, eva
     (out_dir / "img").mkdir(parents=True, exist_ok=True)
     (out_dir / "frames").mkdir(parents=True, exist_ok=True)
     env = _env()
-    frames, adds = [], []
+    frames: list[dict[str, Any]] = []
+    adds = []
     for res_path in sorted((predictions / "scenes").glob("*/results/*.json")):
         if max_frames is not None and len(frames) >= max_frames:
             break

@@ -1,4 +1,4 @@
-"""Synthetic ground truth: a parametric axial-flux motor, geometric defects and a simulated RGB-D camera."""
+"""Synthetic data: a parametric axial-flux motor, geometric defects, a simulated RGB-D camera, test scenes."""
 
 from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SensorConfig, SimScene, look_at
 from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset, plan_scenes, render_scene

@@ -92,9 +92,11 @@ class SimScene:
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=1)
         self._materials: list[Material] = []
         self._labels: list[int] = []
+        # open3d's stub makes Tensor's dtype and device required; at runtime they default to the array's / CPU
+        tensor = o3d.core.Tensor
         for m in meshes:
-            self._scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices_mm, np.float32)),
-                                      o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
+            self._scene.add_triangles(tensor(np.asarray(m.vertices_mm, np.float32)),  # type: ignore[call-overload]
+                                      tensor(np.asarray(m.faces, np.uint32)))  # type: ignore[call-overload]
             self._materials.append(m.material)
             self._labels.append(m.label)
         self._albedo = np.array([m.albedo for m in self._materials], np.float32) / 255.0
@@ -108,7 +110,7 @@ class SimScene:
         origin = (-R_c2w @ w2c.t_mm).astype(np.float32)
         dirs = (rays_c @ R_c2w.T).astype(np.float32)
         rays = np.concatenate([np.broadcast_to(origin, dirs.shape), dirs], axis=1)
-        ans = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        ans = self._scene.cast_rays(self._o3d.core.Tensor(rays))  # type: ignore[call-overload]  # stub: see __init__
         t = ans["t_hit"].numpy()
         gid = ans["geometry_ids"].numpy().astype(np.int64)
         n = ans["primitive_normals"].numpy()

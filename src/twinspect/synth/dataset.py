@@ -16,6 +16,7 @@ import copy
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -33,6 +34,9 @@ from twinspect.synth.motor import (
     motor_parts,
     write_motor_assembly,
 )
+
+if TYPE_CHECKING:
+    from twinspect.annotations.schema import DefectAnnotation
 
 __all__ = ["SynthConfig", "plan_scenes", "generate_dataset", "render_scene", "PRESETS", "DATASET_FORMAT"]
 
@@ -81,16 +85,18 @@ def plan_scenes(preset: str, seed: int, n_coils: int = 12) -> list[dict]:
     from twinspect.core.errors import TwinspectError
 
     rng = np.random.default_rng([seed, 7919])
+    kinds: list[list[tuple[str, float | None]]]
     if preset == "small":
         kinds = [[("deformation", 1.0)], [("deformation", 4.0)], [("crack", 3.0)], [("crack", 10.0)],
                  [("existence", None)], [("position", None)], [("type", None)], [("color", None)], [], []]
     elif preset == "paper":
-        kinds = ([[("deformation", 1.0)]] * 12 + [[("deformation", 4.0)]] * 12 + [[("crack", 3.0)]] * 12
-                 + [[("crack", 10.0)]] * 12 + [[("existence", None)]] * 9 + [[("position", None)]] * 8
-                 + [[("type", None)]] * 8 + [[("color", None)]] * 8
-                 + [[("existence", None), ("color", None)], [("position", None), ("type", None)],
-                    [("existence", None), ("position", None)], [("color", None), ("type", None)]]
-                 + [[]] * 10)
+        kinds = cast("list[list[tuple[str, float | None]]]",
+                     [[("deformation", 1.0)]] * 12 + [[("deformation", 4.0)]] * 12 + [[("crack", 3.0)]] * 12
+                     + [[("crack", 10.0)]] * 12 + [[("existence", None)]] * 9 + [[("position", None)]] * 8
+                     + [[("type", None)]] * 8 + [[("color", None)]] * 8
+                     + [[("existence", None), ("color", None)], [("position", None), ("type", None)],
+                        [("existence", None), ("position", None)], [("color", None), ("type", None)]]
+                     + [[]] * 10)
         order = rng.permutation(len(kinds))
         kinds = [kinds[i] for i in order]
     else:
@@ -178,7 +184,7 @@ def _environment(rng: np.random.Generator, cfg: SynthConfig, motor_xy: np.ndarra
 
     table = trimesh.creation.box(extents=(900, 900, 20))
     tv = np.asarray(table.vertices) - [0, 0, 10]
-    tcol = tuple(int(c) for c in rng.integers([120, 105, 80], [175, 155, 130]))
+    tcol = cast("tuple[int, int, int]", tuple(int(c) for c in rng.integers([120, 105, 80], [175, 155, 130])))
     meshes = [SceneMesh(tv, np.asarray(table.faces), Material(tcol, 0.05, 10.0, texture=True))]
     info = []
     n = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
@@ -198,7 +204,7 @@ def _environment(rng: np.random.Generator, cfg: SynthConfig, motor_xy: np.ndarra
         yaw = rng.uniform(0, 2 * np.pi)
         Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
         v = np.asarray(m.vertices) @ Rz.T + [c[0], c[1], height / 2]
-        col = tuple(int(x) for x in rng.integers(30, 230, 3))
+        col = cast("tuple[int, int, int]", tuple(int(x) for x in rng.integers(30, 230, 3)))
         meshes.append(SceneMesh(v, np.asarray(m.faces), Material(col, 0.2, 25.0)))
         info.append({"kind": kind, "center_mm": [float(c[0]), float(c[1])], "height_mm": float(height)})
     return meshes, info
@@ -226,7 +232,7 @@ def _hand_eye_error(w2c: Pose, rng: np.random.Generator, mm: float, deg: float) 
     return err @ w2c
 
 
-def render_scene(root: str | os.PathLike, plan: dict, cfg: SynthConfig) -> dict:
+def render_scene(root: str | os.PathLike[str], plan: dict, cfg: SynthConfig) -> dict:
     """Build, image and annotate one scene into ``root/scenes/NNNNNN``; return its summary."""
     from twinspect.annotations import build_annotation, new_defect_file, write_defects
     from twinspect.io.atomic import write_json
@@ -241,14 +247,15 @@ def render_scene(root: str | os.PathLike, plan: dict, cfg: SynthConfig) -> dict:
     yaw = rng.uniform(0, 2 * np.pi)
     xy = rng.uniform(-cfg.placement_mm, cfg.placement_mm, 2)
     world_from_motor = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
-                            [xy[0], xy[1], 0.0])
+                            np.array([xy[0], xy[1], 0.0]))
     env, distractors = _environment(rng, cfg, xy)
     parts, measured = _defective_parts(plan, p, rng)
     nominal = motor_parts(p)
     real = SimScene(env + _motor_meshes(parts, world_from_motor))
     ideal = SimScene(env + _motor_meshes(nominal, world_from_motor)) if plan["defects"] else real
     scene_dir = root / "scenes" / f"{sid:06d}"
-    cams, gts, images, anns = {}, {}, [], []
+    cams, gts, images = {}, {}, []
+    anns: list[DefectAnnotation] = []
     for k, w2c in enumerate(_waypoints(rng, cfg, cfg.n_waypoints)):
         shot = real.shoot(w2c, intr, rng, cfg.sensor)
         write_rgb(scene_dir / "rgb" / f"{k:06d}.png", shot.rgb)
@@ -308,7 +315,7 @@ def _render_one(args):
     return render_scene(root, plan, cfg)
 
 
-def generate_dataset(out: str | os.PathLike, cfg: SynthConfig, workers: int = 1, progress=None,
+def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int = 1, progress=None,
                      scene_ids: list[int] | None = None) -> dict:
     """Write a whole dataset; deterministic for ``cfg.seed`` whatever ``workers``. Returns dataset_info."""
     from twinspect import __version__
@@ -371,7 +378,7 @@ def simulate_view(seed: int, cfg: SynthConfig | None = None, with_object: bool =
     yaw = rng.uniform(0, 2 * np.pi)
     xy = rng.uniform(-cfg.placement_mm, cfg.placement_mm, 2)
     world_from_motor = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
-                            [xy[0], xy[1], 0.0])
+                            np.array([xy[0], xy[1], 0.0]))
     env, _ = _environment(rng, cfg, xy)
     parts = _defective_parts({"defects": defects or []}, p, rng)[0] if with_object else []
     scene = SimScene(env + (_motor_meshes(parts, world_from_motor) if with_object else []))

@@ -10,10 +10,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from twinspect.cad.model import Part, TwinModel
+
+if TYPE_CHECKING:
+    from manifold3d import Manifold
 
 __all__ = ["MotorParams", "COIL_COLORS", "WRONG_COLORS", "PartGeometry", "motor_parts", "assemble",
            "write_motor_assembly", "add_blob", "cut_crack", "crack_depth_mm"]
@@ -51,7 +55,7 @@ class PartGeometry:
     name: str
     type: str
     color: tuple[int, int, int]
-    solid: object  # manifold3d.Manifold
+    solid: Manifold | None  # None: the part is missing
     meta: dict = field(default_factory=dict)
 
 
@@ -130,12 +134,12 @@ def assemble(parts: list[PartGeometry], name: str = "axial_flux_motor", symmetry
         if pg.solid is None or pg.solid.is_empty():
             continue
         v, f = _arrays(pg.solid)
-        items.append((Part(i, pg.name, pg.type, tuple(pg.color)), v, f, np.tile(np.array(pg.color, np.uint8),
-                                                                                 (len(v), 1))))
+        rgb = cast("tuple[int, int, int]", tuple(pg.color))
+        items.append((Part(i, pg.name, pg.type, rgb), v, f, np.tile(np.array(pg.color, np.uint8), (len(v), 1))))
     return TwinModel.merge(items, name=name, symmetry_order=symmetry_order)
 
 
-def write_motor_assembly(models_dir: str | os.PathLike, p: MotorParams | None = None) -> Path:
+def write_motor_assembly(models_dir: str | os.PathLike[str], p: MotorParams | None = None) -> Path:
     """Write ``assembly.json`` + one PLY per distinct mesh (mm) + ``models_info.json``; return the assembly path."""
     import trimesh
 
@@ -149,9 +153,12 @@ def write_motor_assembly(models_dir: str | os.PathLike, p: MotorParams | None = 
     plate_v, plate_f = _arrays(plate_solid(p))
     coil_v, coil_f = _arrays(_coil_solid(p))
     for name, v, f in (("base_plate", plate_v, plate_f), ("coil", coil_v, coil_f)):
-        data = trimesh.Trimesh(v, f, process=False).export(file_type="ply", encoding="binary")
+        mesh = trimesh.Trimesh(v, f, process=False)
+        data = cast(bytes, mesh.export(file_type="ply", encoding="binary"))  # a binary PLY export is bytes
         atomic_write_bytes(models_dir / "meshes" / f"{name}.ply", data)
-    parts = [{"name": "base_plate", "type": "plate", "color": list(PLATE_COLOR), "mesh": "meshes/base_plate.ply"}]
+    parts: list[dict[str, Any]] = [
+        {"name": "base_plate", "type": "plate", "color": list(PLATE_COLOR), "mesh": "meshes/base_plate.ply"}
+    ]
     for i in range(p.n_coils):
         T = coil_pose(p, i)
         parts.append({"name": f"coil_{i:02d}", "type": f"coil_{chr(ord('A') + i)}",

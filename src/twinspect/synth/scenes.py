@@ -8,6 +8,7 @@ models with the twin renderer and Lambertian shading from depth normals (tiny sc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -74,7 +75,7 @@ def motor_like_model(
 def _flat_model(vertices, faces, color, name: str) -> TwinModel:
     v = np.asarray(vertices, np.float32)
     return TwinModel(v, faces, np.tile(np.asarray(color, np.uint8), (len(v), 1)), np.zeros(len(faces), np.int16),
-                     (Part(0, name, name, tuple(int(c) for c in color)),), name=name)
+                     (Part(0, name, name, cast("tuple[int, int, int]", tuple(int(c) for c in color))),), name=name)
 
 
 def table_model(half_mm: float = 1500.0, color=(150, 142, 128)) -> TwinModel:
@@ -155,7 +156,7 @@ class SceneSimulator:
         intr = self.intrinsics
         yaw = rng.uniform(0, 2 * np.pi)
         c, s = np.cos(yaw), np.sin(yaw)
-        obj_to_table = Pose(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), [*rng.uniform(-40, 40, 2), 0.0])
+        obj_to_table = Pose(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), np.array([*rng.uniform(-40, 40, 2), 0.0]))
         centre = obj_to_table.apply(self.model.bounds_mm.mean(0)[None])[0]
         tilt, azim = np.deg2rad(rng.uniform(*tilt_deg)), rng.uniform(0, 2 * np.pi)
         target = centre + np.array([*rng.uniform(-15, 15, 2), 0.0])
@@ -188,7 +189,7 @@ class SceneSimulator:
         light /= np.linalg.norm(light)
         shade = np.where(ok, 0.35 + 0.65 * np.clip(normals @ light, 0, 1), 0.7)
         gain = np.array([1.0, 0.95, 0.85]) * rng.uniform(0.85, 1.1)
-        rgb = albedo * shade[..., None] * gain + rng.normal(0, 2.0, (h, w, 3))
+        rgb: np.ndarray = albedo * shade[..., None] * gain + rng.normal(0, 2.0, (h, w, 3))
         rgb = cv2.GaussianBlur(np.clip(rgb, 0, 255).astype(np.float32), (3, 3), 0.6)
         noisy = depth + rng.normal(0, depth_noise_mm, depth.shape).astype(np.float32) * (depth > 0)
         frame = RGBDFrame(np.clip(rgb + 0.5, 0, 255).astype(np.uint8), noisy.astype(np.float32), intr)

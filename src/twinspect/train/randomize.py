@@ -239,7 +239,7 @@ class DomainRandomizer:
         self._plane = create_renderer(_plane_model(40.0 * self._diameter), backend)
         shapes = distractor_models(self._diameter, np.random.default_rng([seed, 2718]))
         self._distractors = [create_renderer(m, backend) for m in shapes]
-        self._rays: dict[tuple, np.ndarray] = {}
+        self._rays: dict[tuple[float, float, float, float, int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def close(self) -> None:
         for r in (self._object, self._plane, *self._distractors):
@@ -294,7 +294,8 @@ class DomainRandomizer:
             for _ in range(n_dis):
                 k = int(rng.integers(len(self._distractors)))
                 a, r = rng.uniform(0, 2 * np.pi), rng.uniform(0.6, 2.5) * D
-                dis.append((k, w2c @ Pose(_rot_z(rng.uniform(0, 2 * np.pi)), [r * np.cos(a), r * np.sin(a), 0.0])))
+                t_mm = np.array([r * np.cos(a), r * np.sin(a), 0.0])
+                dis.append((k, w2c @ Pose(_rot_z(rng.uniform(0, 2 * np.pi)), t_mm)))
             return w2c, w2c @ o2w, dis
         R = _random_rotation(rng)
         o2c = shift @ Pose(R, np.array([0.0, 0.0, dist]) - R @ centre)
@@ -429,13 +430,13 @@ class DomainRandomizer:
         shade[label == 0] = rng.uniform(0.6, 1.1)  # the background texture: its own brightness, unlit
         shade *= 1 + rng.uniform(0.0, 0.3) * (value_noise(rng, h, w, octaves=1, base_cells=2) - 0.5)
         tint = rng.uniform(0.85, 1.15, 3).astype(np.float32)
-        img = albedo * shade[..., None] * tint + 255.0 * spec[..., None]
+        img: np.ndarray = albedo * shade[..., None] * tint + 255.0 * spec[..., None]
         img = 255.0 * np.clip(img / 255.0 * rng.uniform(0.7, 1.3), 0, 1) ** rng.uniform(0.8, 1.25)
         if rng.random() < cfg.blur_p:
             img = cv2.GaussianBlur(img, (0, 0), rng.uniform(*cfg.blur_sigma_px))
         elif rng.random() < 0.1:  # motion blur
             k = int(rng.integers(3, 9))
-            kern = np.zeros((k, k), np.float32)
+            kern: np.ndarray = np.zeros((k, k), np.float32)
             kern[k // 2] = 1.0 / k
             rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
             kern = cv2.warpAffine(kern, rot, (k, k))

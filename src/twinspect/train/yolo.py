@@ -23,6 +23,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 from twinspect.cad.model import TwinModel
 from twinspect.core.errors import BackendUnavailableError, TwinspectError
@@ -171,7 +172,7 @@ def _install_font(config_dir: Path) -> None:
             shutil.copyfile(src, dst)
 
 
-def export_onnx(weights: str | os.PathLike, imgsz: int, opset: int = 17) -> Path:
+def export_onnx(weights: str | os.PathLike[str], imgsz: int, opset: int = 17) -> Path:
     """Export ultralytics weights (``best.pt``) to ONNX beside them: static (1, 3, imgsz, imgsz) input, no NMS.
 
     The exported graph outputs (1, 4 + nc, N): box centre, size (input pixels) and class scores per anchor.
@@ -185,7 +186,7 @@ def export_onnx(weights: str | os.PathLike, imgsz: int, opset: int = 17) -> Path
     return Path(out)
 
 
-def write_detector_json(path: str | os.PathLike, onnx_name: str, class_names: list[str], imgsz: int,
+def write_detector_json(path: str | os.PathLike[str], onnx_name: str, class_names: list[str], imgsz: int,
                         extra: dict) -> Path:
     """Write the ``detector.json`` that :class:`twinspect.detect.onnx.OnnxDetector` reads."""
     from twinspect.detect.onnx import DETECTOR_FORMAT
@@ -221,7 +222,7 @@ def _fit_and_export(job: dict, report) -> dict:
         verbose=job["verbose"], patience=max(cfg.epochs, 10), time=cfg.time_limit_h,
     )
     train_s = time.perf_counter() - t0
-    trainer = yolo.trainer
+    trainer: Any = yolo.trainer  # set by train(); ultralytics initialises the attribute to None, untyped
     weights = Path(trainer.best if Path(trainer.best).is_file() else trainer.last)
     metrics = {str(k): round(float(v), 5) for k, v in (getattr(trainer, "metrics", None) or {}).items()}
     t0 = time.perf_counter()
@@ -280,7 +281,7 @@ def _run_child(job: dict, progress) -> dict:
             proc.join()
 
 
-def train_detector(model: TwinModel, out_dir: str | os.PathLike, config: TrainConfig | None = None,
+def train_detector(model: TwinModel, out_dir: str | os.PathLike[str], config: TrainConfig | None = None,
                    progress=None, verbose: bool = True) -> TrainResult:
     """Render a synthetic dataset of ``model``, train YOLO on it from scratch, export ``detector.onnx``.
 

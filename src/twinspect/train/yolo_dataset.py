@@ -52,7 +52,7 @@ def yolo_label_line(box_xyxy, width: int, height: int, class_id: int = 0) -> str
     return f"{class_id} {cx:.6f} {cy:.6f} {(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}"
 
 
-def read_yolo_labels(path: str | os.PathLike, width: int, height: int) -> np.ndarray:
+def read_yolo_labels(path: str | os.PathLike[str], width: int, height: int) -> np.ndarray:
     """(n, 5) float64 ``class, x0, y0, x1, y1`` (pixels) of a YOLO label file for a ``width x height`` image."""
     rows = []
     for line in Path(path).read_text().split("\n"):
@@ -108,7 +108,7 @@ def _render_job(args) -> int:
 
 
 def write_yolo_dataset(
-    out_dir: str | os.PathLike,
+    out_dir: str | os.PathLike[str],
     model: TwinModel,
     n_images: int,
     imgsz: int,

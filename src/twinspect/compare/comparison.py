@@ -30,8 +30,11 @@ from twinspect.core.config import check_choice, check_ints, check_non_negative, 
 from twinspect.core.errors import ConfigError, FrameError
 from twinspect.core.frame import RGBDFrame
 from twinspect.render.base import Render
+from twinspect.sensor.model import SensorModel
 
 __all__ = ["CompareConfig", "Comparison", "compare_frame"]
+
+_MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,13 @@ class CompareConfig:
     depth_threshold_mm : float, optional
         Depth deviation that counts as nearer/farther, mm; ``None`` = from the frame's own noise
         (:func:`~twinspect.compare.regions.robust_threshold` over the agreeing twin pixels, ``noise_k``
-        robust standard deviations, clipped to ``[depth_floor_mm, depth_ceiling_mm]``).
+        robust standard deviations, clipped to ``[depth_floor_mm, depth_ceiling_mm]``; with a sensor model whose
+        noise at the twin's median range is ``s``, to ``[max(depth_floor_mm, noise_k s), max(depth_ceiling_mm,
+        noise_k * max_spread_noise_ratio * s)]``: the sensor's own noise is the least a deviation must exceed,
+        and the twin may disagree with a real part by up to a few times it before that is taken for a bad fit).
+    max_spread_noise_ratio : float
+        How many times the sensor's noise the residual spread may reach for the automatic threshold (see above;
+        the pose check uses the same allowance, :class:`~twinspect.pose.refine.ICPConfig`).
     delta_e_threshold : float, optional
         ΔE that counts as a colour deviation; ``None`` = from the noise, clipped to
         ``[delta_e_floor, delta_e_ceiling]``.
@@ -53,7 +62,8 @@ class CompareConfig:
         Expected pose misalignment, mm: the farther (nearer) threshold of a pixel grows by how much farther
         (nearer) the twin's depth gets within ``ceil(pose_tolerance_mm * f / Z)`` pixels
         (:func:`~twinspect.compare.regions.shift_deviation_bounds_mm`: the deviation such a shift can cause on
-        slopes, at creases and steps, in each direction).
+        slopes, at creases and steps, in each direction). With a sensor model it grows to the residuals' robust
+        spread where that is larger (up to ``max_spread_noise_ratio`` times the sensor noise).
     color_mode : {"lab", "normalized"}
         ΔE of :func:`~twinspect.compare.deviation.color_deviation`; ``"normalized"`` fits one white-balance
         gain over all agreeing twin pixels (a per-part gain would hide whole-part colour defects).
@@ -89,6 +99,7 @@ class CompareConfig:
     noise_k: float = 4.0
     depth_floor_mm: float = 1.0
     depth_ceiling_mm: float = 5.0
+    max_spread_noise_ratio: float = 4.0
     delta_e_floor: float = 8.0
     delta_e_ceiling: float = 25.0
     pose_tolerance_mm: float = 0.5
@@ -107,7 +118,8 @@ class CompareConfig:
     def __post_init__(self) -> None:
         check_positive(self, "depth_threshold_mm", "delta_e_threshold", allow_none=True)
         check_non_negative(self, "noise_k", "pose_tolerance_mm", "lightness_weight", "occlusion_mm", "depth_floor_mm",
-                           "depth_ceiling_mm", "delta_e_floor", "delta_e_ceiling", "silhouette_jump_mm")
+                           "depth_ceiling_mm", "delta_e_floor", "delta_e_ceiling", "silhouette_jump_mm",
+                           "max_spread_noise_ratio")
         if self.depth_floor_mm > self.depth_ceiling_mm or self.delta_e_floor > self.delta_e_ceiling:
             raise ConfigError("CompareConfig: threshold floors must not exceed their ceilings, got depth "
                               f"{self.depth_floor_mm}-{self.depth_ceiling_mm} mm, ΔE "
@@ -191,7 +203,7 @@ class Comparison:
 
 
 def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None = None,
-                  ignore: np.ndarray | None = None) -> Comparison:
+                  ignore: np.ndarray | None = None, sensor: SensorModel | None = None) -> Comparison:
     """Compare a camera frame with the twin rendered at the frame's estimated pose.
 
     Parameters
@@ -204,6 +216,8 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     ignore : (H, W) bool, optional
         Don't-care pixels (:func:`~twinspect.compare.regions.ignore_mask`): judged like occluded pixels (not at
         all), and not used for the noise or colour-gain estimates.
+    sensor : SensorModel, optional
+        The frame's depth sensor (:func:`~twinspect.sensor.measure_sensor`): bounds the automatic depth threshold.
 
     Returns
     -------
@@ -219,7 +233,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     ignored = np.zeros(render.depth_mm.shape, bool) if ignore is None else np.asarray(ignore, bool)
     if ignore is not None:
         judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
-    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg)
+    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, _depth_bounds(render, cfg, sensor))
     nearer = clean_mask(dc.nearer_raw, cfg.open_px, cfg.close_px) & dc.usable
     farther = clean_mask(dc.farther_raw, cfg.open_px, cfg.close_px) & dc.usable
     agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
@@ -264,14 +278,42 @@ class _DepthCandidates(NamedTuple):
     band_px: int
 
 
+def _depth_bounds(render: Render, cfg: CompareConfig, sensor: SensorModel | None) -> tuple[float, float, float]:
+    """Floor and ceiling of the automatic depth threshold and the largest residual spread that counts for the
+    pose tolerance, mm (all from the sensor's noise at the twin's range; the config's floor and ceiling and no
+    spread without a sensor)."""
+    twin = render.mask
+    if sensor is None or not twin.any():
+        return cfg.depth_floor_mm, cfg.depth_ceiling_mm, 0.0
+    noise = sensor.noise_at(float(np.median(render.depth_mm[twin])))
+    return (max(cfg.depth_floor_mm, cfg.noise_k * noise),
+            max(cfg.depth_ceiling_mm, cfg.noise_k * cfg.max_spread_noise_ratio * noise),
+            cfg.max_spread_noise_ratio * noise)
+
+
+def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig, spread_cap_mm: float) -> float:
+    """The expected misalignment of the twin: the config's, or the residuals' robust spread where the part and the
+    sensor disagree with the CAD by more (counted up to ``spread_cap_mm``): a twin that matches the depth only to
+    a few mm is not aligned better than that across its silhouette either."""
+    if spread_cap_mm <= 0:
+        return cfg.pose_tolerance_mm
+    v = signed[mask]
+    v = v[np.isfinite(v)]
+    if len(v) < 50:
+        return cfg.pose_tolerance_mm
+    spread = _MAD_TO_SIGMA * float(np.median(np.abs(v - np.median(v))))
+    return max(cfg.pose_tolerance_mm, min(spread, spread_cap_mm))
+
+
 def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
-                      cfg: CompareConfig) -> _DepthCandidates:
+                      cfg: CompareConfig, bounds: tuple[float, float, float]) -> _DepthCandidates:
     """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped)."""
     k = frame.intrinsics
     twin = render.mask
     # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
-    grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k,
-                                                      cfg.depth_floor_mm, cfg.depth_ceiling_mm)
+    floor, ceiling, spread_cap = bounds
+    grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k, floor,
+                                                      ceiling)
     occluded = occlusion_mask(render.depth_mm, frame.depth_mm, cfg.occlusion_mm, grow_mm=grow,
                               margin_px=cfg.occlusion_margin_px)
     occluded |= ignored  # judged like hidden pixels; ``ignored`` tells them apart from real occluders
@@ -279,22 +321,26 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
     if cfg.depth_threshold_mm is not None:
         thr = float(cfg.depth_threshold_mm)
     else:
-        thr = robust_threshold(dd.signed_mm, usable & (judged >= 0), cfg.noise_k, cfg.depth_floor_mm,
-                               cfg.depth_ceiling_mm)
-    shift_px = 0
-    if twin.any() and cfg.pose_tolerance_mm > 0:
-        shift_px = math.ceil(cfg.pose_tolerance_mm * math.sqrt(k.fx * k.fy) / float(np.median(render.depth_mm[twin])))
+        thr = robust_threshold(dd.signed_mm, usable & (judged >= 0), cfg.noise_k, floor, ceiling)
+    z_twin = float(np.median(render.depth_mm[twin])) if twin.any() else 1.0
+    focal = math.sqrt(k.fx * k.fy)
+    base_px = math.ceil(cfg.pose_tolerance_mm * focal / z_twin) if cfg.pose_tolerance_mm > 0 else 0
+    pose_tol = _pose_tolerance_mm(dd.signed_mm, usable & (judged >= 0), cfg, spread_cap)
+    shift_px = math.ceil(pose_tol * focal / z_twin) if pose_tol > 0 else 0
     far_shift, near_shift = shift_deviation_bounds_mm(render.depth_mm, shift_px)
     far_tol = (thr + far_shift).astype(np.float32)
     near_tol = (thr + near_shift).astype(np.float32)
     with np.errstate(invalid="ignore"):
         nearer_raw = usable & (dd.signed_mm < -near_tol)
         farther_raw = usable & (dd.signed_mm > far_tol)
+        # the edge band is measured at the configured misalignment: the sensor's bleeding, not the fit's slack
+        farther_base = farther_raw if base_px == shift_px else usable & (
+            dd.signed_mm > thr + shift_deviation_bounds_mm(render.depth_mm, base_px)[0])
     band_px, bleed = 0, None
     if cfg.silhouette_band_px != 0 and twin.any():
         dist = silhouette_distance_px(render.depth_mm, cfg.silhouette_jump_mm)
         band_px = (int(cfg.silhouette_band_px) if cfg.silhouette_band_px is not None else
-                   silhouette_bleed_band_px(dist, farther_raw, usable, cfg.max_silhouette_band_px))
+                   silhouette_bleed_band_px(dist, farther_base, usable, cfg.max_silhouette_band_px))
         if band_px > 0:
             bleed = twin & (dist <= band_px)
             nearer_raw &= ~bleed

@@ -16,6 +16,7 @@ from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
 from twinspect.inspect.config import VerdictConfig
 from twinspect.render.base import Render
+from twinspect.sensor.model import DetectionLimits, SensorModel, detection_limits
 
 if TYPE_CHECKING:  # verdicts imports this module
     from twinspect.inspect.verdicts import Verdict
@@ -55,14 +56,20 @@ class JudgeState:
         Image scale at each part's median depth (px per mm).
     bbox : list of tuple
         Per part ``(y0, y1, x0, x1)`` of its expected pixels (empty parts: zeros).
+    sensor : SensorModel
+        The frame's sensor with the comparison's measured edge band (no noise figures without one).
+    limits : list of DetectionLimits or None
+        Per part: the smallest defects the frame resolves at its range (None when it is not in view).
     verdict : dict
         Part index -> (verdict, score, mask, evidence extras) decided so far.
     explained : (H, W) bool
         Nearer / farther pixels a verdict already accounts for (not reused by later rules).
     """
 
-    def __init__(self, render: Render, frame: RGBDFrame, model: TwinModel, cmp: Comparison, cfg: VerdictConfig):
+    def __init__(self, render: Render, frame: RGBDFrame, model: TwinModel, cmp: Comparison, cfg: VerdictConfig,
+                 sensor: SensorModel | None = None):
         self.render, self.frame, self.model, self.cmp, self.cfg = render, frame, model, cmp, cfg
+        self.sensor = (sensor or SensorModel(noise_mm=0.0, source="none")).with_bleed(cmp.silhouette_band_px)
         self.n = len(model.parts)
         self.shape = render.part_id.shape
         self.verdict: dict[int, tuple[Verdict, float, np.ndarray, dict[str, Any]]] = {}
@@ -95,6 +102,15 @@ class JudgeState:
             self.expected.append(exp)
             self.judged.append(jud)
         self.evidence = self._part_evidence()
+        self.limits: list[DetectionLimits | None] = []
+        for p in range(self.n):
+            exp = self.expected[p]
+            if not exp.any():
+                self.limits.append(None)
+                continue
+            lim = detection_limits(self.sensor, float(np.median(depth[exp])), self.focal_px, cmp.depth_threshold_mm)
+            self.limits.append(lim)
+            self.evidence[p]["limits"] = lim.to_dict()
 
     def _part_evidence(self) -> list[dict[str, Any]]:
         """Per part: pixel counts and mean deviations over its judged pixels (one pass over the image)."""

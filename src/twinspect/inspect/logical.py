@@ -50,6 +50,16 @@ def _owners(st: JudgeState, cands: list[int]) -> np.ndarray | None:
     return lab[iy, ix]
 
 
+def _least_vacated_fraction(st: JudgeState, p: int, exp: np.ndarray) -> float:
+    """The share of part ``p``'s pixels that the smallest displacement the frame resolves would vacate (its
+    lateral resolution over the part's size): less farther surface than that is no displacement it can see."""
+    lim = st.limits[p]
+    if lim is None:
+        return 0.0
+    size_mm = float(np.sqrt(np.count_nonzero(exp))) / max(st.px_per_mm[p], 1e-9)
+    return float(min(1.0, lim.offset_mm / max(size_mm, 1e-9)))
+
+
 def judge_missing_or_moved(st: JudgeState) -> None:
     """``existence`` / ``position``: parts whose expected pixels see a surface farther than the twin.
 
@@ -123,7 +133,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
             else:
                 st.decide(p, "existence", score, full, **common,
                           reason=f"surface behind the part seen on {far_frac:.0%} of its pixels")
-        elif st.width_mm(far, p) > cfg.crack_max_width_mm:
+        elif st.width_mm(far, p) > cfg.crack_max_width_mm and far_frac >= _least_vacated_fraction(st, p, exp):
             full[win] = exp
             st.decide(p, "position", 0.5, full, **common, width_mm=st.width_mm(far, p),
                       reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")

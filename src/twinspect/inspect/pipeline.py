@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,9 +25,11 @@ from twinspect.inspect.verdicts import PartVerdict, judge_parts
 
 if TYPE_CHECKING:
     from twinspect.compare.comparison import Comparison
+    from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
     from twinspect.pose.refine import RefineResult
     from twinspect.render.base import Render, Renderer
+    from twinspect.sensor.model import SensorModel
 
 __all__ = ["InspectConfig", "InspectionResult", "Inspector"]
 
@@ -41,7 +44,9 @@ class InspectionResult:
     ----------
     pose : Pose or None
         Refined model-to-camera pose (mm); None when the pose failed.
-    pose_status : {"ok", "failed"}
+    pose_status : {"ok", "failed", "ambiguous"}
+        ``ambiguous``: the geometry fits several symmetric poses and the frame's colours cannot choose (a white,
+        black, grey or saturated image); no pose is guessed and every verdict is ``unknown``.
     pose_source : {"global", "carried", "external"}
         Where the initial pose came from: estimated from scratch, carried from another view, or given.
     reason : str
@@ -58,6 +63,10 @@ class InspectionResult:
         One per part (all ``unknown`` when the pose failed).
     timings_ms : dict
         Per stage: detect, initial_pose, refine, render, compare_and_judge, total.
+    peak_rss_mb : float
+        The process's peak resident memory so far.
+    sensor : SensorModel or None
+        The depth sensor measured on the frame (with the comparison's edge band), when the frame had depth.
     """
 
     pose: Pose | None
@@ -71,6 +80,7 @@ class InspectionResult:
     verdicts: list[PartVerdict]
     timings_ms: dict[str, float]
     peak_rss_mb: float = 0.0
+    sensor: SensorModel | None = None
 
     @property
     def defects(self) -> list[PartVerdict]:
@@ -89,7 +99,13 @@ class InspectionResult:
                                                               "score": float(self.detection.score)},
             "icp": None if r is None else {"fitness": r.fitness, "inlier_rmse_mm": r.inlier_rmse_mm,
                                            "iterations": r.iterations, "converged": r.converged,
-                                           "failed": r.failed, "reason": r.reason},
+                                           "failed": r.failed, "reason": r.reason, "support": r.support,
+                                           "violation": r.violation,
+                                           "check_tolerance_mm": None if r.check is None else r.check.tolerance_mm,
+                                           "residual_spread_mm": None if r.check is None else r.check.spread_mm,
+                                           "occluded_fraction": None if r.check is None
+                                           else r.check.occluded_fraction},
+            "sensor": None if self.sensor is None else self.sensor.to_dict(),
             "thresholds": None if self.comparison is None else {
                 "depth_mm": float(self.comparison.depth_threshold_mm),
                 "delta_e": float(self.comparison.delta_e_threshold),
@@ -118,6 +134,18 @@ def _jsonable(x):
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+@dataclass(frozen=True, eq=False)
+class _Outcome:
+    """How the pose of one frame came out (internal to :meth:`Inspector.inspect`)."""
+
+    pose: Pose | None
+    detection: Detection | None
+    refine: RefineResult | None
+    reason: str
+    sensor: SensorModel | None
+    status: str = "failed"
 
 
 class Inspector:
@@ -157,21 +185,77 @@ class Inspector:
         self.close()
 
     # ------------------------------------------------------------------------------------------------
-    def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]
-                      ) -> tuple[Pose | None, Detection | None, RefineResult | None, str]:
+    def measure_sensor(self, frame: RGBDFrame, box: Box | None) -> SensorModel:
+        """The frame's depth sensor, measured around ``box`` (grown by 30 %; the whole frame when None)."""
+        from twinspect.core.geometry import box_mask, grow_box
+        from twinspect.sensor import measure_sensor
+
+        shape = frame.intrinsics.shape
+        if box is None:
+            return measure_sensor(frame)
+        grown = grow_box(box, int(0.3 * max(box[2] - box[0], box[3] - box[1])), shape)
+        return measure_sensor(frame, box_mask(grown, shape))
+
+    def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
         from twinspect.pose import estimate_initial_pose
 
         t0 = time.perf_counter()
         dets = self.detector.detect(frame)
         timings["detect"] = (time.perf_counter() - t0) * 1000
         if not dets:
-            return None, None, None, "no detection: the object was not found in the frame"
+            return _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
         t0 = time.perf_counter()
-        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial)
+        sensor = self.measure_sensor(frame, dets[0].bbox_xyxy)
+        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor)
         timings["initial_pose"] = (time.perf_counter() - t0) * 1000
         if init.failed or init.pose is None:
-            return None, dets[0], init.refine, f"initial pose failed: {init.reason}"
-        return init.pose, dets[0], init.refine, ""
+            return _Outcome(None, dets[0], init.refine, f"initial pose failed: {init.reason}", sensor,
+                            "ambiguous" if init.ambiguous else "failed")
+        return _Outcome(init.pose, dets[0], init.refine, "", sensor, "ok")
+
+    def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float]
+                    ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
+        """An external or carried pose, refined by ICP (``config.refine_external``)."""
+        from twinspect.pose import refine_pose
+        from twinspect.render.base import projected_box
+
+        sensor = self.measure_sensor(frame, projected_box(self.model, initial_pose, frame.intrinsics))
+        if not self.config.refine_external:
+            return initial_pose, None, "", sensor
+        t0 = time.perf_counter()
+        refine, reason, pose = None, "", None
+        try:
+            refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=self.config.icp,
+                                 sensor=sensor)
+        except RegistrationError as exc:
+            reason = f"refinement failed: {exc}"
+        timings["refine"] = (time.perf_counter() - t0) * 1000
+        if refine is not None and not refine.failed:
+            pose = refine.pose
+        elif refine is not None:
+            reason = f"refinement failed: {refine.reason}"
+        return pose, refine, reason, sensor
+
+    def _judge(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None, timings: dict[str, float]
+               ) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
+        """Render the twin at ``pose``, compare it with the frame and judge every part."""
+        if pose is None:
+            return None, None, judge_parts(None, frame, self.model, self.config.verdicts)
+        from twinspect.compare import compare_frame
+
+        t0 = time.perf_counter()
+        render = self.renderer.render(pose, frame.intrinsics)
+        timings["render"] = (time.perf_counter() - t0) * 1000
+        t0 = time.perf_counter()
+        ignore = None
+        if self.model.ignore_regions:
+            from twinspect.compare import ignore_mask
+
+            ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
+        comparison = compare_frame(render, frame, self.config.compare, ignore=ignore, sensor=sensor)
+        verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor)
+        timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
+        return render, comparison, verdicts
 
     def inspect(self, frame: RGBDFrame, initial_pose: Pose | None = None, pose_source: str = "external"
                 ) -> InspectionResult:
@@ -187,59 +271,30 @@ class Inspector:
         pose_source : str
             Label of ``initial_pose`` in the result (``"external"`` or ``"carried"``).
         """
-        from twinspect.pose import refine_pose
-
         if not isinstance(frame, RGBDFrame):
             raise FrameError(f"inspect expects an RGBDFrame, got {type(frame).__name__}")
         t_start = time.perf_counter()
         timings: dict[str, float] = {}
-        detection = refine = None
-        reason = ""
-        pose = None
         source = pose_source if initial_pose is not None else "global"
         if not frame.valid.any():
-            reason = "the frame has no valid depth"
+            out = _Outcome(None, None, None, "the frame has no valid depth", None)
         elif initial_pose is not None:
-            if self.config.refine_external:
-                t0 = time.perf_counter()
-                try:
-                    refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=self.config.icp)
-                except RegistrationError as exc:
-                    refine, reason = None, f"refinement failed: {exc}"
-                timings["refine"] = (time.perf_counter() - t0) * 1000
-                if refine is not None and not refine.failed:
-                    pose = refine.pose
-                elif refine is not None:
-                    reason = f"refinement failed: {refine.reason}"
-            else:
-                pose = initial_pose
+            pose, refine, reason, measured = self._given_pose(frame, initial_pose, timings)
+            out = _Outcome(pose, None, refine, reason, measured, "ok" if pose is not None else "failed")
             if pose is None and pose_source == "carried":
                 log.info("carried pose did not refine (%s); estimating from scratch", reason)
-                pose, detection, refine, reason = self._from_scratch(frame, timings)
-                source = "global"
+                out, source = self._from_scratch(frame, timings), "global"
         else:
-            pose, detection, refine, reason = self._from_scratch(frame, timings)
-        render = comparison = None
-        if pose is not None:
-            from twinspect.compare import compare_frame
-
-            t0 = time.perf_counter()
-            render = self.renderer.render(pose, frame.intrinsics)
-            timings["render"] = (time.perf_counter() - t0) * 1000
-            t0 = time.perf_counter()
-            ignore = None
-            if self.model.ignore_regions:
-                from twinspect.compare import ignore_mask
-
-                ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
-            comparison = compare_frame(render, frame, self.config.compare, ignore=ignore)
-            verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison)
-            timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
-        else:
-            verdicts = judge_parts(None, frame, self.model, self.config.verdicts)
+            out = self._from_scratch(frame, timings)
+        render, comparison, verdicts = self._judge(frame, out.pose, out.sensor, timings)
+        if out.status == "ambiguous":
+            verdicts = [replace(v, evidence=MappingProxyType({**v.evidence, "reason": out.reason})) for v in verdicts]
+        sensor: SensorModel | None = out.sensor
+        if sensor is not None and comparison is not None:
+            sensor = sensor.with_bleed(comparison.silhouette_band_px)
         timings["total"] = (time.perf_counter() - t_start) * 1000
-        return InspectionResult(pose, "ok" if pose is not None else "failed", source, reason, detection, refine,
-                                render, comparison, verdicts, timings, _peak_rss_mb())
+        return InspectionResult(out.pose, out.status, source, out.reason, out.detection, out.refine, render,
+                                comparison, verdicts, timings, _peak_rss_mb(), sensor)
 
     def inspect_views(self, frames: list[RGBDFrame], world_to_camera: list[Pose | None],
                       initial_pose: Pose | None = None) -> list[InspectionResult]:

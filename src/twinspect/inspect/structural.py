@@ -47,8 +47,13 @@ def judge_deformations(st: JudgeState) -> None:
         if np.count_nonzero(r.mask & st.explained) > 0.5 * r.area_px:
             continue  # a displaced neighbour's pixels
         vol_cm3 = deviation_volume_mm3(r.mask, cmp.depth.abs_mm, st.render.depth_mm, st.frame.intrinsics) / 1000
-        if vol_cm3 >= cfg.deformation_min_volume_cm3 and r.mean_deviation >= cfg.deformation_min_height_mm:
+        lim = st.limits[p]
+        min_vol = max(cfg.deformation_min_volume_cm3, lim.blob_volume_cm3 if lim is not None else 0.0)
+        if vol_cm3 >= min_vol and r.mean_deviation >= cfg.deformation_min_height_mm:
             found.setdefault(p, []).append((r.mask, vol_cm3, r.max_deviation))
+        elif vol_cm3 >= cfg.deformation_min_volume_cm3 and r.mean_deviation >= cfg.deformation_min_height_mm:
+            st.evidence[p]["unresolved"] = (f"extra material of {vol_cm3:.2f} cm3: below the {min_vol:.2f} cm3 the "
+                                            "frame resolves at this range")
     for p, items in found.items():
         mask = np.logical_or.reduce([m for m, _, _ in items])
         vol = sum(v for _, v, _ in items)
@@ -63,6 +68,23 @@ def judge_deformations(st: JudgeState) -> None:
         st.decide(p, "deformation", ramp(vol, cfg.deformation_min_volume_cm3, 4 * cfg.deformation_min_volume_cm3),
                   mask, volume_cm3=vol, height_mm=height, region_px=int(mask.sum()),
                   reason=f"extra material of {vol:.2f} cm3, up to {height:.1f} mm nearer")
+
+
+def _resolved(st: JudgeState, p: int, keep: np.ndarray, labels: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """``keep`` without the components narrower than the frame's lateral resolution on part ``p`` (the sensor's
+    edge band widens or fills such a band: an edge artefact, not a crack it can see), noted in the evidence."""
+    lim = st.limits[p]
+    if lim is None or lim.lateral_px <= 1.0:
+        return keep
+    keep = keep.copy()
+    for lab in np.flatnonzero(keep):
+        width = st.width_mm(seeds & (labels == lab), p)
+        if width * st.px_per_mm[p] < lim.lateral_px - 1e-6:
+            keep[lab] = False
+            st.evidence[p]["unresolved"] = (
+                f"missing material {width:.1f} mm wide: narrower than the {lim.crack_width_mm:.1f} mm the frame "
+                f"resolves ({lim.lateral_px:.0f} px at {lim.footprint_mm:.2f} mm/px)")
+    return keep
 
 
 def judge_cracks(st: JudgeState) -> None:
@@ -97,6 +119,7 @@ def judge_cracks(st: JudgeState) -> None:
         with np.errstate(invalid="ignore", divide="ignore"):
             mean_depth = depth_sum / far_px
         keep = (far_px >= min_px) & (mean_depth >= cfg.crack_min_depth_mm)
+        keep = _resolved(st, p, keep, labels, seeds)
         if not keep.any():
             continue
         depth = float(mean_depth[keep].max())

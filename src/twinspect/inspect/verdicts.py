@@ -46,6 +46,7 @@ from twinspect.inspect.judging import JudgeState
 from twinspect.inspect.logical import judge_colors, judge_missing_or_moved
 from twinspect.inspect.structural import judge_cracks, judge_deformations
 from twinspect.render.base import Render
+from twinspect.sensor.model import SensorModel
 
 __all__ = ["VERDICTS", "Verdict", "PartVerdict", "judge_parts", "verdicts_to_annotations"]
 
@@ -161,6 +162,7 @@ def judge_parts(
     config: VerdictConfig | None = None,
     comparison: Comparison | None = None,
     compare_config: CompareConfig | None = None,
+    sensor: SensorModel | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -179,6 +181,9 @@ def judge_parts(
         ``compare_config`` when ``None``.
     compare_config : CompareConfig, optional
         Settings of that comparison when it is computed here.
+    sensor : SensorModel, optional
+        The frame's depth sensor: each part's detection limits follow from it (recorded in the evidence as
+        ``limits``); a deviation below them is not reported (the evidence's ``unresolved`` says which).
 
     Returns
     -------
@@ -194,11 +199,11 @@ def judge_parts(
     if render.part_id.size and int(render.part_id.max()) >= len(model.parts):
         raise ModelError(f"render has part id {int(render.part_id.max())} but model '{model.name}' has "
                          f"{len(model.parts)} parts: was it rendered from another model?")
-    cmp = comparison if comparison is not None else compare_frame(render, frame, compare_config)
+    cmp = comparison if comparison is not None else compare_frame(render, frame, compare_config, sensor=sensor)
     reason = _assembly_unknown_reason(cmp, cfg)
     if reason:
         return _unknown_all(model, shape, reason, render)
-    st = JudgeState(render, frame, model, cmp, cfg)
+    st = JudgeState(render, frame, model, cmp, cfg, sensor)
     _mark_unjudgeable(st)
     judge_missing_or_moved(st)
     judge_deformations(st)

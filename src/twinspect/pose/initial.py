@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from twinspect.cad.model import TwinModel
 from twinspect.core.config import check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError, RegistrationError
 from twinspect.core.frame import RGBDFrame, check_frame
-from twinspect.core.geometry import Plane, backproject_pixels, check_box, fit_plane
+from twinspect.core.geometry import Plane, backproject_pixels, box_mask, check_box, fit_plane
 from twinspect.core.pose import Pose
 from twinspect.core.typed import Box
 from twinspect.detect.base import Detection
@@ -36,6 +36,8 @@ from twinspect.pose.placement import align_z, fit_support_plane, slide_to_observ
 from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, safe_refine
 from twinspect.pose.scores import colour_distance, depth_score, rot_z
 from twinspect.render.base import Renderer
+from twinspect.sensor.measure import measure_sensor
+from twinspect.sensor.model import SensorModel
 
 __all__ = [
     "InitialPoseConfig",
@@ -84,6 +86,10 @@ class InitialPoseConfig:
         FPFH + RANSAC settings (probe: 3 mm voxel, 15 mm radius, 200k iterations).
     resolve_symmetry : bool
         Choose among the ``symmetry_order`` rotations about the model z axis by colour.
+    colour_ambiguity_ratio : float
+        When the chosen rotation's colour distance is more than this fraction of the runner-up's, the colours do
+        not choose (synthetic motor: 0.31-0.54 with colour, 0.99-1.0 on a white or grey image): the result is
+        ``ambiguous`` rather than a guess.
     yaw_scan_step_deg : float
         After the refinement, the best pose's yaw about the model z axis is scanned over one symmetry period
         (360 / symmetry_order, at most 60 deg) in this step by render-and-compare alone, and the best yaw refined:
@@ -111,6 +117,7 @@ class InitialPoseConfig:
     ransac_iterations: int = 200_000
     ransac_confidence: float = 0.999
     resolve_symmetry: bool = True
+    colour_ambiguity_ratio: float = 0.8
     yaw_scan_step_deg: float = 2.0
     lightness_weight: float = 0.3
     seed: int = 0
@@ -123,7 +130,7 @@ class InitialPoseConfig:
         check_positive(self, "yaw_step_deg", "plane_distance_mm", "score_tolerance_mm", "fpfh_voxel_mm",
                        "fpfh_radius_mm")
         check_non_negative(self, "above_mm", "yaw_scan_step_deg", "lightness_weight")
-        check_fractions(self, "global_if_score_below", "min_score", "ransac_confidence")
+        check_fractions(self, "global_if_score_below", "min_score", "ransac_confidence", "colour_ambiguity_ratio")
         check_ints(self, "keep_best", "ransac_iterations", minimum=1)
         check_ints(self, "ring_px", "seed")
 
@@ -161,6 +168,9 @@ class InitialPoseResult:
     reason : str
     refine : RefineResult or None
         The final refinement of the chosen pose.
+    ambiguous : bool
+        The geometry fits several symmetric poses and the frame's colours cannot choose among them (a white,
+        black, grey or saturated image): ``failed`` too, and no pose is guessed.
     """
 
     pose: Pose | None
@@ -172,6 +182,7 @@ class InitialPoseResult:
     failed: bool = False
     reason: str = ""
     refine: RefineResult | None = field(default=None, repr=False)
+    ambiguous: bool = False
 
 
 # ------------------------------------------------------------------------------------------------ generators
@@ -237,9 +248,11 @@ class _Scene:
     object_points: np.ndarray
     object_mask: np.ndarray
     target: ICPTarget
+    sensor: SensorModel
 
 
-def _prepare_scene(frame: RGBDFrame, model: TwinModel, box, config: InitialPoseConfig) -> _Scene | str:
+def _prepare_scene(frame: RGBDFrame, model: TwinModel, box: Box, config: InitialPoseConfig,
+                   sensor: SensorModel | None) -> _Scene | str:
     depth = frame.depth_mm
     intr = frame.intrinsics
     shape = intr.shape
@@ -274,12 +287,14 @@ def _prepare_scene(frame: RGBDFrame, model: TwinModel, box, config: InitialPoseC
     crop = (max(x0 - g, 0), max(y0 - g, 0), min(x1 + g, w), min(y1 + g, h))
     icp = config.final_icp
     target = prepare_target(frame, crop, zr, keep, icp.max_target_points, icp.target_smooth_px, icp.target_max_bend_deg)
-    return _Scene(frame, box, plane, obj, object_mask, target)
+    if sensor is None:
+        sensor = measure_sensor(frame, box_mask(crop, shape))
+    return _Scene(frame, box, plane, obj, object_mask, target, sensor)
 
 
 def _refine_and_score(scene: _Scene, model: TwinModel, renderer: Renderer, pose: Pose, icp: ICPConfig,
                       config: InitialPoseConfig, method: str) -> PoseCandidate | None:
-    res = safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target)
+    res = safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target, sensor=scene.sensor)
     if res is None:
         return None
     est = res.estimate
@@ -317,7 +332,10 @@ def _yaw_scan(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCan
 
 
 def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCandidate,
-                      config: InitialPoseConfig) -> tuple[list[PoseCandidate], int]:
+                      config: InitialPoseConfig) -> tuple[list[PoseCandidate], int, float]:
+    """The ``n`` rotations of ``best`` about the model z axis, ranked (depth first, then colour); the index of the
+    chosen one; and how little colour tells it from the runner-up (best / second colour distance, 0 when only
+    one rotation fits the depth)."""
     n = int(model.symmetry_order)
     out = []
     cds: list[float] = []
@@ -333,7 +351,11 @@ def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best:
     top = max(c.score for c in out)
     ok = [k for k, c in enumerate(out) if c.score >= top - 0.1]
     order = sorted(ok, key=lambda k: cds[k]) + [k for k in range(n) if k not in ok]
-    return [out[k] for k in order], order[0]
+    ratio = 0.0
+    if len(ok) > 1:
+        a, b = cds[order[0]], cds[order[1]]
+        ratio = 1.0 if not np.isfinite(b) or b <= 0 else float(a / b)
+    return [out[k] for k in order], order[0], ratio
 
 
 def _generate(scene: _Scene, model: TwinModel, renderer: Renderer, config: InitialPoseConfig
@@ -361,17 +383,17 @@ def _generate(scene: _Scene, model: TwinModel, renderer: Renderer, config: Initi
 
 
 def _pick_coloured_twin(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCandidate,
-                        config: InitialPoseConfig) -> tuple[PoseCandidate, list[PoseCandidate]]:
-    """The symmetric rotation of ``best`` whose colours fit (refined when it is not ``best`` itself) and the
-    ranking of the rotations."""
-    sym, k_best = _resolve_symmetry(scene, model, renderer, best, config)
+                        config: InitialPoseConfig) -> tuple[PoseCandidate, list[PoseCandidate], float]:
+    """The symmetric rotation of ``best`` whose colours fit (refined when it is not ``best`` itself), the
+    ranking of the rotations and the colour ambiguity ratio (:func:`_resolve_symmetry`)."""
+    sym, k_best, ratio = _resolve_symmetry(scene, model, renderer, best, config)
     if k_best == 0:
         best = PoseCandidate(best.pose, best.score, sym[0].method, sym[0].colour_distance)
     else:
         rc = _refine_and_score(scene, model, renderer, sym[0].pose, config.final_icp, config, sym[0].method)
         if rc is not None and rc.score >= best.score - 0.1:
             best = PoseCandidate(rc.pose, rc.score, rc.method, sym[0].colour_distance)
-    return best, [best] + sym[1:]
+    return best, [best] + sym[1:], ratio
 
 
 def estimate_initial_pose(
@@ -380,6 +402,7 @@ def estimate_initial_pose(
     renderer: Renderer,
     box: Box | Detection | None = None,
     config: InitialPoseConfig = InitialPoseConfig(),
+    sensor: SensorModel | None = None,
 ) -> InitialPoseResult:
     """Estimate the model-to-camera pose from scratch (zero-shot: CAD model + depth + colour, no training).
 
@@ -394,6 +417,8 @@ def estimate_initial_pose(
     box : (x0, y0, x1, y1) or Detection, optional
         Where the object is (end exclusive); the whole image when None.
     config : InitialPoseConfig
+    sensor : SensorModel, optional
+        The frame's depth sensor; measured around the box when None.
 
     Returns
     -------
@@ -419,7 +444,7 @@ def estimate_initial_pose(
         best = max((c.score for c in cands), default=0.0)
         return InitialPoseResult(None, best, n, "", time.perf_counter() - t0, tuple(cands), True, reason)
 
-    scene = _prepare_scene(frame, model, box, config)
+    scene = _prepare_scene(frame, model, box, config, sensor)
     if isinstance(scene, str):
         return fail(scene)
     cands, n_hyp = _generate(scene, model, renderer, config)
@@ -439,11 +464,17 @@ def estimate_initial_pose(
         best = _yaw_scan(scene, model, renderer, best, config)  # scoring only: not counted as hypotheses
     ranked = [best] + refined[1:]
     if config.resolve_symmetry and model.symmetry_order > 1:
-        best, ranked = _pick_coloured_twin(scene, model, renderer, best, config)
+        best, ranked, ratio = _pick_coloured_twin(scene, model, renderer, best, config)
         n_hyp += int(model.symmetry_order)
+        if ratio > config.colour_ambiguity_ratio:
+            res = fail(f"ambiguous: the frame's colours cannot tell the {model.symmetry_order} symmetric poses apart "
+                       f"(colour distance of the best {ratio:.2f} x the next's, > {config.colour_ambiguity_ratio})",
+                       n_hyp, ranked[:10])
+            return replace(res, ambiguous=True)
     if best.score < config.min_score:
         return fail(f"best render-and-compare score {best.score:.2f} < {config.min_score}", n_hyp, ranked[:10])
-    final = safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target)
+    final = safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target,
+                        sensor=scene.sensor)
     if final is None or final.failed:
         why = "not refinable" if final is None else final.reason
         return fail(f"the best candidate failed its final refinement: {why}", n_hyp, ranked[:10])

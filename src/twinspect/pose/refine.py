@@ -22,17 +22,19 @@ from twinspect.cad.model import TwinModel
 from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError, RegistrationError, RenderError, TwinspectError
 from twinspect.core.frame import RGBDFrame, check_frame
-from twinspect.core.geometry import check_box, grow_box
+from twinspect.core.geometry import box_mask, check_box, grow_box
 from twinspect.core.pose import Pose
 from twinspect.core.typed import Box, DepthMM
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
 from twinspect.pose.icp import ICPScale, Source, fit_stats, icp_numpy, icp_open3d, moved_mm
 from twinspect.pose.rescue import better_coloured_twin, on_support_plane, recentre, yaw_moved_deg, yaw_rescue
-from twinspect.pose.scores import render_check
+from twinspect.pose.scores import DepthCheck, depth_check, render_check
 from twinspect.render.base import Renderer, projected_box, render_depth
+from twinspect.sensor.measure import measure_sensor
+from twinspect.sensor.model import SensorModel
 
-__all__ = ["ICPScale", "ICPConfig", "RefineResult", "FitCheck", "acceptance_reason", "refine_pose", "render_check",
-           "safe_refine"]
+__all__ = ["ICPScale", "ICPConfig", "RefineResult", "FitCheck", "acceptance_reason", "for_sensor", "refine_pose",
+           "render_check", "safe_refine"]
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +104,19 @@ class ICPConfig:
         neighbouring twins (+-360/n deg about the model z axis) and, when a twin's colour distance is below
         ``symmetry_colour_ratio`` times the estimate's, refine that twin instead (a start beyond half the symmetry
         period lands ICP on the neighbouring coil: geometry alone cannot tell). Costs three renders.
+    sensor_corr_factor : float
+        Every scale's ``max_corr_mm`` is at least this times the sensor's noise plus its quantisation step at the
+        object's range (measured on the frame, :func:`~twinspect.sensor.measure_sensor`, unless given), so a coarse
+        real sensor (Kinect v1 at 1 m: 3 mm depth steps) keeps its correspondences; 0 = the scales as written.
+    check_spread_factor, check_max_spread_ratio : float
+        The render-and-compare tolerance grows to ``check_spread_factor`` times the robust spread of frame - twin,
+        counted up to ``check_max_spread_ratio`` times the sensor's noise at the object's range
+        (:func:`~twinspect.pose.scores.depth_check`): a real part and sensor differ from the CAD by a few times the
+        noise everywhere, a wrong pose by the part's relief on a large share of it.
+    check_occlusion_mm : float
+        Where the frame is nearer than the twin by more than this (grown through pixels nearer than
+        ``check_tolerance_mm``), another object stands in front: those pixels, like the model's don't-care
+        regions, are left out of the check.
     twin_check_yaw_fraction : float
         The same colour check runs also without ``resolve_symmetry`` when ICP turned the pose about the model z
         axis by more than this fraction of the symmetry period: a start that far off may have been beyond half
@@ -147,6 +162,10 @@ class ICPConfig:
     yaw_rescue_step_deg: float = 2.0
     symmetry_colour_ratio: float = 0.8
     twin_check_yaw_fraction: float = 0.2
+    sensor_corr_factor: float = 3.0
+    check_spread_factor: float = 3.0
+    check_max_spread_ratio: float = 4.0
+    check_occlusion_mm: float = 60.0
 
     def __post_init__(self) -> None:
         if not self.scales:
@@ -164,7 +183,9 @@ class ICPConfig:
                        "yaw_rescue_step_deg")
         check_positive(self, "max_rmse_mm", "target_max_bend_deg", allow_none=True)
         check_non_negative(self, "point_weight", "rerender_mm", "depth_margin_mm", "converge_rad", "converge_mm",
-                           "converge_scale_power", "symmetry_colour_ratio")
+                           "converge_scale_power", "symmetry_colour_ratio", "sensor_corr_factor",
+                           "check_spread_factor", "check_max_spread_ratio")
+        check_positive(self, "check_occlusion_mm")
         check_ints(self, "max_source_points", "max_target_points", "target_smooth_px", minimum=1)
         check_ints(self, "box_margin_px", "check_erode_px")
 
@@ -182,8 +203,11 @@ class FitCheck:
     fitness, rmse_mm : float
         Correspondence fraction and point-to-plane RMSE (mm) at the final scale.
     n_px, support, violation : int, float, float
-        Rendered pixels with valid frame depth, and the fractions of them that agree / see depth behind the model
-        (:func:`~twinspect.pose.scores.render_check`).
+        Judged pixels (rendered, valid depth, not occluded, not don't-care), and the fractions of them that agree
+        / see depth behind the model (:func:`~twinspect.pose.scores.depth_check`).
+    tolerance_mm, spread_mm, occluded_fraction : float
+        The agreement tolerance used, the residuals' robust spread, and the share of the rendered pixels hidden
+        by an occluder.
     """
 
     lost: bool
@@ -193,6 +217,9 @@ class FitCheck:
     n_px: int
     support: float
     violation: float
+    tolerance_mm: float = 0.0
+    spread_mm: float = 0.0
+    occluded_fraction: float = 0.0
 
 
 def acceptance_reason(check: FitCheck, config: ICPConfig) -> str:
@@ -243,6 +270,8 @@ class RefineResult:
         Render-and-compare fractions at the estimate (see :class:`ICPConfig`).
     n_source, n_target : int
         Points of the last source set and of the target.
+    check : FitCheck or None
+        Everything the acceptance rule looked at (tolerance, spread, occlusion included).
     """
 
     pose: Pose | None
@@ -258,6 +287,7 @@ class RefineResult:
     violation: float = 0.0
     n_source: int = 0
     n_target: int = 0
+    check: FitCheck | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -303,8 +333,29 @@ def _prepare(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pos
     return d0, target
 
 
+def for_sensor(config: ICPConfig, sensor: SensorModel, z_mm: float) -> ICPConfig:
+    """``config`` with every scale's correspondence distance at least ``sensor_corr_factor`` times the sensor's
+    noise plus quantisation step at range ``z_mm`` (the same object when nothing needs to grow)."""
+    floor = config.sensor_corr_factor * (sensor.noise_at(z_mm) + sensor.step_at(z_mm))
+    if not floor > 0 or all(s.max_corr_mm >= floor for s in config.scales):
+        return config
+    scales = tuple(replace(s, max_corr_mm=max(s.max_corr_mm, floor)) for s in config.scales)
+    return replace(config, scales=scales)
+
+
+def _depth_check(frame: RGBDFrame, model: TwinModel, pose: Pose, render: DepthMM, config: ICPConfig,
+                 noise_mm: float) -> DepthCheck:
+    ignore = None
+    if model.ignore_regions:
+        from twinspect.compare.regions import ignore_mask
+
+        ignore = ignore_mask(render, pose, frame.intrinsics, model.ignore_regions)
+    return depth_check(frame, render, config.check_tolerance_mm, config.check_erode_px, noise_mm,
+                       config.check_spread_factor, config.check_max_spread_ratio, config.check_occlusion_mm, ignore)
+
+
 def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pose: Pose, d0: DepthMM,
-                target: ICPTarget, config: ICPConfig) -> _Fit:
+                target: ICPTarget, config: ICPConfig, noise_mm: float) -> _Fit:
     """ICP over the scales (re-rendering the visible source when the pose moved), then the final checks' inputs."""
     intr = frame.intrinsics
     radius = 0.5 * model.diameter_mm
@@ -338,14 +389,17 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
             render = render_depth(renderer, estimate, intr)
         except RenderError:
             lost = True
-    support, violation, n_px = (0.0, 0.0, 0) if lost else render_check(
-        frame, render, config.check_tolerance_mm, config.check_erode_px)
-    return _Fit(estimate, FitCheck(lost, len(src[0]), fitness, rmse, n_px, support, violation), iterations,
-                converged)
+    if lost:
+        check = FitCheck(lost, len(src[0]), fitness, rmse, 0, 0.0, 0.0, config.check_tolerance_mm)
+    else:
+        dc = _depth_check(frame, model, estimate, render, config, noise_mm)
+        check = FitCheck(lost, len(src[0]), fitness, rmse, dc.n_px, dc.support, dc.violation, dc.tolerance_mm,
+                         dc.spread_mm, dc.occluded_fraction)
+    return _Fit(estimate, check, iterations, converged)
 
 
 def _rescue(frame: RGBDFrame, model: TwinModel, renderer: Renderer, fit: _Fit, target: ICPTarget,
-            config: ICPConfig) -> RefineResult | None:
+            config: ICPConfig, sensor: SensorModel) -> RefineResult | None:
     """A symmetric part's poor fit: level, re-centre, scan the yaw and refine the best; None when nothing better
     (or the rescue does not apply)."""
     c = fit.check
@@ -363,12 +417,12 @@ def _rescue(frame: RGBDFrame, model: TwinModel, renderer: Renderer, fit: _Fit, t
     # the scan may land on any symmetric twin: the rescued pose always gets the colour check
     sub = replace(config, yaw_rescue_below_support=0.0, resolve_symmetry=True,
                   scales=config.scales[1:] or config.scales)
-    res = refine_pose(frame, model, renderer, better, config=sub, target=target)
+    res = refine_pose(frame, model, renderer, better, config=sub, target=target, sensor=sensor)
     return res if not res.failed and res.support > c.support else None
 
 
 def _twin(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pose: Pose, fit: _Fit,
-          target: ICPTarget, config: ICPConfig) -> RefineResult | None:
+          target: ICPTarget, config: ICPConfig, sensor: SensorModel) -> RefineResult | None:
     """The neighbouring symmetric twin refined, when its colours match clearly better (asked for, or when ICP
     turned the yaw far); None otherwise."""
     period = 360.0 / max(int(model.symmetry_order), 1)
@@ -381,7 +435,7 @@ def _twin(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pose: 
         return None
     sub = replace(config, resolve_symmetry=False, twin_check_yaw_fraction=0.0,
                   scales=config.scales[1:] or config.scales)
-    return refine_pose(frame, model, renderer, twin, config=sub, target=target)
+    return refine_pose(frame, model, renderer, twin, config=sub, target=target, sensor=sensor)
 
 
 def refine_pose(
@@ -392,6 +446,7 @@ def refine_pose(
     box: Box | None = None,
     config: ICPConfig = ICPConfig(),
     target: ICPTarget | None = None,
+    sensor: SensorModel | None = None,
 ) -> RefineResult:
     """Refine a model-to-camera pose by multi-scale point-to-plane ICP on the camera-visible model surface.
 
@@ -414,6 +469,9 @@ def refine_pose(
     target : ICPTarget, optional
         A prepared target (:func:`~twinspect.pose.cloud.prepare_target`), to refine many hypotheses against one
         frame; ``box`` is then ignored for cropping.
+    sensor : SensorModel, optional
+        The frame's depth sensor (:func:`~twinspect.sensor.measure_sensor`, or a station's); measured on the
+        target's crop when None.
 
     Returns
     -------
@@ -429,10 +487,14 @@ def refine_pose(
     """
     t0 = time.perf_counter()
     d0, target = _prepare(frame, model, renderer, initial_pose, box, config, target)
-    fit = _run_scales(frame, model, renderer, initial_pose, d0, target, config)
-    follow_up = _rescue(frame, model, renderer, fit, target, config)
+    if sensor is None:
+        sensor = measure_sensor(frame, box_mask(target.box, frame.intrinsics.shape))
+    z0 = float(np.median(d0[d0 > 0]))
+    config = for_sensor(config, sensor, z0)
+    fit = _run_scales(frame, model, renderer, initial_pose, d0, target, config, sensor.noise_at(z0))
+    follow_up = _rescue(frame, model, renderer, fit, target, config, sensor)
     if follow_up is None:
-        follow_up = _twin(frame, model, renderer, initial_pose, fit, target, config)
+        follow_up = _twin(frame, model, renderer, initial_pose, fit, target, config, sensor)
     if follow_up is not None:
         return replace(follow_up, iterations=follow_up.iterations + fit.iterations,
                        time_ms=(time.perf_counter() - t0) * 1e3)
@@ -442,7 +504,7 @@ def refine_pose(
         log.debug("refinement failed: %s", reason)
     return RefineResult(
         None if reason else fit.estimate, c.fitness, c.rmse_mm, fit.iterations, fit.converged, bool(reason), reason,
-        (time.perf_counter() - t0) * 1e3, fit.estimate, c.support, c.violation, c.n_source, len(target),
+        (time.perf_counter() - t0) * 1e3, fit.estimate, c.support, c.violation, c.n_source, len(target), c,
     )
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from twinspect.core.frame import RGBDFrame
 
-__all__ = ["depth_score", "colour_distance", "render_check", "rot_z"]
+__all__ = ["depth_score", "colour_distance", "render_check", "depth_check", "DepthCheck", "rot_z"]
 
 
 def rot_z(deg: float) -> np.ndarray:
@@ -76,3 +78,73 @@ def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float
         return 0.0, 0.0, 0
     diff = frame.depth_mm[m] - render_depth[m]
     return float(np.mean(np.abs(diff) < tolerance_mm)), float(np.mean(diff > tolerance_mm)), n
+
+
+_MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class DepthCheck:
+    """Render-and-compare in depth at a pose, occluders and don't-care pixels left out.
+
+    Attributes
+    ----------
+    support, violation : float
+        Fractions of the judged pixels whose frame depth agrees within ``tolerance_mm`` / lies behind the model by
+        more than it.
+    n_px : int
+        Judged pixels: rendered (eroded), with valid frame depth, not occluded, not don't-care.
+    tolerance_mm : float
+        The agreement tolerance used: the base tolerance, grown with the residuals' robust spread.
+    spread_mm : float
+        Robust standard deviation (1.4826 MAD) of frame - render over the judged pixels, mm.
+    occluded_fraction : float
+        Rendered pixels with valid depth that an occluder in front of the model hides.
+    """
+
+    support: float
+    violation: float
+    n_px: int
+    tolerance_mm: float
+    spread_mm: float
+    occluded_fraction: float
+
+
+def depth_check(frame: RGBDFrame, render_depth: np.ndarray, base_tolerance_mm: float, erode_px: int = 0,
+                noise_mm: float = 0.0, spread_factor: float = 3.0, max_spread_noise_ratio: float = 4.0,
+                occlusion_mm: float = 60.0, ignore: np.ndarray | None = None) -> DepthCheck:
+    """How well the twin's depth at a pose agrees with the frame, on the pixels that can say so.
+
+    Occluders (the frame nearer than the twin by more than ``occlusion_mm``, grown through pixels nearer than the
+    base tolerance: another object in front) and don't-care pixels (``ignore``, unless they are nearly all of the
+    twin) are not judged: they neither support nor contradict the pose. The tolerance is ``max(base, spread_factor *
+    spread)`` where the spread (the residuals' robust standard deviation) is capped at ``max_spread_noise_ratio``
+    times the sensor's noise ``noise_mm`` at the object's range: a real sensor and a real part disagree with the CAD
+    by a few times the sensor noise everywhere (calibration, scan, tolerances), a wrong pose by the part's relief on
+    a large share.
+    """
+    from twinspect.compare.deviation import occlusion_mask
+
+    m = render_depth > 0
+    if erode_px > 0:
+        import cv2
+
+        k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+        m = cv2.erode(m.astype(np.uint8), k) > 0
+    m &= frame.depth_mm > 0
+    n_rendered = int(np.count_nonzero(m))
+    if ignore is not None and np.count_nonzero(m & ~np.asarray(ignore, bool)) >= 0.1 * n_rendered:
+        m &= ~np.asarray(ignore, bool)  # (when nearly all is don't-care, the pose is checked on all of it)
+    occluded = occlusion_mask(render_depth, frame.depth_mm, occlusion_mm, grow_mm=base_tolerance_mm, margin_px=0)
+    n_occ = int(np.count_nonzero(m & occluded))
+    m &= ~occluded
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return DepthCheck(0.0, 0.0, 0, base_tolerance_mm, 0.0, n_occ / max(n_rendered, 1))
+    diff = frame.depth_mm[m] - render_depth[m]
+    med = float(np.median(diff))
+    spread = _MAD_TO_SIGMA * float(np.median(np.abs(diff - med)))
+    used = min(spread, max_spread_noise_ratio * noise_mm)
+    tol = max(float(base_tolerance_mm), spread_factor * used)
+    return DepthCheck(float(np.mean(np.abs(diff) < tol)), float(np.mean(diff > tol)), n, tol, spread,
+                      n_occ / max(n_rendered, 1))

@@ -1,9 +1,10 @@
 """A simulated RGB-D camera, independent of the twin renderer: Embree ray casting with lit shading and sensor noise.
 
 Colour: albedo x (ambient + diffuse with cast shadows) + Blinn-Phong specular, per-waypoint random light
-direction and intensity, white-balance and exposure jitter, Gaussian RGB noise. Depth: camera-space Z with a
-structured-light noise model (Gaussian, sigma growing with Z^2 from ``sigma_mm`` at ``ref_distance_mm``),
-dropouts at depth edges and grazing angles, random speckle dropouts and quantisation to ``depth_step_mm``.
+direction and intensity, white-balance and exposure jitter, Gaussian RGB noise. Depth: camera-space Z turned into
+what a sensor reports by :func:`~twinspect.synth.sensors.sense_depth` (noise growing with range, quantisation,
+bleeding or flying edges, projector shadows, dropouts), after a :class:`~twinspect.synth.sensors.SensorConfig`
+profile.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.pose import Pose
+from twinspect.synth.sensors import SensorConfig, sense_depth
 
 __all__ = ["Material", "SceneMesh", "SensorConfig", "SimScene", "SimShot", "look_at", "VGA", "TWO_MP"]
 
@@ -37,23 +39,6 @@ class SceneMesh:
     faces: np.ndarray
     material: Material
     label: int = -1
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Noise model of the simulated sensor (defaults after an Ensenso C-57M class structured-light camera)."""
-
-    sigma_mm: float = 0.2
-    ref_distance_mm: float = 450.0
-    depth_step_mm: float = 0.1
-    grazing_deg: float = 78.0
-    edge_jump_mm: float = 6.0
-    edge_dropout_p: float = 0.5
-    speckle_dropout_p: float = 0.002
-    rgb_noise_sigma: float = 2.0  # in 0-255 units
-    white_balance_jitter: float = 0.06
-    exposure_jitter: float = 0.12
-    max_depth_mm: float = 2000.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +103,23 @@ class SimScene:
         gid = np.where(hit, gid, len(self._materials))
         return origin, dirs, t, gid, n, hit
 
+    def _projector_shadow(self, w2c: Pose, pts: np.ndarray, n: np.ndarray, hit: np.ndarray, baseline_mm: float
+                          ) -> np.ndarray | None:
+        """(H*W,) -> (H, W) bool: hit points that a projector ``baseline_mm`` along the camera's x axis cannot see
+        (structured light and stereo have no depth there); None without a baseline."""
+        if baseline_mm <= 0 or not hit.any():
+            return None
+        R_c2w = w2c.R.T
+        projector = (R_c2w @ (np.array([baseline_mm, 0.0, 0.0]) - w2c.t_mm)).astype(np.float32)
+        idx = np.flatnonzero(hit)
+        start = pts[idx] + n[idx] * 0.3
+        rays = np.concatenate([start, projector[None, :] - start], axis=1).astype(np.float32)
+        tensor = self._o3d.core.Tensor(rays)  # type: ignore[call-overload]  # the stub wants dtype and device
+        occ = self._scene.test_occlusions(tensor, tnear=1e-3, tfar=1.0).numpy()
+        out = np.zeros(len(hit), bool)
+        out[idx[occ]] = True
+        return out.reshape(self._shape)
+
     def geometry(self, w2c: Pose, intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
         """Noiseless (Z mm, label) maps of the first hits: for ground-truth masks."""
         _, _, t, gid, _, hit = self._cast(w2c, intr)
@@ -129,6 +131,7 @@ class SimScene:
         """Image the scene: lit colour and noisy depth from camera pose ``w2c`` (world-to-camera)."""
         o3d = self._o3d
         h, w = intr.shape
+        self._shape = (h, w)
         origin, dirs, t, gid, n, hit = self._cast(w2c, intr)
         view = -dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
         flip = np.sum(n * view, axis=1) < 0
@@ -166,22 +169,9 @@ class SimScene:
         rgb = np.clip(np.rint(color), 0, 255).astype(np.uint8).reshape(h, w, 3)
 
         z = np.where(hit, t, 0).astype(np.float32).reshape(h, w)  # unit-z rays: t is camera Z
-        depth = z.copy()
-        sigma = sensor.sigma_mm * (z / sensor.ref_distance_mm) ** 2
-        depth += (rng.normal(0, 1, z.shape) * sigma).astype(np.float32)
         cos_inc = np.abs(np.sum(n * view, axis=1)).reshape(h, w)
-        drop = (cos_inc < np.cos(np.deg2rad(sensor.grazing_deg))) | (z <= 0) | (z > sensor.max_depth_mm)
-        jump = np.zeros_like(drop)
-        dz_x = np.abs(np.diff(z, axis=1)) > sensor.edge_jump_mm
-        dz_y = np.abs(np.diff(z, axis=0)) > sensor.edge_jump_mm
-        jump[:, 1:] |= dz_x
-        jump[:, :-1] |= dz_x
-        jump[1:, :] |= dz_y
-        jump[:-1, :] |= dz_y
-        drop |= jump & (rng.random(z.shape) < sensor.edge_dropout_p)
-        drop |= rng.random(z.shape) < sensor.speckle_dropout_p
-        depth[drop] = 0
-        depth = (np.rint(depth / sensor.depth_step_mm) * sensor.depth_step_mm).astype(np.float32)
-        depth[depth < 0] = 0
+        lum = (albedo @ np.array([0.2126, 0.7152, 0.0722], np.float32)).reshape(h, w)
+        shadowed = self._projector_shadow(w2c, pts, n, hit, sensor.projector_baseline_mm)
+        depth = sense_depth(z, cos_inc, lum, (intensity * spec).reshape(h, w), shadowed, rng, sensor)
         label = self._label_of[gid].reshape(h, w)
         return SimShot(rgb, depth, label, z)

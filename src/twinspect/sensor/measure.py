@@ -1,0 +1,113 @@
+"""Measure a frame's depth sensor from the frame alone: noise and quantisation against range, dropouts.
+
+Noise: second differences along rows and columns of valid depth (a locally planar surface cancels; independent
+noise of standard deviation ``s`` gives ``6 s^2``), robustly (the lower 90 % of their magnitudes, calibrated for a
+Gaussian) so edges and creases do not count; quantisation: the spacing of the distinct depth values that occur
+in a range band (the disparity step of a triangulating sensor, or the storage step). Both per range band, then
+fitted as power laws of the range.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.typed import Mask
+from twinspect.sensor.model import SensorModel
+
+__all__ = ["measure_sensor", "band_figures"]
+
+_TRIM = 0.9
+# root mean square of the lower 90 % of |N(0, 1)| (numerically): the trimmed estimate's calibration
+_TRIMMED_RMS_90 = 0.7449
+_MIN_SAMPLES = 200
+
+
+def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None = None
+                 ) -> tuple[float, float, int]:
+    """(noise mm, quantisation step mm, samples) of the valid pixels with depth in ``[z_lo, z_hi)``.
+
+    NaN when fewer than 200 second differences (or 5 distinct values) are available.
+    """
+    z = np.asarray(depth_mm, np.float32)
+    vals = np.unique(z[(z >= z_lo) & (z < z_hi)])
+    step = float(np.median(np.diff(vals))) if len(vals) >= 5 else math.nan
+    gate = gate_mm if gate_mm is not None else max(10.0 * (step if math.isfinite(step) else 0.0), 3.0)
+    parts = []
+    for a in (z, z.T):
+        c, left, right = a[:, 1:-1], a[:, :-2], a[:, 2:]
+        ok = (c >= z_lo) & (c < z_hi) & (left > 0) & (right > 0)
+        d2 = (left - 2.0 * c + right)[ok]
+        parts.append(d2[np.abs(d2) < gate])
+    d2 = np.concatenate(parts)
+    if len(d2) < _MIN_SAMPLES:
+        return math.nan, step, int(len(d2))
+    mag = np.sort(np.abs(d2))[: max(int(_TRIM * len(d2)), 1)].astype(np.float64)
+    noise = float(np.sqrt(np.mean(mag * mag)) / _TRIMMED_RMS_90 / math.sqrt(6.0))
+    return noise, step, int(len(d2))
+
+
+def _power_law(z: np.ndarray, v: np.ndarray, w: np.ndarray, ref: float, default_exp: float,
+               max_exp: float = 2.5) -> tuple[float, float]:
+    """(value at ``ref``, exponent) of ``v = a (z / ref)^p`` by weighted least squares in log space; the exponent
+    defaults to ``default_exp`` when the range spans less than 15 %."""
+    ok = np.isfinite(v) & (v > 0)
+    z, v, w = z[ok], v[ok], w[ok]
+    if len(z) == 0:
+        return math.nan, default_exp
+    x, y = np.log(z / ref), np.log(v)
+    if len(z) < 3 or z.max() / z.min() < 1.15:
+        p = default_exp
+    else:
+        xm, ym = np.average(x, weights=w), np.average(y, weights=w)
+        p = float(np.clip(np.sum(w * (x - xm) * (y - ym)) / max(np.sum(w * (x - xm) ** 2), 1e-12), 0.0, max_exp))
+    a = float(np.exp(np.average(y - p * x, weights=w)))
+    return a, p
+
+
+def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -> SensorModel:
+    """Measure the depth sensor on ``frame`` (inside ``mask``, when given): noise and quantisation step as power
+    laws of the range, and the dropout fraction.
+
+    Parameters
+    ----------
+    frame : RGBDFrame
+    mask : (H, W) bool, optional
+        Where to measure (e.g. the detection box grown); the whole frame when None. Invalid pixels inside count
+        as dropouts.
+    bands : int
+        Range bands (equal pixel counts) to measure in.
+
+    Returns
+    -------
+    SensorModel
+        ``source="measured"``; ``bleed_px`` 0 (it needs the twin: the comparison measures it).
+
+    Raises
+    ------
+    FrameError
+        Not a frame, or no valid depth.
+    """
+    depth = check_frame(frame, "measure_sensor")
+    region = np.ones(depth.shape, bool) if mask is None else np.asarray(mask, bool)
+    z = np.where(region, depth, np.float32(0))
+    valid = z[z > 0]
+    dropout = 1.0 - len(valid) / max(int(region.sum()), 1)
+    if len(valid) < _MIN_SAMPLES:
+        ref = float(np.median(valid)) if len(valid) else 1000.0
+        return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
+    edges = np.unique(np.quantile(valid, np.linspace(0.02, 0.98, bands + 1)))
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        noise, step, n = band_figures(z, float(lo), float(hi))
+        rows.append((0.5 * (lo + hi), noise, step, n))
+    zc = np.array([r[0] for r in rows], np.float64)
+    w = np.array([r[3] for r in rows], np.float64)
+    ref = float(np.median(valid))
+    noise, p_noise = _power_law(zc, np.array([r[1] for r in rows]), w, ref, 2.0)
+    step, p_step = _power_law(zc, np.array([r[2] for r in rows]), w, ref, 0.0)
+    return SensorModel(noise_mm=0.0 if not math.isfinite(noise) else noise, noise_exponent=p_noise,
+                       step_mm=0.0 if not math.isfinite(step) else step, step_exponent=p_step, ref_mm=ref,
+                       dropout_fraction=float(dropout), range_mm=(float(edges[0]), float(edges[-1])))

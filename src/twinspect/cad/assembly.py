@@ -18,8 +18,10 @@ Example::
 
 Lengths in the file itself carry their unit in the name (``t_mm``, ``size_mm``); ``mesh_unit`` declares the
 unit of the coordinates inside mesh files (``mm``, ``cm``, ``m`` or ``inch``) and is required when a part
-uses a mesh. ``ignore_regions`` (optional) are don't-care boxes in the assembly frame that the inspection does
-not judge.
+uses a mesh. ``ignore_regions`` (optional) are don't-care boxes in the assembly frame (or, with ``"part"``, in
+that part's own frame) that the inspection does not judge. ``tolerance`` (top level: the default; or per part)
+says how far a part may sit from its place and still be ``ok``: ``{"position_mm": 2, "rotation_deg": 5}``; a part
+with a tolerance is refined locally after the global fit (a local best-fit) and judged by its measured offset.
 """
 
 from __future__ import annotations
@@ -117,6 +119,13 @@ Primitive = Annotated[
 ]
 
 
+class ToleranceSpec(_Strict):
+    """How far a part may sit from its CAD place and still be ``ok``: displacement (mm) and rotation (deg)."""
+
+    position_mm: float = Field(default=2.0, gt=0, allow_inf_nan=False)
+    rotation_deg: float = Field(default=5.0, gt=0, allow_inf_nan=False)
+
+
 class PartSpec(_Strict):
     """One part: exactly one of ``mesh`` (path relative to the assembly file) or ``primitive``."""
 
@@ -128,6 +137,7 @@ class PartSpec(_Strict):
     keep_mesh_colors: bool = False
     primitive: Primitive | None = None
     pose: PoseSpec = Field(default_factory=PoseSpec)
+    tolerance: ToleranceSpec | None = None
 
     @field_validator("color")
     @classmethod
@@ -144,11 +154,13 @@ class PartSpec(_Strict):
 
 
 class IgnoreBoxSpec(_Strict):
-    """A don't-care box in the assembly frame (mm): where the CAD knowingly differs from the real part."""
+    """A don't-care box (mm): where the CAD knowingly differs from the real part. In the assembly frame, or in the
+    own frame of the part named ``part`` (its mesh's coordinates, before its pose)."""
 
     name: str = ""
     min_mm: list[float]
     max_mm: list[float]
+    part: str | None = None
 
     @model_validator(mode="after")
     def _box(self) -> IgnoreBoxSpec:
@@ -168,6 +180,7 @@ class AssemblySpec(_Strict):
     symmetry_order: int = Field(default=1, ge=1)
     parts: list[PartSpec] = Field(min_length=1)
     ignore_regions: list[IgnoreBoxSpec] = Field(default_factory=list)
+    tolerance: ToleranceSpec | None = None
 
     @property
     def unit(self) -> str | None:
@@ -185,6 +198,10 @@ class AssemblySpec(_Strict):
                     f"parts[{i}] ({p.name!r}) uses a mesh file but no unit is declared: set 'mesh_unit' "
                     f"(one of {sorted(UNIT_TO_MM)}) at the top or 'unit' in the part"
                 )
+        for i, b in enumerate(self.ignore_regions):
+            if b.part is not None and b.part not in names:
+                raise ModelError(f"ignore_regions[{i}] ({b.name!r}): part {b.part!r} is not a part of the assembly; "
+                                 f"parts: {names}")
         return self
 
     @classmethod

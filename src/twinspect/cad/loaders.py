@@ -9,7 +9,7 @@ from typing import Any, cast
 import numpy as np
 
 from twinspect.cad.assembly import AssemblySpec, PartSpec, Primitive, primitive_mesh
-from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, TwinModel
+from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, Tolerance, TwinModel
 from twinspect.core.errors import ModelError
 from twinspect.core.pose import Pose
 
@@ -112,13 +112,23 @@ def load_assembly(path: str | os.PathLike[str]) -> TwinModel:
     path = Path(path)
     spec = AssemblySpec.from_file(path)
     items = []
+    poses: dict[str, Pose] = {}
     for n, ps in enumerate(spec.parts):
         v, f, c = _part_geometry(ps, spec, path.parent, f"{path}: parts[{n}] ({ps.name!r})")
         pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), np.asarray(ps.pose.t_mm, dtype=np.float64))
+        poses[ps.name] = pose
         v = pose.apply(v).astype(np.float32)
-        items.append((Part(n, ps.name, ps.type, _rgb(ps.color)), v, f, c))
-    ignore = tuple(IgnoreBox(_xyz(b.min_mm), _xyz(b.max_mm), b.name) for b in spec.ignore_regions)
-    return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order, ignore_regions=ignore)
+        tol = ps.tolerance or spec.tolerance
+        tolerance = None if tol is None else Tolerance(tol.position_mm, tol.rotation_deg)
+        frame = tuple(tuple(float(x) for x in row) for row in pose.matrix)
+        items.append((Part(n, ps.name, ps.type, _rgb(ps.color), tolerance, frame), v, f, c))
+    ignore = []
+    for b in spec.ignore_regions:
+        box_frame = None
+        if b.part is not None:
+            box_frame = tuple(tuple(float(x) for x in row) for row in poses[b.part].matrix)
+        ignore.append(IgnoreBox(_xyz(b.min_mm), _xyz(b.max_mm), b.name, box_frame))
+    return TwinModel.merge(items, name=spec.name, symmetry_order=spec.symmetry_order, ignore_regions=tuple(ignore))
 
 
 def _part_geometry(

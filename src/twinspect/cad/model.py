@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
     import trimesh
 
-__all__ = ["IgnoreBox", "Part", "TwinModel", "UNIT_TO_MM"]
+__all__ = ["IgnoreBox", "Part", "Tolerance", "TwinModel", "UNIT_TO_MM"]
 
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
 
@@ -23,6 +23,28 @@ UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
 def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
     """``tuple(values)``, typed as 3 values (:class:`IgnoreBox` checks the count)."""
     return cast("tuple[float, float, float]", tuple(values))
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How far a part may sit from its CAD place and still be ``ok`` (a local best-fit measures it).
+
+    Parameters
+    ----------
+    position_mm : float
+        Largest displacement of the part (its visible centroid), mm (> 0).
+    rotation_deg : float
+        Largest rotation of the part, degrees (> 0).
+    """
+
+    position_mm: float = 2.0
+    rotation_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_mm", "rotation_deg"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+                raise ModelError(f"tolerance {name} must be a number > 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -39,12 +61,24 @@ class Part:
         Type label; two parts of one type are interchangeable.
     color_rgb : tuple of 3 int
         Nominal albedo (0-255).
+    tolerance : Tolerance or None
+        How far it may sit from its CAD place; None = not declared (no local best-fit for this part).
+    frame : (4, 4) nested tuple or None
+        The part's own frame in the model frame (its pose in the assembly file); None = the model frame. Lets
+        another part's geometry be put in its place (a swapped part).
     """
 
     index: int
     name: str
     type: str
     color_rgb: tuple[int, int, int]
+    tolerance: Tolerance | None = None
+    frame: tuple[tuple[float, ...], ...] | None = None
+
+    @property
+    def frame_matrix(self) -> np.ndarray:
+        """(4, 4) float64 part-to-model transform (identity when the part has no frame of its own)."""
+        return np.eye(4) if self.frame is None else np.asarray(self.frame, np.float64)
 
 
 @dataclass(frozen=True)
@@ -57,14 +91,17 @@ class IgnoreBox:
     Parameters
     ----------
     min_mm, max_mm : tuple of 3 float
-        Opposite corners, model frame, mm (``min_mm < max_mm`` on every axis).
+        Opposite corners, mm (``min_mm < max_mm`` on every axis), in the box's own frame.
     name : str
         Why it is ignored (shown in reports).
+    frame_to_model : (4, 4) nested tuple or None
+        The box's frame in the model frame (for a box declared in one part's own frame); None = the model frame.
     """
 
     min_mm: tuple[float, float, float]
     max_mm: tuple[float, float, float]
     name: str = ""
+    frame_to_model: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.min_mm, np.float64), np.asarray(self.max_mm, np.float64)
@@ -79,7 +116,10 @@ class IgnoreBox:
 
     def contains(self, points_mm: np.ndarray) -> np.ndarray:
         """(n,) bool: which of the (n, 3) model-frame points (mm) lie inside the box."""
-        p = np.asarray(points_mm)
+        p = np.asarray(points_mm, np.float64)
+        if self.frame_to_model is not None:
+            T = np.asarray(self.frame_to_model, np.float64)
+            p = (p - T[:3, 3]) @ T[:3, :3]  # model frame -> box frame: R^T (p - t)
         inside: np.ndarray = np.all((p >= np.asarray(self.min_mm)) & (p <= np.asarray(self.max_mm)), axis=-1)
         return inside
 
@@ -243,6 +283,47 @@ class TwinModel:
         """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
         return self.sample_surface(n, seed)[0]
 
+    @cached_property
+    def vertex_part(self) -> np.ndarray:
+        """(V,) int16: the part of every vertex (of the first face that uses it; -1 for unused vertices)."""
+        out = np.full(len(self.vertices_mm), -1, np.int16)
+        out[self.faces[::-1].reshape(-1)] = np.repeat(self.face_part[::-1], 3)
+        return out
+
+    def with_part_transforms(self, transforms: dict[int, np.ndarray]) -> TwinModel:
+        """This model with part ``p``'s vertices moved by the model-frame rigid transform ``transforms[p]``
+        ((4, 4)); the same faces, colours and parts (renderers can update it in place)."""
+        from dataclasses import replace
+
+        if not transforms:
+            return self
+        v = self.vertices_mm.astype(np.float64)
+        vp = self.vertex_part
+        for part, T in transforms.items():
+            M = np.asarray(T, np.float64)
+            sel = vp == part
+            v[sel] = v[sel] @ M[:3, :3].T + M[:3, 3]
+        return replace(self, vertices_mm=v.astype(np.float32))
+
+    def with_part_geometry(self, part: int, other: int) -> TwinModel:
+        """This model with part ``part``'s geometry replaced by part ``other``'s, carried from ``other``'s frame
+        into ``part``'s (:attr:`Part.frame`) and in ``other``'s colours: what the camera sees when ``other``
+        stands in ``part``'s place. ``part`` keeps its index and name."""
+        if not (0 <= part < len(self.parts) and 0 <= other < len(self.parts)):
+            raise ModelError(f"model '{self.name}' has no parts {part} and {other}")
+        T = self.parts[part].frame_matrix @ np.linalg.inv(self.parts[other].frame_matrix)
+        keep = self.face_part != part
+        f_other = self.faces[self.face_part == other]
+        used, inv = np.unique(f_other.reshape(-1), return_inverse=True)
+        v_new = self.vertices_mm[used].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        base_f = self.faces[keep]
+        faces = np.concatenate([base_f, inv.reshape(-1, 3) + len(self.vertices_mm)])
+        return TwinModel(
+            np.concatenate([self.vertices_mm, v_new.astype(np.float32)]), faces,
+            np.concatenate([self.vertex_colors, self.vertex_colors[used]]),
+            np.concatenate([self.face_part[keep], np.full(len(f_other), part, np.int16)]), self.parts,
+            name=self.name, symmetry_order=self.symmetry_order, ignore_regions=self.ignore_regions)
+
     def with_ignore_regions(
         self, regions: Iterable[IgnoreBox | tuple[Sequence[float], Sequence[float]]]
     ) -> TwinModel:
@@ -259,7 +340,7 @@ class TwinModel:
         verts, faces, cols, fparts, parts = [], [], [], [], []
         offset = 0
         for i, (part, v, f, c) in enumerate(parts_meshes):
-            parts.append(Part(i, part.name, part.type, part.color_rgb))
+            parts.append(Part(i, part.name, part.type, part.color_rgb, part.tolerance, part.frame))
             verts.append(np.asarray(v, np.float32))
             faces.append(np.asarray(f, np.int64) + offset)
             cols.append(np.asarray(c, np.uint8))

@@ -340,12 +340,26 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
     if cfg.silhouette_band_px != 0 and twin.any():
         dist = silhouette_distance_px(render.depth_mm, cfg.silhouette_jump_mm)
         band_px = (int(cfg.silhouette_band_px) if cfg.silhouette_band_px is not None else
-                   silhouette_bleed_band_px(dist, farther_base, usable, cfg.max_silhouette_band_px))
+                   _bleed_band(dist, farther_base, usable, render.part_id, cfg.max_silhouette_band_px))
         if band_px > 0:
             bleed = twin & (dist <= band_px)
             nearer_raw &= ~bleed
             farther_raw &= ~bleed
     return _DepthCandidates(occluded, usable, thr, far_tol, near_tol, nearer_raw, farther_raw, bleed, band_px)
+
+
+def _bleed_band(dist: np.ndarray, farther: np.ndarray, usable: np.ndarray, part_id: np.ndarray, max_px: int) -> int:
+    """The sensor's edge band: the median of the parts' own bands when three or more parts are measurable (a
+    missing or moved part, farther everywhere, does not hide the others' edges), else that of the whole twin."""
+    bands = []
+    for p in np.unique(part_id[part_id >= 0]):
+        mine = usable & (part_id == p)
+        if np.count_nonzero(mine & (dist > max_px)) < 20 * max_px:  # too small to hold reference rings
+            continue
+        bands.append(silhouette_bleed_band_px(dist, farther, mine, max_px))
+    if len(bands) >= 3:
+        return int(np.median(bands))
+    return silhouette_bleed_band_px(dist, farther, usable, max_px)
 
 
 def _colour_candidates(render: Render, frame: RGBDFrame, judged: np.ndarray, occluded: np.ndarray, agree: np.ndarray,

@@ -11,9 +11,10 @@ from twinspect.core.config import check_choice, check_fractions, check_ints, che
 from twinspect.core.errors import ConfigError
 from twinspect.detect.plane import PlaneDetectorConfig
 from twinspect.pose.initial import InitialPoseConfig
+from twinspect.pose.local import LocalFitConfig
 from twinspect.pose.refine import ICPConfig
 
-__all__ = ["InspectConfig", "VerdictConfig"]
+__all__ = ["InspectConfig", "SwapConfig", "VerdictConfig"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,9 @@ class VerdictConfig:
     color_tolerance_delta_e : float
         Observed-vs-nominal ΔE up to which a part's colour is its own (and matches another part's for
         ``type``).
+    color_spread_factor : float
+        The colour tolerance grows to this many times the median ΔE of the measured parts from their own colours
+        (with three or more parts): how well this frame's colours agree with the twin at all (0 = fixed).
     color_lightness_weight : float
         Weight of the L difference in these ΔE (1 = CIE76; the shading fit already models lightness).
     color_space : {"srgb", "linear"}
@@ -118,6 +122,7 @@ class VerdictConfig:
     crack_grow_mm: float = 0.6
     defect_grow_mm: float = 1.5
     color_tolerance_delta_e: float = 20.0
+    color_spread_factor: float = 2.0
     color_lightness_weight: float = 1.0
     color_space: ColorSpace = "srgb"
     color_normal_tolerance_deg: float = 15.0
@@ -137,8 +142,8 @@ class VerdictConfig:
                            "position_close_mm", "deformation_min_volume_cm3", "deformation_min_height_mm",
                            "deformation_grow_mm", "deformation_continuity_mm", "crack_min_area_mm2",
                            "crack_min_depth_mm", "crack_max_width_mm", "crack_grow_mm", "defect_grow_mm",
-                           "color_tolerance_delta_e", "color_lightness_weight", "color_normal_tolerance_deg",
-                           "color_max_highlight", "type_area_tolerance")
+                           "color_tolerance_delta_e", "color_spread_factor", "color_lightness_weight",
+                           "color_normal_tolerance_deg", "color_max_highlight", "type_area_tolerance")
         if self.position_max_near_ratio < self.position_min_near_ratio:
             raise ConfigError(f"VerdictConfig.position_max_near_ratio {self.position_max_near_ratio!r} is below "
                               f"position_min_near_ratio {self.position_min_near_ratio!r}")
@@ -146,6 +151,25 @@ class VerdictConfig:
         check_ints(self, "min_parts_for_sanity")
         check_ints(self, "gain_reference_part", allow_none=True)
         check_choice(self, "color_space", ("srgb", "linear"))
+
+
+@dataclass(frozen=True)
+class SwapConfig:
+    """Settings of :func:`~twinspect.inspect.swaps.resolve_swaps`.
+
+    Attributes
+    ----------
+    min_agreement : float
+        Share of the place's pixels whose depth the other part's shape must explain.
+    min_gain : float
+        ... by at least this much more than the part's own shape.
+    """
+
+    min_agreement: float = 0.7
+    min_gain: float = 0.2
+
+    def __post_init__(self) -> None:
+        check_fractions(self, "min_agreement", "min_gain")
 
 
 @dataclass(frozen=True)
@@ -164,10 +188,14 @@ class InspectConfig:
         Zero-shot initial pose from a detection.
     icp : ICPConfig
         Refinement of an external, carried or estimated pose.
+    local : LocalFitConfig
+        The local best-fit of parts with a declared tolerance (:mod:`~twinspect.pose.local`).
     compare : CompareConfig
         Deviation maps, thresholds, occluders and the edge bands of the twin-vs-frame comparison.
     verdicts : VerdictConfig
         The per-part verdict rules.
+    swaps : SwapConfig
+        When another part's shape in a part's place makes it ``type`` (:mod:`~twinspect.inspect.swaps`).
     refine_external : bool
         Refine an external / carried pose with ICP (else take it as given).
     """
@@ -177,13 +205,16 @@ class InspectConfig:
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
     initial: InitialPoseConfig = field(default_factory=InitialPoseConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
+    local: LocalFitConfig = field(default_factory=LocalFitConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
     verdicts: VerdictConfig = field(default_factory=VerdictConfig)
+    swaps: SwapConfig = field(default_factory=SwapConfig)
     refine_external: bool = True
 
     def __post_init__(self) -> None:
         for name, kind in (("detect", PlaneDetectorConfig), ("initial", InitialPoseConfig), ("icp", ICPConfig),
-                           ("compare", CompareConfig), ("verdicts", VerdictConfig)):
+                           ("local", LocalFitConfig), ("compare", CompareConfig), ("verdicts", VerdictConfig),
+                           ("swaps", SwapConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")

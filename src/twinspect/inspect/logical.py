@@ -5,6 +5,9 @@ Rules of :func:`~twinspect.inspect.verdicts.judge_parts`, run on its :class:`~tw
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from twinspect.compare.deviation import linear_to_srgb
@@ -17,8 +20,12 @@ from twinspect.compare.shading import (
 )
 from twinspect.core.errors import ModelError
 from twinspect.inspect.judging import JudgeState, dilate, ramp
+from twinspect.render.base import Render
 
-__all__ = ["judge_missing_or_moved", "judge_colors"]
+if TYPE_CHECKING:
+    from twinspect.pose.local import LocalFit
+
+__all__ = ["judge_local_fits", "judge_missing_or_moved", "judge_colors"]
 
 
 def _centroid_distance_px(a: np.ndarray, b: np.ndarray) -> float:
@@ -48,6 +55,24 @@ def _owners(st: JudgeState, cands: list[int]) -> np.ndarray | None:
         lab[st.expected[q]] = q
     _, (iy, ix) = ndimage.distance_transform_edt(lab < 0, return_indices=True)
     return lab[iy, ix]
+
+
+def judge_local_fits(st: JudgeState, fits: Sequence[LocalFit], observed: Render | None) -> None:
+    """``position`` for the parts whose local best-fit puts them beyond their tolerance (the measured offset, the
+    mask where it should be and where it is); the offset of every fitted part goes into its evidence."""
+    for f in fits:
+        p = f.part
+        name = st.model.parts[p].name
+        st.evidence[p].update(local_fit_ok=f.ok, local_offset_mm=round(f.offset_mm, 3),
+                              local_rotation_deg=round(f.rotation_deg, 3), tolerance_mm=f.tolerance_mm,
+                              tolerance_deg=f.tolerance_deg, local_fit=f.describe(name))
+        if p in st.verdict or not f.ok or f.within or observed is None:
+            continue
+        mask = st.expected[p] | (observed.part_id == p)
+        excess = max(f.offset_mm / f.tolerance_mm, f.rotation_deg / f.tolerance_deg)
+        st.decide(p, "position", ramp(excess, 1.0, 2.0), mask, offset_mm=f.offset_mm, rotation_deg=f.rotation_deg,
+                  reason=f.describe(name))
+        st.explained |= mask
 
 
 def _least_vacated_fraction(st: JudgeState, p: int, exp: np.ndarray) -> float:
@@ -141,6 +166,15 @@ def judge_missing_or_moved(st: JudgeState) -> None:
             st.explained[win] |= far | own
 
 
+def _colour_tolerance(base: float, factor: float, own: list[float]) -> float:
+    """The ΔE up to which a part's colour is its own: the config's, or ``factor`` times the median ΔE of the
+    measured parts from their own colours where the frame's colours agree with the twin less well (real light,
+    scanned textures: with three or more parts measured)."""
+    if factor <= 0 or len(own) < 3:
+        return base
+    return max(base, factor * float(np.median(own)))
+
+
 def judge_colors(st: JudgeState) -> None:
     """``type`` / ``color``: the part's apparent albedo under the frame's fitted shading is not its own.
 
@@ -173,8 +207,7 @@ def judge_colors(st: JudgeState) -> None:
     fit = fit_shading(meas.albedo, fit_obs, meas.saturated, space=cfg.color_space,
                       max_highlight=cfg.color_max_highlight)
     areas = np.bincount(model.face_part, weights=model.face_areas_mm2, minlength=st.n)
-    tol = cfg.color_tolerance_delta_e
-    best_of: dict[int, int] = {}
+    measured: dict[int, tuple[float, dict[int, float]]] = {}
     for p in range(st.n):
         if p in st.verdict:
             continue
@@ -187,8 +220,11 @@ def judge_colors(st: JudgeState) -> None:
                  and abs(areas[q] - areas[p]) <= cfg.type_area_tolerance * max(areas[p], 1e-9)]
         des = shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p, *cands]],
                               cfg.color_lightness_weight)
-        de_own = float(des[0])
-        de_other = {q: float(d) for q, d in zip(cands, des[1:], strict=True)}
+        measured[p] = (float(des[0]), {q: float(d) for q, d in zip(cands, des[1:], strict=True)})
+    tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor, [m[0] for m in measured.values()])
+    best_of: dict[int, int] = {}
+    for p, (de_own, de_other) in measured.items():
+        part = model.parts[p]
         best = min(de_other, key=lambda q: de_other[q]) if de_other else None
         app = np.clip(fit.apparent_albedo(meas.observed[p]), 0.0, 1.0)
         app = app if fit.space == "srgb" else linear_to_srgb(app)
@@ -196,7 +232,7 @@ def judge_colors(st: JudgeState) -> None:
                 "expected_color_rgb": [int(c) for c in part.color_rgb], "delta_e_own": de_own,
                 "color_px": int(meas.pixels[p]), "saturated_channels": int(meas.saturated[p].sum()),
                 "shading_gain": [float(g) for g in fit.gain], "highlight": fit.highlight,
-                "color_fit_weight": float(fit.weights[p])}
+                "color_fit_weight": float(fit.weights[p]), "color_tolerance_delta_e": tol}
         if best is not None:
             info.update(best_match_part=model.parts[best].name, delta_e_best_match=de_other[best])
         st.evidence[p].update(info)
@@ -209,7 +245,7 @@ def judge_colors(st: JudgeState) -> None:
                              f"(ΔE {de_own:.1f})")
         else:
             st.decide(p, "color", ramp(de_own, tol, 3 * tol), st.expected[p],
-                      reason=f"colour ΔE {de_own:.1f} from its own, matches no other part")
+                      reason=f"colour ΔE {de_own:.1f} from its own (tolerance {tol:.1f}), matches no other part")
     for p, q in best_of.items():
         if best_of.get(q) == p:  # each shows the other's colour: a swap
             verdict, score, mask, extra = st.verdict[p]

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from twinspect.compare.comparison import Comparison
     from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
+    from twinspect.pose.local import LocalFit
     from twinspect.pose.refine import RefineResult
     from twinspect.render.base import Render, Renderer
     from twinspect.sensor.model import SensorModel
@@ -246,6 +247,12 @@ class Inspector:
         t0 = time.perf_counter()
         render = self.renderer.render(pose, frame.intrinsics)
         timings["render"] = (time.perf_counter() - t0) * 1000
+        fits: list[LocalFit] = []
+        observed = None
+        if sensor is not None and any(p.tolerance is not None for p in self.model.parts):
+            t0 = time.perf_counter()
+            render, fits, observed = self._local_fits(frame, pose, render, sensor)
+            timings["local_fit"] = (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         ignore = None
         if self.model.ignore_regions:
@@ -253,9 +260,34 @@ class Inspector:
 
             ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
         comparison = compare_frame(render, frame, self.config.compare, ignore=ignore, sensor=sensor)
-        verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor)
+        verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
+                               local_fits=fits, observed=observed)
+        if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
+            from twinspect.inspect.swaps import resolve_swaps
+
+            verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
+                                     self.config.swaps)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts
+
+    def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
+                    ) -> tuple[Render, list[LocalFit], Render | None]:
+        """Local best-fit of the parts with a tolerance: the twin with the parts inside their tolerance moved to
+        where they are seen (what the frame is compared with), the fits, and the twin with every fitted part moved
+        (where the ones beyond their tolerance are), None when there is none."""
+        from twinspect.pose.local import fit_parts_locally
+        from twinspect.render.base import render_variant
+
+        intr = frame.intrinsics
+        fits = fit_parts_locally(frame, self.model, nominal, pose, sensor, self.config.icp, self.config.local)
+        inside = {f.part: f.delta for f in fits if f.within}
+        render = render_variant(self.renderer, self.model.with_part_transforms(inside), pose, intr) if inside \
+            else nominal
+        observed = None
+        if any(f.ok and not f.within for f in fits):
+            moved = self.model.with_part_transforms({f.part: f.delta for f in fits if f.ok})
+            observed = render_variant(self.renderer, moved, pose, intr)
+        return render, fits, observed
 
     def inspect(self, frame: RGBDFrame, initial_pose: Pose | None = None, pose_source: str = "external"
                 ) -> InspectionResult:

@@ -30,7 +30,7 @@ import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -43,10 +43,13 @@ from twinspect.core.errors import AnnotationError, FrameError, ModelError
 from twinspect.core.frame import RGBDFrame
 from twinspect.inspect.config import VerdictConfig
 from twinspect.inspect.judging import JudgeState
-from twinspect.inspect.logical import judge_colors, judge_missing_or_moved
+from twinspect.inspect.logical import judge_colors, judge_local_fits, judge_missing_or_moved
 from twinspect.inspect.structural import judge_cracks, judge_deformations
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
+
+if TYPE_CHECKING:
+    from twinspect.pose.local import LocalFit
 
 __all__ = ["VERDICTS", "Verdict", "PartVerdict", "judge_parts", "verdicts_to_annotations"]
 
@@ -163,6 +166,8 @@ def judge_parts(
     comparison: Comparison | None = None,
     compare_config: CompareConfig | None = None,
     sensor: SensorModel | None = None,
+    local_fits: Sequence[LocalFit] = (),
+    observed: Render | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -184,6 +189,12 @@ def judge_parts(
     sensor : SensorModel, optional
         The frame's depth sensor: each part's detection limits follow from it (recorded in the evidence as
         ``limits``); a deviation below them is not reported (the evidence's ``unresolved`` says which).
+    local_fits : sequence of LocalFit
+        Local best-fits of parts with a tolerance (:func:`~twinspect.pose.local.fit_parts_locally`; ``render``
+        already shows the parts inside their tolerance where they are seen): a part beyond its tolerance is
+        ``position`` with its measured offset, the others report their offset in the evidence.
+    observed : Render, optional
+        The twin with every fitted part where it is seen (the mask of a ``position`` verdict).
 
     Returns
     -------
@@ -205,6 +216,7 @@ def judge_parts(
         return _unknown_all(model, shape, reason, render)
     st = JudgeState(render, frame, model, cmp, cfg, sensor)
     _mark_unjudgeable(st)
+    judge_local_fits(st, local_fits, observed)
     judge_missing_or_moved(st)
     judge_deformations(st)
     judge_cracks(st)

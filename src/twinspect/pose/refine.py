@@ -208,6 +208,9 @@ class FitCheck:
     tolerance_mm, spread_mm, occluded_fraction : float
         The agreement tolerance used, the residuals' robust spread, and the share of the rendered pixels hidden
         by an occluder.
+    parts_judged, parts_passing, passing_px_fraction : int, int, float
+        Per part (assemblies of three or more parts, measured when the whole twin does not pass): parts judged,
+        those passing on their own, and the share of the pixels on them.
     """
 
     lost: bool
@@ -220,6 +223,16 @@ class FitCheck:
     tolerance_mm: float = 0.0
     spread_mm: float = 0.0
     occluded_fraction: float = 0.0
+    parts_judged: int = 0
+    parts_passing: int = 0
+    passing_px_fraction: float = 0.0
+
+    @property
+    def most_parts_pass(self) -> bool:
+        """Most parts (by count and by pixels, three or more judged) fit on their own: a few parts off their CAD
+        place (what the inspection is for) do not make the assembly's pose a failure."""
+        return (self.parts_judged >= 3 and 2 * self.parts_passing > self.parts_judged
+                and self.passing_px_fraction >= 0.5)
 
 
 def acceptance_reason(check: FitCheck, config: ICPConfig) -> str:
@@ -235,6 +248,8 @@ def acceptance_reason(check: FitCheck, config: ICPConfig) -> str:
         return f"inlier RMSE {check.rmse_mm:.2f} mm > {max_rmse:.2f} mm"
     if check.n_px == 0:
         return "the model is not visible at the refined pose"
+    if (check.violation > config.max_violation or check.support < config.min_support) and check.most_parts_pass:
+        return ""
     if check.violation > config.max_violation:
         return f"{check.violation:.0%} of the model's pixels see depth behind it (> {config.max_violation:.0%})"
     if check.support < config.min_support:
@@ -343,15 +358,26 @@ def for_sensor(config: ICPConfig, sensor: SensorModel, z_mm: float) -> ICPConfig
     return replace(config, scales=scales)
 
 
-def _depth_check(frame: RGBDFrame, model: TwinModel, pose: Pose, render: DepthMM, config: ICPConfig,
-                 noise_mm: float) -> DepthCheck:
+def _depth_check(frame: RGBDFrame, model: TwinModel, renderer: Renderer, pose: Pose, render: DepthMM,
+                 config: ICPConfig, noise_mm: float) -> DepthCheck:
+    """The render-and-compare check at ``pose``; per part too when the whole twin does not pass and the model has
+    three or more parts."""
     ignore = None
     if model.ignore_regions:
         from twinspect.compare.regions import ignore_mask
 
         ignore = ignore_mask(render, pose, frame.intrinsics, model.ignore_regions)
-    return depth_check(frame, render, config.check_tolerance_mm, config.check_erode_px, noise_mm,
-                       config.check_spread_factor, config.check_max_spread_ratio, config.check_occlusion_mm, ignore)
+    args = (config.check_tolerance_mm, config.check_erode_px, noise_mm, config.check_spread_factor,
+            config.check_max_spread_ratio, config.check_occlusion_mm, ignore)
+    dc = depth_check(frame, render, *args)
+    if len(model.parts) >= 3 and (dc.support < config.min_support or dc.violation > config.max_violation):
+        try:
+            part_id = renderer.render(pose, frame.intrinsics).part_id
+        except RenderError:
+            return dc
+        dc = depth_check(frame, render, *args, part_id=part_id, min_support=config.min_support,
+                         max_violation=config.max_violation)
+    return dc
 
 
 def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pose: Pose, d0: DepthMM,
@@ -359,7 +385,11 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
     """ICP over the scales (re-rendering the visible source when the pose moved), then the final checks' inputs."""
     intr = frame.intrinsics
     radius = 0.5 * model.diameter_mm
+    # sampling range: the model origin's, unless it lies outside the rendered surface (an assembly framed elsewhere)
+    zr = d0[d0 > 0]
     z_mm = float(initial_pose.t_mm[2])
+    if not float(zr.min()) <= z_mm <= float(zr.max()):
+        z_mm = float(np.median(zr))
     R, t = initial_pose.R.copy(), initial_pose.t_mm.copy()
     render, render_pose = d0, initial_pose
     icp = icp_numpy if config.solver == "numpy" else icp_open3d
@@ -392,9 +422,10 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
     if lost:
         check = FitCheck(lost, len(src[0]), fitness, rmse, 0, 0.0, 0.0, config.check_tolerance_mm)
     else:
-        dc = _depth_check(frame, model, estimate, render, config, noise_mm)
+        dc = _depth_check(frame, model, renderer, estimate, render, config, noise_mm)
         check = FitCheck(lost, len(src[0]), fitness, rmse, dc.n_px, dc.support, dc.violation, dc.tolerance_mm,
-                         dc.spread_mm, dc.occluded_fraction)
+                         dc.spread_mm, dc.occluded_fraction, dc.parts_judged, dc.parts_passing,
+                         dc.passing_px_fraction)
     return _Fit(estimate, check, iterations, converged)
 
 

@@ -100,6 +100,11 @@ class DepthCheck:
         Robust standard deviation (1.4826 MAD) of frame - render over the judged pixels, mm.
     occluded_fraction : float
         Rendered pixels with valid depth that an occluder in front of the model hides.
+    parts_judged, parts_passing : int
+        With a part map: parts with at least 50 judged pixels, and those whose own support and violation pass
+        ``min_support`` / ``max_violation`` (0 without a part map).
+    passing_px_fraction : float
+        Share of the judged pixels on the passing parts.
     """
 
     support: float
@@ -108,11 +113,15 @@ class DepthCheck:
     tolerance_mm: float
     spread_mm: float
     occluded_fraction: float
+    parts_judged: int = 0
+    parts_passing: int = 0
+    passing_px_fraction: float = 0.0
 
 
 def depth_check(frame: RGBDFrame, render_depth: np.ndarray, base_tolerance_mm: float, erode_px: int = 0,
                 noise_mm: float = 0.0, spread_factor: float = 3.0, max_spread_noise_ratio: float = 4.0,
-                occlusion_mm: float = 60.0, ignore: np.ndarray | None = None) -> DepthCheck:
+                occlusion_mm: float = 60.0, ignore: np.ndarray | None = None, part_id: np.ndarray | None = None,
+                min_support: float = 0.8, max_violation: float = 0.2) -> DepthCheck:
     """How well the twin's depth at a pose agrees with the frame, on the pixels that can say so.
 
     Occluders (the frame nearer than the twin by more than ``occlusion_mm``, grown through pixels nearer than the
@@ -146,5 +155,21 @@ def depth_check(frame: RGBDFrame, render_depth: np.ndarray, base_tolerance_mm: f
     spread = _MAD_TO_SIGMA * float(np.median(np.abs(diff - med)))
     used = min(spread, max_spread_noise_ratio * noise_mm)
     tol = max(float(base_tolerance_mm), spread_factor * used)
-    return DepthCheck(float(np.mean(np.abs(diff) < tol)), float(np.mean(diff > tol)), n, tol, spread,
-                      n_occ / max(n_rendered, 1))
+    support, violation = float(np.mean(np.abs(diff) < tol)), float(np.mean(diff > tol))
+    judged = passing = 0
+    passing_px = 0
+    if part_id is not None:
+        ids = np.asarray(part_id)[m].astype(np.int64)
+        good = np.abs(diff) < tol
+        far = diff > tol
+        for q in np.unique(ids[ids >= 0]):
+            mine = ids == q
+            n_q = int(np.count_nonzero(mine))
+            if n_q < 50:
+                continue
+            judged += 1
+            if np.mean(good[mine]) >= min_support and np.mean(far[mine]) <= max_violation:
+                passing += 1
+                passing_px += n_q
+    return DepthCheck(support, violation, n, tol, spread, n_occ / max(n_rendered, 1), judged, passing,
+                      passing_px / n)

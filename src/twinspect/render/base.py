@@ -21,6 +21,7 @@ __all__ = [
     "clip_range",
     "projected_box",
     "render_depth",
+    "render_variant",
 ]
 
 BACKENDS = ("moderngl", "pyrender", "open3d")
@@ -76,6 +77,27 @@ def render_depth(renderer: Renderer, pose: Pose, intrinsics: CameraIntrinsics) -
     if fast is not None:
         return fast(pose, intrinsics)
     return renderer.render(pose, intrinsics).depth_mm
+
+
+def render_variant(renderer: Renderer, variant: TwinModel, pose: Pose, intrinsics: CameraIntrinsics) -> Render:
+    """Render ``variant`` (the renderer's model with moved vertices: same faces, colours and parts, e.g. from
+    :meth:`~twinspect.cad.TwinModel.with_part_transforms`) at ``pose``.
+
+    Backends that can swap their vertex buffer in place do (``render_variant``); the others render it with a
+    renderer made for it and released at once.
+    """
+    if variant is renderer.model:
+        return renderer.render(pose, intrinsics)
+    base = renderer.model
+    if variant.faces.shape != base.faces.shape or len(variant.vertices_mm) != len(base.vertices_mm):
+        raise RenderError(f"variant of model '{base.name}' has another topology ({len(variant.vertices_mm)} "
+                          f"vertices, {len(variant.faces)} faces; expected {len(base.vertices_mm)}, {len(base.faces)})")
+    fast = getattr(renderer, "render_variant", None)
+    if fast is not None:
+        out: Render = fast(variant, pose, intrinsics)
+        return out
+    with create_renderer(variant, renderer.name) as other:
+        return other.render(pose, intrinsics)
 
 
 def clip_range(model: TwinModel, pose: Pose) -> tuple[float, float]:

@@ -84,6 +84,7 @@ class ModernGLRenderer:
         key = model.faces.astype(np.int64) * len(model.parts) + model.face_part[:, None]
         uniq, index = np.unique(key.reshape(-1), return_inverse=True)
         src, part = uniq // len(model.parts), (uniq % len(model.parts)).astype(np.float32)
+        self._src = src
         self._vbo_pos = ctx.buffer(model.vertices_mm[src].astype(np.float32).tobytes())
         self._vbo_col = ctx.buffer(model.vertex_colors[src].astype(np.uint8).tobytes())
         self._vbo_part = ctx.buffer(part.tobytes())
@@ -156,6 +157,19 @@ class ModernGLRenderer:
         depth[y0:y1, x0:x1] = zp[..., 0]
         part[y0:y1, x0:x1] = (zp[..., 1] + 0.5).astype(np.int16) - 1
         return Render(rgb, depth, part)
+
+    def render_variant(self, variant: TwinModel, pose: Pose, intrinsics: CameraIntrinsics) -> Render:
+        """Render ``variant`` (this model with moved vertices) by swapping the vertex buffer for one draw."""
+        base = self.model
+        with self._ctx:
+            self._vbo_pos.write(variant.vertices_mm[self._src].astype(np.float32).tobytes())
+        self.model = variant
+        try:
+            return self.render(pose, intrinsics)
+        finally:
+            self.model = base
+            with self._ctx:
+                self._vbo_pos.write(base.vertices_mm[self._src].astype(np.float32).tobytes())
 
     def render_depth(self, pose: Pose, intrinsics: CameraIntrinsics) -> np.ndarray:
         """Only the Z-buffer depth, (H, W) float32 mm (0 = background): what ICP needs, with half the read-back."""

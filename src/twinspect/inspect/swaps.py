@@ -1,0 +1,86 @@
+"""Swapped parts of different geometry: where a part should stand, does the frame show another part's shape?
+
+The verdict rules see a part of the wrong type in a part's place as missing, moved or deformed material when the
+two shapes differ (two parts of the same shape are told apart by colour, :func:`~twinspect.inspect.logical.
+judge_colors`). For every part judged so, each other part type is tried in its place
+(:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered); when one explains the depth there clearly
+better than the part itself, the verdict becomes ``type`` with the partner named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from types import MappingProxyType
+
+import numpy as np
+
+from twinspect.cad.model import TwinModel
+from twinspect.compare.comparison import Comparison
+from twinspect.core.frame import RGBDFrame
+from twinspect.core.pose import Pose
+from twinspect.inspect.config import SwapConfig
+from twinspect.inspect.verdicts import PartVerdict
+from twinspect.render.base import Render, create_renderer
+
+__all__ = ["resolve_swaps"]
+
+_GEOMETRIC = ("existence", "position", "deformation", "crack")
+
+
+def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float
+               ) -> float:
+    m = region & usable
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return 0.0
+    ok = (depth[m] > 0) & (np.abs(frame.depth_mm[m] - depth[m]) < tol_mm)
+    return float(np.count_nonzero(ok) / n)
+
+
+def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
+                  verdicts: list[PartVerdict], backend: str = "moderngl", config: SwapConfig | None = None
+                  ) -> list[PartVerdict]:
+    """``verdicts`` with the geometric ones turned into ``type`` where another part's shape stands in the place.
+
+    Parameters
+    ----------
+    frame, model, pose, render, comparison
+        The inspection so far (``render`` is the twin the verdicts were judged against).
+    verdicts : list of PartVerdict
+        One per part.
+    backend : str
+        Render backend for the swapped twins.
+    config : SwapConfig, optional
+    """
+    cfg = config or SwapConfig()
+    cands = [v for v in verdicts if v.verdict in _GEOMETRIC]
+    if not cands or len(model.parts) < 2:
+        return verdicts
+    usable = (frame.depth_mm > 0) & ~comparison.occluded
+    tol = 2.0 * float(comparison.depth_threshold_mm)
+    out = list(verdicts)
+    for v in cands:
+        p = v.part_index
+        own_region = render.part_id == p
+        best: tuple[float, float, int] | None = None
+        for q in range(len(model.parts)):
+            if q == p or model.parts[q].type == model.parts[p].type:
+                continue
+            with create_renderer(model.with_part_geometry(p, q), backend) as r:
+                rv = r.render(pose, frame.intrinsics)
+            region = own_region | (rv.part_id == p)
+            a_swap = _agreement(frame, rv.depth_mm, region, usable, tol)
+            a_own = _agreement(frame, render.depth_mm, region, usable, tol)
+            if best is None or a_swap - a_own > best[0] - best[1]:
+                best = (a_swap, a_own, q)
+        if best is None:
+            continue
+        a_swap, a_own, q = best
+        if a_swap >= cfg.min_agreement and a_swap - a_own >= cfg.min_gain:
+            other = model.parts[q].name
+            ev = {**v.evidence, "swapped_with": other, "agreement_swapped": a_swap, "agreement_own": a_own,
+                  "reason": f"where {v.part_name} should stand the frame shows {other}'s shape (depth agrees on "
+                            f"{a_swap:.0%} against {a_own:.0%} for its own)"}
+            score = float(np.clip(0.5 + (a_swap - a_own), 0.0, 1.0))
+            out[p] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=own_region)
+    return out

@@ -1,0 +1,191 @@
+"""Local best-fit of single parts after the global fit (what metrology software calls a local best-fit).
+
+The global pose aligns the assembly as a whole; a part that sits a little off its CAD place (inside its
+tolerance, or beyond it) would leave depth deviations along its edges. Each part with a declared
+:class:`~twinspect.cad.Tolerance` is refined on its own visible surface within a bounded search, and its measured
+displacement and rotation say whether it is in place (``ok``, offset reported) or not (``position``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from twinspect.cad.model import TwinModel
+from twinspect.core.config import check_fractions, check_ints, check_positive
+from twinspect.core.errors import TwinspectError
+from twinspect.core.frame import RGBDFrame
+from twinspect.core.geometry import grow_box
+from twinspect.core.pose import Pose
+from twinspect.pose.cloud import prepare_target, stride_for, visible_source
+from twinspect.pose.icp import ICPScale, fit_stats, icp_numpy
+from twinspect.pose.refine import ICPConfig
+from twinspect.render.base import Render
+from twinspect.sensor.model import SensorModel
+
+__all__ = ["LocalFitConfig", "LocalFit", "fit_parts_locally"]
+
+
+@dataclass(frozen=True)
+class LocalFitConfig:
+    """Settings of :func:`fit_parts_locally`.
+
+    Attributes
+    ----------
+    search_factor : float
+        The search is bounded to this many times the part's tolerance (displacement and rotation): far enough to
+        measure a part off by twice its tolerance, not so far that it slides onto a neighbour.
+    iterations : int
+        Gauss-Newton iterations per scale (two scales: the search radius, then a third of it).
+    min_fitness : float
+        Fewest of the part's visible points with a depth match for the fit to count.
+    min_points : int
+        Parts with fewer visible surface samples are not refined.
+    max_points : int
+        Budget of surface samples per part.
+    """
+
+    search_factor: float = 3.0
+    iterations: int = 15
+    min_fitness: float = 0.5
+    min_points: int = 30
+    max_points: int = 800
+
+    def __post_init__(self) -> None:
+        check_positive(self, "search_factor")
+        check_fractions(self, "min_fitness")
+        check_ints(self, "iterations", "min_points", "max_points", minimum=1)
+
+
+@dataclass(frozen=True, eq=False)
+class LocalFit:
+    """The local best-fit of one part.
+
+    Attributes
+    ----------
+    part : int
+        Part index.
+    ok : bool
+        The fit found the part's surface (enough matched points, inside the search bounds); ``reason`` otherwise.
+    delta : (4, 4) ndarray
+        Model-frame rigid transform that moves the part from its CAD place to where it is seen.
+    offset_mm, rotation_deg : float
+        Displacement of the part's visible centroid and its rotation.
+    fitness, rmse_mm : float
+        Matched fraction and point-to-plane RMSE of the part's points at the fitted pose.
+    within : bool
+        ``ok`` and inside the part's tolerance.
+    tolerance_mm, tolerance_deg : float
+        The part's tolerance.
+    reason : str
+    """
+
+    part: int
+    ok: bool
+    delta: np.ndarray
+    offset_mm: float
+    rotation_deg: float
+    fitness: float
+    rmse_mm: float
+    within: bool
+    tolerance_mm: float
+    tolerance_deg: float
+    reason: str = ""
+
+    def describe(self, name: str) -> str:
+        """One line in words, e.g. ``coil_08 is 6.5 mm from its place (tolerance 2 mm)``."""
+        if not self.ok:
+            return f"{name}: no local fit ({self.reason})"
+        return (f"{name} is {self.offset_mm:.1f} mm / {self.rotation_deg:.1f} deg from its place (tolerance "
+                f"{self.tolerance_mm:g} mm / {self.tolerance_deg:g} deg)")
+
+
+def _angle_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
+             icp: ICPConfig, config: LocalFitConfig) -> LocalFit | None:
+    tol = model.parts[p].tolerance
+    if tol is None:
+        return None
+    intr = frame.intrinsics
+    mine = render.part_id == p
+    ys, xs = np.nonzero(mine)
+    if len(ys) < config.min_points:
+        return None
+    depth_p = np.where(mine, render.depth_mm, np.float32(0))
+    z = float(np.median(depth_p[mine]))
+    search_mm = config.search_factor * tol.position_mm
+    search_deg = config.search_factor * tol.rotation_deg
+    box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+    src = visible_source(depth_p, intr, pose, grow_box(box, 1, intr.shape), stride_for(1.0, intr, z),
+                         icp.max_incidence_deg, config.max_points)
+    eye = np.eye(4)
+    if len(src[0]) < config.min_points:
+        return LocalFit(p, False, eye, 0.0, 0.0, 0.0, math.inf, False, tol.position_mm, tol.rotation_deg,
+                        f"{len(src[0])} visible surface samples")
+    margin = int(math.ceil(search_mm * math.sqrt(intr.fx * intr.fy) / z)) + 2
+    zr = depth_p[mine]
+    try:
+        target = prepare_target(frame, grow_box(box, margin, intr.shape),
+                                (float(zr.min()) - search_mm, float(zr.max()) + search_mm), max_target_points=6000)
+    except TwinspectError as exc:
+        return LocalFit(p, False, eye, 0.0, 0.0, 0.0, math.inf, False, tol.position_mm, tol.rotation_deg, str(exc))
+    floor = icp.sensor_corr_factor * (sensor.noise_at(z) + sensor.step_at(z))
+    scales = (ICPScale(1.0, max(search_mm, floor), config.iterations),
+              ICPScale(1.0, max(search_mm / 3.0, floor), config.iterations))
+    cfg = replace(icp, scales=scales)
+    R, t = pose.R.copy(), pose.t_mm.copy()
+    for scale in scales:
+        R, t, _, _ = icp_numpy(src, R, t, target, scale, cfg)
+    fitness, rmse = fit_stats(src, R, t, target, scales[-1], cfg)
+    delta = (pose.inverse() @ Pose(R, t)).matrix
+    centre = src[0].mean(0)
+    offset = float(np.linalg.norm(delta[:3, :3] @ centre + delta[:3, 3] - centre))
+    rotation = _angle_deg(delta[:3, :3])
+    reason = ""
+    if fitness < config.min_fitness:
+        reason = f"only {fitness:.0%} of its visible surface matches the depth"
+    elif offset > search_mm or rotation > search_deg:
+        reason = f"the fit left the search bounds ({offset:.1f} mm, {rotation:.1f} deg)"
+    ok = not reason
+    within = ok and offset <= tol.position_mm and rotation <= tol.rotation_deg
+    return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
+                    tol.rotation_deg, reason)
+
+
+def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,
+                      icp: ICPConfig | None = None, config: LocalFitConfig | None = None) -> list[LocalFit]:
+    """Refine every part with a tolerance on its own visible surface, starting from the global ``pose``.
+
+    Parameters
+    ----------
+    frame : RGBDFrame
+    model : TwinModel
+        The assembly; parts without a :class:`~twinspect.cad.Tolerance` are skipped.
+    render : Render
+        The twin at ``pose`` (its part map says which pixels show which part).
+    pose : Pose
+        The global model-to-camera pose.
+    sensor : SensorModel
+        The frame's sensor (the correspondence distance grows with its noise).
+    icp : ICPConfig, optional
+        Kernel, point-to-point weight and budgets of the solver.
+    config : LocalFitConfig, optional
+
+    Returns
+    -------
+    list of LocalFit
+        One per part with a tolerance that is in view.
+    """
+    icp = icp or ICPConfig()
+    config = config or LocalFitConfig()
+    out = []
+    for p in range(len(model.parts)):
+        fit = _fit_one(frame, model, render, pose, p, sensor, icp, config)
+        if fit is not None:
+            out.append(fit)
+    return out

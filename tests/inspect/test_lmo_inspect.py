@@ -8,14 +8,13 @@ from tests.conftest import LMO, requires_lmo
 @requires_lmo()
 def test_lmo_can_occluders_are_not_defects():
     from twinspect.cad import load_mesh
-    from twinspect.inspect import InspectConfig, Inspector
+    from twinspect.inspect import Inspector
     from twinspect.io import load_bop_frame
-    from twinspect.synth.real import lmo_icp_config
 
     frame, gt, _ = load_bop_frame(LMO / "test" / "000002", 3, LMO / "camera.json")
     can = next(g for g in gt if g.obj_id == 5)
     model = load_mesh(LMO / "models" / "obj_000005.ply", unit="mm")
-    with Inspector(model, InspectConfig(icp=lmo_icp_config())) as ins:
+    with Inspector(model) as ins:
         res = ins.inspect(frame, initial_pose=can.pose, pose_source="external")
     assert res.pose_status == "ok", res.reason
     c = res.comparison
@@ -37,15 +36,14 @@ def test_lmo_can_with_its_open_top_declared():
     opening) as a don't-care region removes the opening from judging, and the Kinect's bleeding depth edges are
     measured (a 3 px band): no visible pixel stays flagged (11 % without the region) and the can is ``ok``."""
     from twinspect.cad import IgnoreBox, load_mesh
-    from twinspect.inspect import InspectConfig, Inspector
+    from twinspect.inspect import Inspector
     from twinspect.io import load_bop_frame
-    from twinspect.synth.real import lmo_icp_config
 
     frame, gt, _ = load_bop_frame(LMO / "test" / "000002", 3, LMO / "camera.json")
     can = next(g for g in gt if g.obj_id == 5)
     model = load_mesh(LMO / "models" / "obj_000005.ply", unit="mm").with_ignore_regions(
         [IgnoreBox((-40.0, -71.0, 8.0), (41.0, 77.0, 28.0), "open top")])
-    with Inspector(model, InspectConfig(icp=lmo_icp_config())) as ins:
+    with Inspector(model) as ins:
         res = ins.inspect(frame, initial_pose=can.pose, pose_source="external")
     assert res.pose_status == "ok", res.reason
     c = res.comparison

@@ -9,7 +9,7 @@ from twinspect.core import CameraIntrinsics, ConfigError, FrameError, Pose, Regi
 from twinspect.evaluate import add
 from twinspect.pose import ICPConfig, ICPScale, prepare_target, refine_pose
 from twinspect.render import create_renderer
-from twinspect.synth.real import lmo_icp_config, lmo_scene
+from twinspect.synth.real import lmo_scene
 
 
 @pytest.fixture(scope="module")
@@ -118,8 +118,7 @@ def test_lmo_can_refinement():
     ends = []
     with create_renderer(model) as renderer:
         for _ in range(3):
-            res = refine_pose(frame, model, renderer, perturb_pose(gt, 5.0, 5.0, rng), box=box,
-                              config=lmo_icp_config())
+            res = refine_pose(frame, model, renderer, perturb_pose(gt, 5.0, 5.0, rng), box=box)
             assert not res.failed, res.reason
             ends.append(add(res.pose, gt, pts))
             assert ends[-1] < 0.05 * model.diameter_mm

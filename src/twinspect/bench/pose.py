@@ -14,7 +14,7 @@ import numpy as np
 
 from twinspect.core.errors import ConfigError
 from twinspect.core.pose import Pose
-from twinspect.synth.real import lmo_icp_config, lmo_scene
+from twinspect.synth.real import lmo_scene
 from twinspect.synth.scenes import MotorSceneSimulator
 
 __all__ = ["perturb_pose", "bench_refine", "bench_initial", "plot_pose_bench", "ADD_THRESHOLDS_MM"]
@@ -65,7 +65,7 @@ def bench_refine(
         ``synthetic``: ``frames`` motor scenes (:func:`synthetic_scene`, seeds ``seed..seed+frames-1``), trials
         spread over them; ``lmo``: the can (obj 5) of LM-O scene 2 image 3 with its real depth.
     config : ICPConfig, optional
-        Default: ``ICPConfig()`` for synthetic, :func:`lmo_icp_config` for LM-O.
+        Default: ``ICPConfig()`` (its scales and checks follow the sensor measured on each frame).
     resolve_symmetry : bool
         Sets ``ICPConfig.resolve_symmetry`` (colour check of the neighbouring symmetric twins).
     progress : callable, optional
@@ -121,7 +121,7 @@ def _refine_scenes(scene: str, frames: int, seed: int, lmo_root: str | Path | No
             scenes = [sim.scene(seed + i) for i in range(max(frames, 1))]
             return sim.model, [(s.frame, s.pose_gt, s.box) for s in scenes], config or ICPConfig()
     frame, model, gt, box = lmo_scene(lmo_root)
-    return model, [(frame, gt, box)], config or lmo_icp_config()
+    return model, [(frame, gt, box)], config or ICPConfig()
 
 
 def _refine_report(rows: list, scene: str, model, n_frames: int, trials: int, max_rot_deg: float,

@@ -27,14 +27,22 @@ def _ignore_boxes(specs: list[str] | None):
     return boxes
 
 
-def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None):
+def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None,
+               method: str = "twinspect", station: Path | None = None):
     from twinspect.cad import load_model
     from twinspect.inspect import InspectConfig, Inspector
 
     model = load_model(model_path, unit=mesh_unit)
     if ignore:
         model = model.with_ignore_regions(model.ignore_regions + tuple(ignore))
-    return Inspector(model, InspectConfig(renderer=renderer, detector=detector))
+    if method not in ("twinspect", "paper"):
+        fail(f"--method must be twinspect or paper, got {method!r}")
+    taught = None
+    if station is not None:
+        from twinspect.inspect.station import read_station
+
+        taught = read_station(station)
+    return Inspector(model, InspectConfig(renderer=renderer, detector=detector, method=method), station=taught)
 
 
 def inspect(
@@ -49,6 +57,9 @@ def inspect(
     mesh_unit: str | None = typer.Option(None, help="Unit of a mesh file given as --model (mm, cm, m, inch)."),
     detector: str = typer.Option("plane", help="plane (training-free) or onnx:PATH."),
     renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
+    method: str = typer.Option("twinspect", help="twinspect (this package's verdicts) or paper (the paper's "
+                                                 "fixed-threshold disparity images, a baseline)."),
+    station: Path | None = typer.Option(None, help="A station file from 'twinspect calibrate' (teach-in)."),
     images: bool = typer.Option(True, help="Write heatmaps and overlays (dataset mode)."),
     resume: bool = typer.Option(True, help="Skip scenes already inspected (dataset mode)."),
     ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
@@ -59,7 +70,7 @@ def inspect(
     """Inspect one RGB-D frame (--rgb/--depth/--camera/--model) or a whole dataset (--dataset)."""
     if dataset is not None:
         _inspect_dataset(dataset, out, model, mesh_unit, detector, renderer, images, resume, ignore_box, json_out,
-                         quiet)
+                         quiet, method, station)
         return
     missing = [n for n, v in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth))
                if v is None]
@@ -83,7 +94,7 @@ def inspect(
         from twinspect.pose import read_pose_file
 
         initial = read_pose_file(pose)[0]
-    ins = _inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box))
+    ins = _inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box), method, station)
     res = ins.inspect(frame, initial_pose=initial, pose_source="external")
     record = _write_frame_outputs(res, frame, ins.model, rgb, depth, out)
     if json_out:
@@ -94,13 +105,13 @@ def inspect(
 
 def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: str | None, detector: str,
                      renderer: str, images: bool, resume: bool, ignore_box: list[str] | None, json_out: bool,
-                     quiet: bool) -> None:
+                     quiet: bool, method: str = "twinspect", station: Path | None = None) -> None:
     from twinspect.inspect.dataset import inspect_dataset
 
     if not dataset.is_dir():
         fail(f"--dataset {dataset}: no such folder")
     ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
-                     _ignore_boxes(ignore_box))
+                     _ignore_boxes(ignore_box), method, station)
     with progress_bar(quiet or json_out) as update:
         info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
     if json_out:
@@ -142,6 +153,8 @@ def evaluate(
     dataset: Path = typer.Option(..., help="Dataset with ground truth."),
     predictions: Path | None = typer.Option(None, help="Output of twinspect inspect --dataset (default: run it)."),
     out: Path | None = typer.Option(None, help="Write evaluation.json here (and predictions when run)."),
+    method: str = typer.Option("twinspect", help="Judging method when the predictions are run here: twinspect or "
+                                                 "paper (the baseline)."),
     json_out: bool = typer.Option(False, "--json"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -155,7 +168,7 @@ def evaluate(
         from twinspect.inspect.dataset import inspect_dataset
 
         predictions = out or dataset.parent / f"{dataset.name}_predictions"
-        ins = _inspector(dataset / "models" / "assembly.json", None, "plane", "moderngl")
+        ins = _inspector(dataset / "models" / "assembly.json", None, "plane", "moderngl", method=method)
         with progress_bar(quiet or json_out) as update:
             inspect_dataset(dataset, predictions, ins, images=False, progress=update)
     with progress_bar(quiet or json_out) as update:

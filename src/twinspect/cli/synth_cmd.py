@@ -16,21 +16,26 @@ def synth(
     seed: int = typer.Option(0, help="Random seed: the same seed gives a byte-identical dataset."),
     waypoints: int | None = typer.Option(None, min=1, help="Camera waypoints per scene (small: 2, paper: 5)."),
     resolution: str = typer.Option("vga", help="vga (640x480) or 2mp (1600x1200)."),
-    depth_sigma_mm: float = typer.Option(0.2, min=0.0, help="Depth noise sigma at 450 mm."),
+    sensor: str = typer.Option("ensenso", help="Depth sensor profile: ensenso (the paper's camera), kinect_v1, "
+                                                "realsense_d415 or azure_kinect."),
+    depth_sigma_mm: float | None = typer.Option(None, min=0.0, help="Depth noise sigma at the profile's "
+                                                                    "reference range (default: the profile's)."),
     workers: int = typer.Option(1, min=1, help="Worker processes."),
     json_out: bool = typer.Option(False, "--json"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Generate a synthetic axial-flux-motor inspection dataset (BOP + defects.json)."""
-    from twinspect.synth.camera import SensorConfig
     from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset
+    from twinspect.synth.sensors import SENSOR_PROFILES, sensor_profile
 
     if preset not in PRESETS:
         fail(f"--preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     if resolution not in ("vga", "2mp"):
         fail(f"--resolution must be vga or 2mp, got {resolution!r}")
-    cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution,
-                      sensor=SensorConfig(sigma_mm=depth_sigma_mm))
+    if sensor not in SENSOR_PROFILES:
+        fail(f"--sensor must be one of {', '.join(SENSOR_PROFILES)}, got {sensor!r}")
+    profile = sensor_profile(sensor) if depth_sigma_mm is None else sensor_profile(sensor, sigma_mm=depth_sigma_mm)
+    cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution, sensor=profile)
     t0 = time.perf_counter()
     with progress_bar(quiet or json_out) as update:
         info = generate_dataset(out, cfg, workers=workers, progress=update)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -164,6 +165,11 @@ class Comparison:
         Twin pixels in a don't-care region of the model (not judged); all False when it has none.
     silhouette_band_px : int
         Width of the depth-bleeding band along the twin's depth edges whose candidates were dropped (0 = none).
+    edge_band : (H, W) bool or None
+        That band's pixels (None when there is none).
+    nearer_unbanded : (H, W) bool or None
+        ``nearer_raw`` before the band was dropped (None when there is no band): a displaced part's copy next to
+        its place lies in the band (a missing part has nothing there to bleed).
     """
 
     depth: DepthDeviation
@@ -184,6 +190,15 @@ class Comparison:
     gain_rgb: np.ndarray
     ignored: np.ndarray | None = None
     silhouette_band_px: int = 0
+    edge_band: np.ndarray | None = None
+    nearer_unbanded: np.ndarray | None = None
+
+    @property
+    def depth_judgeable(self) -> np.ndarray:
+        """(H, W) bool: usable twin pixels whose depth can deviate: outside the sensor's edge band and where the
+        farther tolerance is finite (not at a silhouette the pose tolerance spans)."""
+        m = self.usable & np.isfinite(self.farther_tolerance_mm)
+        return m if self.edge_band is None else m & ~self.edge_band
 
     @property
     def agreeing(self) -> np.ndarray:
@@ -203,7 +218,8 @@ class Comparison:
 
 
 def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None = None,
-                  ignore: np.ndarray | None = None, sensor: SensorModel | None = None) -> Comparison:
+                  ignore: np.ndarray | None = None, sensor: SensorModel | None = None,
+                  part_thresholds_mm: Mapping[int, float] | None = None) -> Comparison:
     """Compare a camera frame with the twin rendered at the frame's estimated pose.
 
     Parameters
@@ -218,6 +234,9 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         all), and not used for the noise or colour-gain estimates.
     sensor : SensorModel, optional
         The frame's depth sensor (:func:`~twinspect.sensor.measure_sensor`): bounds the automatic depth threshold.
+    part_thresholds_mm : mapping of part index to mm, optional
+        Depth thresholds of single parts (learnt on good frames by ``twinspect calibrate``) instead of the
+        frame's automatic one on their pixels.
 
     Returns
     -------
@@ -233,7 +252,8 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     ignored = np.zeros(render.depth_mm.shape, bool) if ignore is None else np.asarray(ignore, bool)
     if ignore is not None:
         judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
-    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, _depth_bounds(render, cfg, sensor))
+    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, _depth_bounds(render, cfg, sensor),
+                           part_thresholds_mm)
     nearer = clean_mask(dc.nearer_raw, cfg.open_px, cfg.close_px) & dc.usable
     farther = clean_mask(dc.farther_raw, cfg.open_px, cfg.close_px) & dc.usable
     agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
@@ -263,10 +283,13 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         gain_rgb=gain,
         ignored=ignored,
         silhouette_band_px=dc.band_px,
+        edge_band=dc.bleed,
+        nearer_unbanded=dc.nearer_unbanded if dc.bleed is not None else None,
     )
 
 
 class _DepthCandidates(NamedTuple):
+    nearer_unbanded: np.ndarray
     occluded: np.ndarray
     usable: np.ndarray
     threshold_mm: float
@@ -306,7 +329,8 @@ def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig,
 
 
 def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
-                      cfg: CompareConfig, bounds: tuple[float, float, float]) -> _DepthCandidates:
+                      cfg: CompareConfig, bounds: tuple[float, float, float],
+                      part_thresholds_mm: Mapping[int, float] | None = None) -> _DepthCandidates:
     """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped)."""
     k = frame.intrinsics
     twin = render.mask
@@ -328,8 +352,13 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
     pose_tol = _pose_tolerance_mm(dd.signed_mm, usable & (judged >= 0), cfg, spread_cap)
     shift_px = math.ceil(pose_tol * focal / z_twin) if pose_tol > 0 else 0
     far_shift, near_shift = shift_deviation_bounds_mm(render.depth_mm, shift_px)
-    far_tol = (thr + far_shift).astype(np.float32)
-    near_tol = (thr + near_shift).astype(np.float32)
+    thr_map: np.ndarray | float = thr
+    if part_thresholds_mm:
+        thr_map = np.full(render.depth_mm.shape, thr, np.float32)
+        for q, t in part_thresholds_mm.items():
+            thr_map[render.part_id == q] = float(t)
+    far_tol = (thr_map + far_shift).astype(np.float32)
+    near_tol = (thr_map + near_shift).astype(np.float32)
     with np.errstate(invalid="ignore"):
         nearer_raw = usable & (dd.signed_mm < -near_tol)
         farther_raw = usable & (dd.signed_mm > far_tol)
@@ -337,6 +366,7 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
         farther_base = farther_raw if base_px == shift_px else usable & (
             dd.signed_mm > thr + shift_deviation_bounds_mm(render.depth_mm, base_px)[0])
     band_px, bleed = 0, None
+    nearer_unbanded = nearer_raw.copy()
     if cfg.silhouette_band_px != 0 and twin.any():
         dist = silhouette_distance_px(render.depth_mm, cfg.silhouette_jump_mm)
         band_px = (int(cfg.silhouette_band_px) if cfg.silhouette_band_px is not None else
@@ -345,7 +375,8 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
             bleed = twin & (dist <= band_px)
             nearer_raw &= ~bleed
             farther_raw &= ~bleed
-    return _DepthCandidates(occluded, usable, thr, far_tol, near_tol, nearer_raw, farther_raw, bleed, band_px)
+    return _DepthCandidates(nearer_unbanded, occluded, usable, thr, far_tol, near_tol, nearer_raw, farther_raw, bleed,
+                            band_px)
 
 
 def _bleed_band(dist: np.ndarray, farther: np.ndarray, usable: np.ndarray, part_id: np.ndarray, max_px: int) -> int:

@@ -7,14 +7,14 @@ from dataclasses import dataclass, field
 
 from twinspect.compare.comparison import CompareConfig
 from twinspect.compare.shading import ColorSpace
-from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative
+from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError
 from twinspect.detect.plane import PlaneDetectorConfig
 from twinspect.pose.initial import InitialPoseConfig
 from twinspect.pose.local import LocalFitConfig
 from twinspect.pose.refine import ICPConfig
 
-__all__ = ["InspectConfig", "SwapConfig", "VerdictConfig"]
+__all__ = ["InspectConfig", "PaperMethodConfig", "SwapConfig", "VerdictConfig"]
 
 
 @dataclass(frozen=True)
@@ -173,11 +173,41 @@ class SwapConfig:
 
 
 @dataclass(frozen=True)
+class PaperMethodConfig:
+    """Fixed thresholds of the paper's method (our reading: the paper gives none).
+
+    Attributes
+    ----------
+    depth_mm : float
+        A pixel deviates in depth when ``|D_render - D_real|`` exceeds this (eq. 1), mm.
+    delta_e : float
+        A pixel deviates in colour when the CIELAB distance exceeds this (eq. 2).
+    part_fraction : float
+        Share of a part's pixels that must deviate for ``existence`` / ``color``.
+    min_region_px : int
+        Fewest pixels of a deviating region for ``deformation`` / ``crack``.
+    """
+
+    depth_mm: float = 5.0
+    delta_e: float = 25.0
+    part_fraction: float = 0.5
+    min_region_px: int = 20
+
+    def __post_init__(self) -> None:
+        check_positive(self, "depth_mm", "delta_e")
+        check_fractions(self, "part_fraction")
+        check_ints(self, "min_region_px", minimum=1)
+
+
+@dataclass(frozen=True)
 class InspectConfig:
     """Settings of the whole pipeline, one slot per stage in the order they run.
 
     Attributes
     ----------
+    method : {"twinspect", "paper"}
+        How parts are judged: this package's verdict rules, or the paper's fixed-threshold disparity images
+        (:mod:`~twinspect.inspect.paper`, a baseline for ``evaluate``; the pose stages are the same).
     renderer : {"moderngl", "pyrender", "open3d"}
         Twin render backend.
     detector : str
@@ -198,8 +228,11 @@ class InspectConfig:
         When another part's shape in a part's place makes it ``type`` (:mod:`~twinspect.inspect.swaps`).
     refine_external : bool
         Refine an external / carried pose with ICP (else take it as given).
+    paper : PaperMethodConfig
+        The fixed thresholds of ``method="paper"``.
     """
 
+    method: str = "twinspect"
     renderer: str = "moderngl"
     detector: str = "plane"
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
@@ -210,6 +243,7 @@ class InspectConfig:
     verdicts: VerdictConfig = field(default_factory=VerdictConfig)
     swaps: SwapConfig = field(default_factory=SwapConfig)
     refine_external: bool = True
+    paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
 
     def __post_init__(self) -> None:
         for name, kind in (("detect", PlaneDetectorConfig), ("initial", InitialPoseConfig), ("icp", ICPConfig),
@@ -218,6 +252,7 @@ class InspectConfig:
             if not isinstance(getattr(self, name), kind):
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")
+        check_choice(self, "method", ("twinspect", "paper"))
         if not isinstance(self.detector, str):
             raise ConfigError(f"InspectConfig.detector must be a spec string ('plane', 'onnx:PATH'), got "
                               f"{self.detector!r}")

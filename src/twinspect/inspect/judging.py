@@ -102,6 +102,7 @@ class JudgeState:
             self.expected.append(exp)
             self.judged.append(jud)
         self.evidence = self._part_evidence()
+        self.colour_tolerances: dict[int, float] = {}
         self.limits: list[DetectionLimits | None] = []
         for p in range(self.n):
             exp = self.expected[p]

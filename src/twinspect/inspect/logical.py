@@ -122,15 +122,17 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         if p in movers:
             lift = cfg.position_min_height_fraction * relief[p]
             near = cmp.nearer_raw[win] & dilate(exp, reach) & ~st.explained[win]
+            outside = near if cmp.nearer_unbanded is None else (
+                cmp.nearer_unbanded[win] & dilate(exp, reach) & ~st.explained[win])
             with np.errstate(invalid="ignore"):
-                ring_near = near & ~exp & (st.signed[win] < -lift)
+                ring_near = outside & ~exp & (st.signed[win] < -lift)
             own = (near & exp) | ring_near
             if owner is not None:
                 mine = owner[win] == p
                 own &= mine
                 ring_near &= mine
         n_far, n_near = int(far.sum()), int(own.sum())
-        n_valid = int((exp & cmp.usable[win]).sum())
+        n_valid = int((exp & cmp.depth_judgeable[win]).sum())
         info[p] = (win, exp, far, own, ring_near, n_far, n_near, n_far / max(n_valid, 1), relief[p])
     for p in sorted(info, key=lambda q: -info[q][7]):
         win, exp, far, own, ring_near, n_far, n_near, far_frac, relief_p = info[p]
@@ -223,8 +225,10 @@ def judge_colors(st: JudgeState) -> None:
         measured[p] = (float(des[0]), {q: float(d) for q, d in zip(cands, des[1:], strict=True)})
     tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor, [m[0] for m in measured.values()])
     best_of: dict[int, int] = {}
+    base_tol = tol
     for p, (de_own, de_other) in measured.items():
         part = model.parts[p]
+        tol = max(base_tol, st.colour_tolerances.get(p, 0.0))
         best = min(de_other, key=lambda q: de_other[q]) if de_other else None
         app = np.clip(fit.apparent_albedo(meas.observed[p]), 0.0, 1.0)
         app = app if fit.space == "srgb" else linear_to_srgb(app)

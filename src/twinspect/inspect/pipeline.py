@@ -22,14 +22,16 @@ from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
 from twinspect.inspect.config import InspectConfig
 from twinspect.inspect.verdicts import PartVerdict, judge_parts
+from twinspect.render.base import Render
 
 if TYPE_CHECKING:
     from twinspect.compare.comparison import Comparison
     from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
+    from twinspect.inspect.station import Station
     from twinspect.pose.local import LocalFit
     from twinspect.pose.refine import RefineResult
-    from twinspect.render.base import Render, Renderer
+    from twinspect.render.base import Renderer
     from twinspect.sensor.model import SensorModel
 
 __all__ = ["InspectConfig", "InspectionResult", "Inspector"]
@@ -159,15 +161,19 @@ class Inspector:
     config : InspectConfig, optional
     detector : Detector, optional
         Overrides ``config.detector`` (e.g. an ONNX detector already loaded).
+    station : Station, optional
+        A teach-in (:mod:`~twinspect.inspect.station`, ``twinspect calibrate``): its sensor model instead of one
+        measured per frame, and each part judged against its learnt bias and spread.
     """
 
-    def __init__(self, model: TwinModel, config: InspectConfig | None = None, detector: Detector | None = None
-                 ) -> None:
+    def __init__(self, model: TwinModel, config: InspectConfig | None = None, detector: Detector | None = None,
+                 station: Station | None = None) -> None:
         from twinspect.detect import create_detector
         from twinspect.render import create_renderer
 
         self.model = model
         self.config = config or InspectConfig()
+        self.station = station
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
         if detector is not None:
             self.detector: Detector = detector
@@ -191,6 +197,8 @@ class Inspector:
         from twinspect.core.geometry import box_mask, grow_box
         from twinspect.sensor import measure_sensor
 
+        if self.station is not None:
+            return self.station.sensor
         shape = frame.intrinsics.shape
         if box is None:
             return measure_sensor(frame)
@@ -249,7 +257,8 @@ class Inspector:
         timings["render"] = (time.perf_counter() - t0) * 1000
         fits: list[LocalFit] = []
         observed = None
-        if sensor is not None and any(p.tolerance is not None for p in self.model.parts):
+        if sensor is not None and self.config.method != "paper" and any(p.tolerance is not None
+                                                                          for p in self.model.parts):
             t0 = time.perf_counter()
             render, fits, observed = self._local_fits(frame, pose, render, sensor)
             timings["local_fit"] = (time.perf_counter() - t0) * 1000
@@ -259,9 +268,23 @@ class Inspector:
             from twinspect.compare import ignore_mask
 
             ignore = ignore_mask(render.depth_mm, pose, frame.intrinsics, self.model.ignore_regions)
-        comparison = compare_frame(render, frame, self.config.compare, ignore=ignore, sensor=sensor)
+        thresholds = None
+        if self.station is not None:
+            render, thresholds = self._station_twin(render, sensor)
+        comparison = compare_frame(render, frame, self.config.compare, ignore=ignore, sensor=sensor,
+                                   part_thresholds_mm=thresholds)
+        if self.config.method == "paper":
+            from twinspect.inspect.paper import judge_parts_paper
+
+            verdicts = judge_parts_paper(render, frame, self.model, self.config.paper)
+            timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
+            return render, comparison, verdicts
+        colour_tol = None
+        if self.station is not None:
+            colour_tol = {i: 2.0 * st.delta_e_own for i, p in enumerate(self.model.parts)
+                          if (st := self.station.parts.get(p.name)) is not None and st.delta_e_own is not None}
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
-                               local_fits=fits, observed=observed)
+                               local_fits=fits, observed=observed, colour_tolerances=colour_tol)
         if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
             from twinspect.inspect.swaps import resolve_swaps
 
@@ -269,6 +292,23 @@ class Inspector:
                                      self.config.swaps)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts
+
+    def _station_twin(self, render: Render, sensor: SensorModel | None) -> tuple[Render, dict[int, float]]:
+        """The twin with each taught part's depth shifted by its learnt bias, and the parts' learnt thresholds."""
+        assert self.station is not None  # the caller checks
+        names = [p.name for p in self.model.parts]
+        depth = render.depth_mm.copy()
+        for i, n in enumerate(names):
+            st = self.station.parts.get(n)
+            if st is not None:
+                sel = render.part_id == i
+                depth[sel] += np.float32(st.depth_bias_mm)
+        twin = render.mask
+        floor = self.config.compare.depth_floor_mm
+        if sensor is not None and twin.any():
+            floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(np.median(render.depth_mm[twin]))))
+        thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
+        return Render(render.rgb, depth, render.part_id), thresholds
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
                     ) -> tuple[Render, list[LocalFit], Render | None]:

@@ -9,7 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from twinspect.compare.deviation import deviation_volume_mm3
-from twinspect.inspect.judging import JudgeState, ramp
+from twinspect.compare.regions import DefectRegion
+from twinspect.inspect.judging import JudgeState, dilate, ramp
 
 __all__ = ["judge_deformations", "judge_cracks", "grow"]
 
@@ -30,6 +31,17 @@ def grow(seed: np.ndarray, allowed: np.ndarray, steps: int) -> np.ndarray:
     return out.astype(bool)
 
 
+def _growth(st: JudgeState, p: int, grow_mm: float) -> tuple[float, int]:
+    """How a defect region on part ``p`` grows into its rim: through pixels deviating by more than ``grow_mm`` or
+    half the depth threshold (hysteresis: a coarse sensor's threshold leaves a defect's flanks out), over
+    ``defect_grow_mm`` or the frame's lateral resolution, whichever is more pixels."""
+    lim = st.limits[p]
+    steps = int(np.ceil(st.cfg.defect_grow_mm * st.px_per_mm[p]))
+    if lim is not None:
+        steps = max(steps, int(np.ceil(lim.lateral_px)))
+    return max(grow_mm, 0.5 * float(st.cmp.depth_threshold_mm)), steps
+
+
 def judge_deformations(st: JudgeState) -> None:
     """``deformation``: nearer regions of enough volume and height owned by a part (most of their judged pixels).
 
@@ -40,9 +52,9 @@ def judge_deformations(st: JudgeState) -> None:
     """
     cfg, cmp = st.cfg, st.cmp
     found: dict[int, list[tuple[np.ndarray, float, float]]] = {}
-    for r in cmp.regions_of("nearer"):
-        p = r.main_part
-        if p < 0 or p in st.verdict:
+    regions = [r for r in cmp.regions_of("nearer") if r.main_part >= 0]
+    for r, p in zip(regions, _owners_across_band(st, regions), strict=True):
+        if p in st.verdict:
             continue
         if np.count_nonzero(r.mask & st.explained) > 0.5 * r.area_px:
             continue  # a displaced neighbour's pixels
@@ -58,9 +70,9 @@ def judge_deformations(st: JudgeState) -> None:
         mask = np.logical_or.reduce([m for m, _, _ in items])
         vol = sum(v for _, v, _ in items)
         height = max(h for _, _, h in items)
+        low_mm, steps = _growth(st, p, cfg.deformation_grow_mm)
         with np.errstate(invalid="ignore"):
-            rim = cmp.usable & (st.signed < -cfg.deformation_grow_mm)
-        steps = int(np.ceil(cfg.defect_grow_mm * st.px_per_mm[p]))
+            rim = cmp.usable & (st.signed < -low_mm)
         mask = grow(mask, rim & ~st.explained, steps)
         mask |= grow(mask, st.dropout & ~st.explained, 1)
         mask = st.beyond_silhouette(p, mask, height, cfg.deformation_continuity_mm)
@@ -68,6 +80,42 @@ def judge_deformations(st: JudgeState) -> None:
         st.decide(p, "deformation", ramp(vol, cfg.deformation_min_volume_cm3, 4 * cfg.deformation_min_volume_cm3),
                   mask, volume_cm3=vol, height_mm=height, region_px=int(mask.sum()),
                   reason=f"extra material of {vol:.2f} cm3, up to {height:.1f} mm nearer")
+
+
+def _owners_across_band(st: JudgeState, regions: list[DefectRegion]) -> list[int]:
+    """The part each nearer region belongs to. Where the sensor's edge band cut one piece of extra material in two
+    along a depth edge between parts (a blob on a part seen over the part behind it), the pieces within the band of
+    each other are one: it belongs to the front-most of their parts (extra material in front of a part is what
+    stands on the part before it, not that part's own)."""
+    owners = [r.main_part for r in regions]
+    band = int(st.cmp.silhouette_band_px)
+    if band <= 0 or len(regions) < 2:
+        return owners
+    grown = [dilate(r.mask, 2 * band + 1) for r in regions]  # the band lies on both sides of the edge
+    group = list(range(len(regions)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for i in range(len(regions)):
+        for j in range(i + 1, len(regions)):
+            if owners[i] != owners[j] and np.any(grown[i] & regions[j].mask):
+                group[root(j)] = root(i)
+    members: dict[int, list[int]] = {}
+    for i in range(len(regions)):
+        members.setdefault(root(i), []).append(i)
+    depth = st.render.depth_mm
+    for idx in members.values():
+        parts = {owners[i] for i in idx}
+        if len(parts) < 2:
+            continue
+        front = min(parts, key=lambda q: float(np.median(depth[np.logical_or.reduce(
+            [regions[i].mask for i in idx if owners[i] == q]) & (depth > 0)])))
+        for i in idx:
+            owners[i] = front
+    return owners
 
 
 def _resolved(st: JudgeState, p: int, keep: np.ndarray, labels: np.ndarray, seeds: np.ndarray) -> np.ndarray:
@@ -125,9 +173,10 @@ def judge_cracks(st: JudgeState) -> None:
         depth = float(mean_depth[keep].max())
         core = keep[labels] & seeds
         width = st.width_mm(core, p)
+        low_mm, steps = _growth(st, p, cfg.crack_grow_mm)
         with np.errstate(invalid="ignore"):
-            walls = exp & cmp.usable[win] & (signed > cfg.crack_grow_mm)
-        region = grow(core, walls, int(np.ceil(cfg.defect_grow_mm * st.px_per_mm[p])))
+            walls = exp & cmp.usable[win] & (signed > low_mm)
+        region = grow(core, walls, steps)
         region |= grow(region, exp & st.dropout[win], 1)
         mask = np.zeros(st.shape, bool)
         mask[win] = region

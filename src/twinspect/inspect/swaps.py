@@ -27,6 +27,17 @@ __all__ = ["resolve_swaps"]
 _GEOMETRIC = ("existence", "position", "deformation", "crack")
 
 
+def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
+    """A signature of a part's shape in its own frame: face count and the rounded bounds (mm)."""
+    faces = model.faces[model.face_part == part]
+    if not len(faces):
+        return 0, ()
+    v = model.vertices_mm[np.unique(faces)].astype(np.float64)
+    T = np.linalg.inv(model.parts[part].frame_matrix)
+    local = v @ T[:3, :3].T + T[:3, 3]
+    return len(faces), tuple(np.round(np.concatenate([local.min(0), local.max(0)]), 1).tolist())
+
+
 def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float
                ) -> float:
     m = region & usable
@@ -53,19 +64,22 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
     config : SwapConfig, optional
     """
     cfg = config or SwapConfig()
-    cands = [v for v in verdicts if v.verdict in _GEOMETRIC]
+    # only parts placed by the assembly file have a frame to carry another shape into
+    cands = [v for v in verdicts if v.verdict in _GEOMETRIC and model.parts[v.part_index].frame is not None]
     if not cands or len(model.parts) < 2:
         return verdicts
     usable = (frame.depth_mm > 0) & ~comparison.occluded
     tol = 2.0 * float(comparison.depth_threshold_mm)
     out = list(verdicts)
+    shapes = [_shape_key(model, q) for q in range(len(model.parts))]
     for v in cands:
         p = v.part_index
         own_region = render.part_id == p
         best: tuple[float, float, int] | None = None
         for q in range(len(model.parts)):
-            if q == p or model.parts[q].type == model.parts[p].type:
-                continue
+            if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
+                    or model.parts[q].frame is None):
+                continue  # the same shape in its place changes nothing the depth can see (colour tells those)
             with create_renderer(model.with_part_geometry(p, q), backend) as r:
                 rv = r.render(pose, frame.intrinsics)
             region = own_region | (rv.part_id == p)

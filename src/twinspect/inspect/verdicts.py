@@ -168,6 +168,7 @@ def judge_parts(
     sensor: SensorModel | None = None,
     local_fits: Sequence[LocalFit] = (),
     observed: Render | None = None,
+    colour_tolerances: Mapping[int, float] | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -195,6 +196,8 @@ def judge_parts(
         ``position`` with its measured offset, the others report their offset in the evidence.
     observed : Render, optional
         The twin with every fitted part where it is seen (the mask of a ``position`` verdict).
+    colour_tolerances : mapping of part index to ΔE, optional
+        Least colour tolerance of single parts (a station's teach-in: twice their good colour distance).
 
     Returns
     -------
@@ -215,6 +218,7 @@ def judge_parts(
     if reason:
         return _unknown_all(model, shape, reason, render)
     st = JudgeState(render, frame, model, cmp, cfg, sensor)
+    st.colour_tolerances = dict(colour_tolerances or {})
     _mark_unjudgeable(st)
     judge_local_fits(st, local_fits, observed)
     judge_missing_or_moved(st)

@@ -117,7 +117,7 @@ class InitialPoseConfig:
     ransac_iterations: int = 200_000
     ransac_confidence: float = 0.999
     resolve_symmetry: bool = True
-    colour_ambiguity_ratio: float = 0.8
+    colour_ambiguity_ratio: float = 0.9
     yaw_scan_step_deg: float = 2.0
     lightness_weight: float = 0.3
     seed: int = 0

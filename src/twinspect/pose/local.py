@@ -19,8 +19,8 @@ from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.geometry import grow_box
 from twinspect.core.pose import Pose
-from twinspect.pose.cloud import prepare_target, stride_for, visible_source
-from twinspect.pose.icp import ICPScale, fit_stats, icp_numpy
+from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
+from twinspect.pose.icp import ICPScale, Source, correspond, fit_stats, icp_numpy, residuals
 from twinspect.pose.refine import ICPConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
@@ -45,6 +45,9 @@ class LocalFitConfig:
         Parts with fewer visible surface samples are not refined.
     max_points : int
         Budget of surface samples per part.
+    max_incidence_deg : float
+        Surface samples seen up to this incidence are used (more than the global fit's: a part's side walls,
+        steep to the camera, are what holds its displacement along a flat top).
     """
 
     search_factor: float = 3.0
@@ -52,9 +55,10 @@ class LocalFitConfig:
     min_fitness: float = 0.5
     min_points: int = 30
     max_points: int = 800
+    max_incidence_deg: float = 85.0
 
     def __post_init__(self) -> None:
-        check_positive(self, "search_factor")
+        check_positive(self, "search_factor", "max_incidence_deg")
         check_fractions(self, "min_fitness")
         check_ints(self, "iterations", "min_points", "max_points", minimum=1)
 
@@ -106,6 +110,16 @@ def _angle_deg(R: np.ndarray) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
+def _residual_spread(src: Source, R: np.ndarray, t: np.ndarray, target: ICPTarget, scale: ICPScale,
+                     cfg: ICPConfig) -> float:
+    """Robust standard deviation (1.4826 MAD) of the point-to-plane residuals at ``scale``, mm (inf: none)."""
+    pp, ns, q, nt = correspond(src, R, t, target, scale, float(np.cos(np.deg2rad(cfg.max_normal_angle_deg))))
+    if len(pp) < 6:
+        return math.inf
+    r, _ = residuals(pp, ns, q, nt, cfg.plane)
+    return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+
+
 def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
              icp: ICPConfig, config: LocalFitConfig) -> LocalFit | None:
     tol = model.parts[p].tolerance
@@ -122,7 +136,7 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     search_deg = config.search_factor * tol.rotation_deg
     box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
     src = visible_source(depth_p, intr, pose, grow_box(box, 1, intr.shape), stride_for(1.0, intr, z),
-                         icp.max_incidence_deg, config.max_points)
+                         max(icp.max_incidence_deg, config.max_incidence_deg), config.max_points)
     eye = np.eye(4)
     if len(src[0]) < config.min_points:
         return LocalFit(p, False, eye, 0.0, 0.0, 0.0, math.inf, False, tol.position_mm, tol.rotation_deg,
@@ -141,6 +155,12 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     R, t = pose.R.copy(), pose.t_mm.copy()
     for scale in scales:
         R, t, _, _ = icp_numpy(src, R, t, target, scale, cfg)
+    # last, a kernel as wide as the part's own residual spread: a defect on the part (a dent, a blob) stands out
+    # of it by more and does not pull the fit
+    spread = _residual_spread(src, R, t, target, scales[-1], cfg)
+    final = ICPScale(1.0, max(3.0 * spread, 3.0 * sensor.noise_at(z), 1.0), config.iterations)
+    cfg = replace(icp, scales=(*scales, final))
+    R, t, _, _ = icp_numpy(src, R, t, target, final, cfg)
     fitness, rmse = fit_stats(src, R, t, target, scales[-1], cfg)
     delta = (pose.inverse() @ Pose(R, t)).matrix
     centre = src[0].mean(0)

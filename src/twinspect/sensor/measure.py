@@ -23,6 +23,7 @@ _TRIM = 0.9
 # root mean square of the lower 90 % of |N(0, 1)| (numerically): the trimmed estimate's calibration
 _TRIMMED_RMS_90 = 0.7449
 _MIN_SAMPLES = 200
+_MAD_TO_SIGMA = 1.4826
 
 
 def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None = None
@@ -34,14 +35,16 @@ def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float 
     z = np.asarray(depth_mm, np.float32)
     vals = np.unique(z[(z >= z_lo) & (z < z_hi)])
     step = float(np.median(np.diff(vals))) if len(vals) >= 5 else math.nan
-    gate = gate_mm if gate_mm is not None else max(10.0 * (step if math.isfinite(step) else 0.0), 3.0)
     parts = []
     for a in (z, z.T):
         c, left, right = a[:, 1:-1], a[:, :-2], a[:, 2:]
         ok = (c >= z_lo) & (c < z_hi) & (left > 0) & (right > 0)
-        d2 = (left - 2.0 * c + right)[ok]
-        parts.append(d2[np.abs(d2) < gate])
+        parts.append((left - 2.0 * c + right)[ok])
     d2 = np.concatenate(parts)
+    if gate_mm is None:  # edges and creases out: far beyond a first robust estimate (or the quantisation step)
+        rough = _MAD_TO_SIGMA * float(np.median(np.abs(d2))) if len(d2) else 0.0
+        gate_mm = max(10.0 * (step if math.isfinite(step) else 0.0), 8.0 * rough, 1e-3)
+    d2 = d2[np.abs(d2) < gate_mm]
     if len(d2) < _MIN_SAMPLES:
         return math.nan, step, int(len(d2))
     mag = np.sort(np.abs(d2))[: max(int(_TRIM * len(d2)), 1)].astype(np.float64)

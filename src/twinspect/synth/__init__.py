@@ -1,12 +1,14 @@
 """Synthetic data: a parametric axial-flux motor, geometric defects, a simulated RGB-D camera, test scenes."""
 
-from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SensorConfig, SimScene, look_at
+from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene, look_at
 from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset, plan_scenes, render_scene
 from twinspect.synth.motor import COIL_COLORS, MotorParams, assemble, motor_parts, write_motor_assembly
+from twinspect.synth.sensors import SENSOR_PROFILES, SensorConfig, sensor_profile
 
 __all__ = [
     "COIL_COLORS",
     "PRESETS",
+    "SENSOR_PROFILES",
     "TWO_MP",
     "VGA",
     "Material",
@@ -21,5 +23,6 @@ __all__ = [
     "motor_parts",
     "plan_scenes",
     "render_scene",
+    "sensor_profile",
     "write_motor_assembly",
 ]

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 from twinspect.core.pose import Pose
-from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SensorConfig, SimScene, look_at
+from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene, look_at
 from twinspect.synth.motor import (
     WRONG_COLORS,
     MotorParams,
@@ -34,6 +34,7 @@ from twinspect.synth.motor import (
     motor_parts,
     write_motor_assembly,
 )
+from twinspect.synth.sensors import SensorConfig
 
 if TYPE_CHECKING:
     from twinspect.annotations.schema import DefectAnnotation
@@ -55,7 +56,7 @@ class SynthConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     hand_eye_mm: float = 0.5
     hand_eye_deg: float = 0.1
-    distance_mm: tuple[float, float] = (420.0, 480.0)
+    distance_mm: tuple[float, float] | None = None  # camera distances; None = the sensor profile's
     elevation_deg: tuple[float, float] = (50.0, 75.0)
     placement_mm: float = 25.0
     n_distractors: tuple[int, int] = (2, 4)
@@ -216,7 +217,7 @@ def _waypoints(rng: np.random.Generator, cfg: SynthConfig, n: int) -> list[Pose]
     for k in range(n):
         az = az0 + 2 * np.pi * k / n + rng.uniform(-0.2, 0.2)
         el = np.deg2rad(rng.uniform(*cfg.elevation_deg))
-        d = rng.uniform(*cfg.distance_mm)
+        d = rng.uniform(*(cfg.distance_mm or cfg.sensor.distance_mm))
         eye = d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         target = np.array([rng.uniform(-8, 8), rng.uniform(-8, 8), 8.0])
         poses.append(look_at(eye, target))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["LMO_RELATIVE", "find_lmo", "lmo_scene", "lmo_icp_config"]
+__all__ = ["LMO_RELATIVE", "find_lmo", "lmo_scene"]
 
 LMO_RELATIVE = Path("shared") / "data" / "lmo"
 
@@ -49,11 +49,3 @@ def lmo_scene(root: str | Path | None = None, obj_id: int = 5, scene_id: int = 2
         x, y, w, h = read_json(info_path)[str(im_id)][idx]["bbox_visib"]
         box = (int(x), int(y), int(x + w), int(y + h))
     return frame, model, gts[idx].pose, box
-
-
-def lmo_icp_config():
-    """ICP scales for the Kinect-v1 depth of LM-O (objects at ~1 m: 1.7 mm pixels, ~3 mm depth steps)."""
-    from twinspect.pose.refine import ICPConfig, ICPScale
-
-    return ICPConfig(scales=(ICPScale(6.0, 25.0, 12), ICPScale(3.0, 10.0, 8, projective=True),
-                             ICPScale(2.0, 5.0, 8, projective=True)), check_tolerance_mm=12.0)

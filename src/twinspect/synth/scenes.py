@@ -220,8 +220,8 @@ class MotorSceneSimulator:
 
     def scene(self, seed: int, with_object: bool = True, depth_noise_mm: float = 0.2, distractors: int = 2,
               **_) -> SyntheticScene:
-        from twinspect.synth.camera import SensorConfig
         from twinspect.synth.dataset import SynthConfig, simulate_view
+        from twinspect.synth.sensors import SensorConfig
 
         n = (distractors, distractors)
         cfg = SynthConfig(seed=0, sensor=SensorConfig(sigma_mm=depth_noise_mm), n_distractors=n)

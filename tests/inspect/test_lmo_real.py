@@ -1,0 +1,134 @@
+"""The real LM-O frame (Kinect v1, ~1 m): CLI defaults on each object with its ground-truth pose, and a kit of
+five objects as one assembly whose expectation is changed (not the image) to make defects.
+
+Masks are computed independently of the pipeline (Open3D ray casting of the changed and unchanged assemblies).
+The structural changes below the frame's resolution (Kinect v1 at 1 m: ~10 mm depth threshold, 3-4 px edge band)
+must not be reported, and their evidence must say the limit; larger ones must be found.
+"""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from tests.conftest import LMO, requires_lmo
+from tests.inspect import lmo_kit as K
+
+pytestmark = [requires_lmo(), pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def lmo():
+    return K.frame_and_poses()
+
+
+@pytest.fixture(scope="module")
+def kit_base(lmo):
+    return K.kit_spec(lmo[1])
+
+
+def _iou(a, b):
+    from twinspect.evaluate.defects import mask_iou
+
+    return mask_iou(a, b)
+
+
+@pytest.mark.parametrize("obj", [1, 5, 6, 8, 9, 10, 11, 12])
+def test_each_object_alone_with_cli_defaults(obj, lmo, tmp_path, capsys):
+    """The five objects over 90 % visible are ``ok`` (the can with its open top declared don't-care); the partly
+    visible ones are ``ok`` or ``unknown``; none is a defect."""
+    from twinspect.cli import main
+
+    pose = lmo[1][obj]
+    (tmp_path / "pose.json").write_text(json.dumps({"R": pose.R.reshape(-1).tolist(), "t_mm": pose.t_mm.tolist()}))
+    scene = LMO / "test" / "000002"
+    args = ["inspect", "--model", str(LMO / "models" / f"obj_{obj:06d}.ply"), "--mesh-unit", "mm",
+            "--camera", str(LMO / "camera.json"), "--rgb", str(scene / "rgb" / "000003.png"),
+            "--depth", str(scene / "depth" / "000003.png"), "--pose", str(tmp_path / "pose.json"),
+            "--out", str(tmp_path / "out"), "--json", "-q"]
+    if obj == 5:
+        args += ["--ignore-box", "-40,-71,8,41,77,28"]
+    assert main(args) == 0
+    record = json.loads(capsys.readouterr().out)
+    verdict = record["verdicts"][0]["verdict"]
+    if obj in K.KIT:
+        assert record["pose_status"] == "ok", record["reason"]
+        assert verdict == "ok", record["verdicts"][0]["evidence"]
+        assert record["sensor"]["at_mid_range"]["step_mm"] > 2.0  # the Kinect's disparity steps, measured
+    else:
+        assert verdict in ("ok", "unknown"), record["verdicts"][0]["evidence"]
+
+
+def test_kit_is_ok(lmo, kit_base, tmp_path):
+    res, out = K.inspect_kit(kit_base, tmp_path, lmo[0])
+    assert res.pose_status == "ok", res.reason
+    assert {n: v.verdict for n, v in out.items()} == dict.fromkeys(out, "ok")
+    for v in out.values():  # every part was refined locally, within its 10 mm tolerance
+        assert v.evidence["local_fit_ok"] and v.evidence["local_offset_mm"] < 10.0
+
+
+def test_kit_logical_changes(lmo, kit_base, tmp_path):
+    frame, _ = lmo
+    plane, a, _ = K.board_axes(frame)
+    cases = {}
+    # existence: a copy of the duck expected on a bare spot of the board
+    s = K.free_spot_copy(kit_base, "duck", frame, tmp_path)
+    cases["existence"] = (s, ["duck_extra"], K.visible(s, "duck_extra", tmp_path, frame)[0])
+    # position: the duck expected 20 mm (twice its tolerance) along the board from where it stands
+    s = copy.deepcopy(kit_base)
+    s["parts"][[p["name"] for p in s["parts"]].index("duck")] = K.shifted(K.part(s, "duck"), 20.0 * a)
+    cases["position"] = (s, ["duck"], K.visible(s, "duck", tmp_path, frame)[0]
+                         | K.visible(kit_base, "duck", tmp_path, frame)[0])
+    # type: duck and cat expected in each other's places
+    s = copy.deepcopy(kit_base)
+    K.part(s, "duck")["pose"], K.part(s, "cat")["pose"] = K.part(s, "cat")["pose"], K.part(s, "duck")["pose"]
+    cases["type"] = (s, ["duck", "cat"], K.visible(s, "duck", tmp_path, frame)[0]
+                     | K.visible(s, "cat", tmp_path, frame)[0])
+    # colour: the duck expected blue
+    s = copy.deepcopy(kit_base)
+    K.part(s, "duck").update(color=[40, 80, 220], keep_mesh_colors=False)
+    cases["color"] = (s, ["duck"], K.visible(s, "duck", tmp_path, frame)[0])
+    results = {}
+    for kind, (spec, changed, gt) in cases.items():
+        res, out = results[kind] = K.inspect_kit(spec, tmp_path, frame)
+        assert res.pose_status == "ok", (kind, res.reason)
+        for name, v in out.items():
+            assert v.verdict == (kind if name in changed else "ok"), (kind, name, v.verdict, v.evidence["reason"])
+        pred = np.logical_or.reduce([out[n].mask for n in changed])
+        assert _iou(pred, gt) >= 0.7, (kind, _iou(pred, gt))
+    assert 15.0 < results["position"][1]["duck"].evidence["offset_mm"] < 25.0  # the measured offset
+    out = results["type"][1]
+    assert out["duck"].evidence["swapped_with"] == "cat" and out["cat"].evidence["swapped_with"] == "duck"
+
+
+def _structural_gt(changed, base, name, kind, tmp_path, frame):
+    em, ze = K.visible(changed, name, tmp_path, frame)
+    rm, zr = K.visible(base, name, tmp_path, frame)
+    if kind == "deformation":  # the real (unchanged) surface nearer than the changed CAD
+        return (rm | em) & (zr > 0) & ((ze <= 0) | (zr < ze - 0.5))
+    return (rm | em) & (ze > 0) & ((zr <= 0) | (ze < zr - 0.5))
+
+
+@pytest.mark.parametrize(("edit", "size", "kind", "resolved"), [
+    ("blob", 1.0, "deformation", False), ("blob", 4.0, "deformation", False), ("blob", 12.0, "deformation", True),
+    ("ridge:3", 3.0, "crack", False), ("ridge:3", 10.0, "crack", False), ("ridge:12", 20.0, "crack", True)])
+def test_kit_structural_changes(edit, size, kind, resolved, lmo, kit_base, tmp_path):
+    """Edited CAD: blobs subtracted (the real duck shows extra material) or ridges added (the real duck lacks them).
+    At 1 m the Kinect resolves ~10 mm of depth and ~5 mm of width: the 1 and 4 cm3 blobs (at most 10 and 16 mm
+    deep, ~20-60 px) and the 3 mm ridges are below that and must not be reported; a 12 cm3 blob and a 12 mm x 20 mm
+    ridge are found."""
+    frame, _ = lmo
+    spec = K.mesh_edit(edit, size, kit_base, "duck", 9, tmp_path, frame)
+    res, out = K.inspect_kit(spec, tmp_path, frame)
+    assert res.pose_status == "ok"
+    assert all(v.verdict == "ok" for n, v in out.items() if n != "duck")
+    duck = out["duck"]
+    lim = duck.evidence["limits"]
+    assert lim["depth_mm"] > 6.0 and lim["crack_width_mm"] > 4.0  # the limits say what the frame resolves
+    if resolved:
+        gt = _structural_gt(spec, kit_base, "duck", kind, tmp_path, frame)
+        assert duck.verdict == kind, duck.evidence["reason"]
+        assert _iou(duck.mask, gt) >= 0.4
+    else:
+        assert duck.verdict in ("ok", "unknown"), duck.evidence["reason"]

@@ -1,0 +1,110 @@
+"""Per-part tolerances and the local best-fit: a block lifted off its place by known offsets inside and beyond its
+tolerance (seen from any view: the plate and the other blocks hold the global pose)."""
+
+import numpy as np
+import pytest
+
+from twinspect.cad.model import Part, Tolerance, TwinModel
+from twinspect.core import ModelError, Pose
+from twinspect.inspect import Inspector
+from twinspect.synth.scenes import SceneSimulator, box_part
+
+
+def _kit(tolerance: Tolerance | None) -> TwinModel:
+    """A base plate and three blocks of different sizes and colours (z up, plate on z = 0)."""
+    spec = [((160, 120, 10), (0, 0, 5), (120, 120, 125)), ((40, 30, 25), (-40, -25, 22.5), (200, 60, 50)),
+            ((30, 30, 35), (35, -20, 27.5), (60, 170, 70)), ((45, 25, 20), (10, 35, 20), (60, 80, 200))]
+    items = []
+    for i, (size, centre, col) in enumerate(spec):
+        v, f = box_part(size, centre)
+        frame = tuple(tuple(float(x) for x in row) for row in Pose(np.eye(3), centre).matrix)
+        items.append((Part(i, f"part_{i}", f"type_{i}", col, None if i == 0 else tolerance, frame), v, f,
+                      np.tile(col, (len(v), 1))))
+    return TwinModel.merge(items, "kit")
+
+
+def _moved(model: TwinModel, part: int, shift_mm) -> TwinModel:
+    T = np.eye(4)
+    T[:3, 3] = shift_mm
+    return model.with_part_transforms({part: T})
+
+
+@pytest.fixture(scope="module")
+def scene():
+    nominal = _kit(Tolerance(2.0, 5.0))
+    cases = {}
+    for name, shift in (("inside", (0.0, 0.0, 1.2)), ("beyond", (0.0, 0.0, 4.5)), ("none", (0.0, 0.0, 0.0))):
+        with SceneSimulator(_moved(nominal, 2, shift)) as sim:
+            cases[name] = sim.scene(7, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    return nominal, cases
+
+
+def test_inside_tolerance_is_ok_with_its_offset(scene):
+    nominal, cases = scene
+    sc = cases["inside"]
+    with Inspector(nominal) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    v = res.verdicts[2]
+    assert v.verdict == "ok", v.evidence["reason"]
+    assert v.evidence["local_fit_ok"] and v.evidence["local_offset_mm"] == pytest.approx(1.2, abs=0.4)
+    assert "tolerance 2 mm" in v.evidence["local_fit"]
+    assert [w.verdict for w in res.verdicts] == ["ok"] * 4
+
+
+def test_beyond_tolerance_is_position_with_the_measured_offset(scene):
+    nominal, cases = scene
+    sc = cases["beyond"]
+    with Inspector(nominal) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    v = res.verdicts[2]
+    assert v.verdict == "position", v.evidence["reason"]
+    assert v.evidence["offset_mm"] == pytest.approx(4.5, abs=0.6)
+    assert "from its place (tolerance 2 mm" in v.evidence["reason"]
+    assert [w.verdict for i, w in enumerate(res.verdicts) if i != 2] == ["ok"] * 3
+
+
+def test_without_tolerance_no_local_fit(scene):
+    _, cases = scene
+    sc = cases["none"]
+    with Inspector(_kit(None)) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    assert "local_fit" not in res.timings_ms and all("local_fit" not in v.evidence for v in res.verdicts)
+
+
+def test_tolerance_and_part_frames_in_the_assembly_file(tmp_path):
+    import json
+
+    from twinspect.cad import load_model
+
+    spec = {"name": "k", "tolerance": {"position_mm": 3},
+            "parts": [{"name": "a", "type": "a", "color": [1, 2, 3],
+                       "primitive": {"kind": "box", "size_mm": [10, 10, 10]}, "pose": {"t_mm": [50, 0, 0]}},
+                      {"name": "b", "type": "b", "color": [4, 5, 6],
+                       "tolerance": {"position_mm": 1, "rotation_deg": 2},
+                       "primitive": {"kind": "sphere", "radius_mm": 5}}],
+            "ignore_regions": [{"name": "a's top", "part": "a", "min_mm": [-5, -5, 4], "max_mm": [5, 5, 6]}]}
+    (tmp_path / "a.json").write_text(json.dumps(spec))
+    m = load_model(tmp_path / "a.json")
+    assert m.parts[0].tolerance == Tolerance(3.0, 5.0) and m.parts[1].tolerance == Tolerance(1.0, 2.0)
+    assert m.parts[0].frame_matrix[0, 3] == 50.0
+    box = m.ignore_regions[0]
+    assert box.contains(np.array([[50.0, 0.0, 5.0], [0.0, 0.0, 5.0]])).tolist() == [True, False]
+    spec["ignore_regions"][0]["part"] = "c"
+    (tmp_path / "b.json").write_text(json.dumps(spec))
+    with pytest.raises(ModelError, match="part 'c' is not a part"):
+        load_model(tmp_path / "b.json")
+    spec["ignore_regions"] = []
+    spec["tolerance"] = {"position_mm": -1}
+    (tmp_path / "c.json").write_text(json.dumps(spec))
+    with pytest.raises(ModelError, match="tolerance.position_mm"):
+        load_model(tmp_path / "c.json")
+
+
+def test_with_part_geometry_puts_one_shape_in_anothers_place():
+    m = _kit(None)
+    swapped = m.with_part_geometry(1, 2)
+    lo = swapped.vertices_mm[np.unique(swapped.faces[swapped.face_part == 1])].min(0)
+    hi = swapped.vertices_mm[np.unique(swapped.faces[swapped.face_part == 1])].max(0)
+    # part 2's 30 x 30 x 35 box, centred where part 1 was
+    assert np.allclose(hi - lo, (30, 30, 35)) and np.allclose((hi + lo) / 2, (-40, -25, 22.5))
+    assert swapped.parts == m.parts

@@ -86,3 +86,18 @@ def test_bad_frames(motor, small_camera):
     other = CameraIntrinsics(80, 80, 40, 30, 80, 60)
     with pytest.raises(FrameError, match="camera is 80x60"):
         det.detect(types.SimpleNamespace(depth_mm=np.full((h, w), 500.0, np.float32), intrinsics=other))
+
+
+def test_a_part_cut_in_pieces_by_dropouts_is_found_whole(motor, motor_scene):
+    """A real sensor's shadows cut an object into separate blobs: the detector also tries the nearby pieces
+    together and prefers the whole."""
+    sc = motor_scene(0, noise=0.5)
+    depth = sc.frame.depth_mm.copy()
+    x0, y0, x1, y1 = sc.box
+    cut = (x0 + x1) // 2
+    depth[:, cut - 1:cut + 2] = 0.0  # a 3 px dropout column through the middle of the part
+    frame = RGBDFrame(sc.frame.rgb, depth, sc.frame.intrinsics)
+    dets = PlaneDetector(motor).detect(frame)
+    assert dets, "nothing found"
+    assert box_iou(dets[0].bbox_xyxy, sc.box) >= 0.8, (dets[0].bbox_xyxy, sc.box)
+

@@ -47,6 +47,8 @@ class PlaneDetectorConfig:
         Neighbouring pixels whose depth differs by more than this are not connected (separates touching objects).
     max_plane_points : int
         Points used by RANSAC (the valid depth, evenly subsampled).
+    merge_gap_fraction : float
+        Components closer than this fraction of the model's diameter are also tried together.
     seed : int
         RANSAC seed (results are deterministic).
     """
@@ -62,10 +64,11 @@ class PlaneDetectorConfig:
     min_plane_fraction: float = 0.2
     ransac_iterations: int = 300
     seed: int = 0
+    merge_gap_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         check_positive(self, "plane_distance_mm", "above_mm", "min_size_ratio", "max_size_ratio", "max_jump_mm")
-        check_non_negative(self, "grow_above_mm")
+        check_non_negative(self, "grow_above_mm", "merge_gap_fraction")
         if not self.min_size_ratio < self.max_size_ratio:
             raise ConfigError(f"PlaneDetectorConfig: need min_size_ratio < max_size_ratio, got "
                               f"{self.min_size_ratio}, {self.max_size_ratio}")
@@ -120,6 +123,35 @@ def _grow_box(component: np.ndarray, height_map: np.ndarray, valid: np.ndarray, 
     return (int(x0 + gu.min()), int(y0 + gv.min()), int(x0 + gu.max()) + 1, int(y0 + gv.max()) + 1)
 
 
+def _groups(labels: np.ndarray, stats: np.ndarray, keep: list[int], gap_px: int) -> list[list[int]]:
+    """The components one by one, and those within ``gap_px`` of each other joined (a part that shadows or depth
+    steps cut in pieces on a real sensor)."""
+    import cv2
+
+    out = [[lab] for lab in keep]
+    if gap_px < 1 or len(keep) < 2:
+        return out
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * gap_px + 1, 2 * gap_px + 1))
+    parent = {lab: lab for lab in keep}
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    for a in keep:
+        x0, y0, bw, bh, _ = (int(v) for v in stats[a])
+        ys, xs = slice(max(y0 - gap_px, 0), y0 + bh + gap_px), slice(max(x0 - gap_px, 0), x0 + bw + gap_px)
+        near = cv2.dilate((labels[ys, xs] == a).astype(np.uint8), k) > 0
+        for b in np.unique(labels[ys, xs][near]):
+            if b != a and int(b) in parent:
+                parent[root(int(b))] = root(a)
+    joined: dict[int, list[int]] = {}
+    for lab in keep:
+        joined.setdefault(root(lab), []).append(lab)
+    return out + [g for g in joined.values() if len(g) > 1]
+
+
 def detect_on_plane(frame: RGBDFrame, model: TwinModel, config: PlaneDetectorConfig = PlaneDetectorConfig()
                     ) -> PlaneDetections:
     """Find instances of ``model`` standing on the dominant plane of ``frame``.
@@ -163,28 +195,30 @@ def detect_on_plane(frame: RGBDFrame, model: TwinModel, config: PlaneDetectorCon
     height_map = np.zeros((h, w), np.float64)
     height_map[vs, us] = height
     diameter = model.diameter_mm
+    keep = [lab for lab in range(1, n_lab) if int(stats[lab][4]) >= config.min_pixels]
+    z_med = float(np.median(depth[valid]))
+    gap = int(np.ceil(config.merge_gap_fraction * diameter * intr.fx / max(z_med, 1.0)))
     out = []
-    for lab in range(1, n_lab):
-        x0, y0, bw, bh, area = (int(v) for v in stats[lab])
-        if area < config.min_pixels:
-            continue
-        sub = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        cv, cu = np.nonzero(sub)
-        cv, cu = cv + y0, cu + x0
+    seen: set[tuple[int, int, int, int]] = set()
+    for group in _groups(labels, stats, keep, gap):
+        member = np.isin(labels, group)
+        cv, cu = np.nonzero(member)
         cz = depth[cv, cu].astype(np.float64)
         cpts = np.stack([(cu - intr.cx) * cz / intr.fx, (cv - intr.cy) * cz / intr.fy, cz], axis=1)
         extent, top = _cluster_size_mm(cpts, plane)
-        size = float(np.hypot(extent, top))
-        ratio = size / diameter
+        ratio = float(np.hypot(extent, top)) / diameter
         if not config.min_size_ratio <= ratio <= config.max_size_ratio:
-            log.debug("cluster %d: size %.0f mm = %.2f x diameter, rejected", lab, size, ratio)
+            log.debug("cluster %s: %.2f x diameter, rejected", group, ratio)
             continue
         lo = np.log(config.max_size_ratio) if ratio >= 1 else -np.log(config.min_size_ratio)
         score = float(np.clip(1.0 - abs(np.log(ratio)) / lo, 0.0, 1.0))
-        box = _grow_box(labels == lab, height_map, valid, float(np.median(cz)), intr.fx, config,
+        box = _grow_box(member, height_map, valid, float(np.median(cz)), intr.fx, config,
                         max(config.grow_above_mm, 4.0 * plane.rms_mm))
-        out.append(Detection(box, score, box_mask(box, (h, w)), model.name))
-    out.sort(key=lambda d: -d.score)
+        if box not in seen:
+            seen.add(box)
+            out.append(Detection(box, score, box_mask(box, (h, w)), model.name))
+    # best size match first; among near-equal matches the larger (a whole part rather than a piece of it)
+    out.sort(key=lambda d: (-round(d.score, 1), -(d.bbox_xyxy[2] - d.bbox_xyxy[0]) * (d.bbox_xyxy[3] - d.bbox_xyxy[1])))
     return PlaneDetections(out, plane)
 
 

@@ -7,6 +7,7 @@ read it and decide parts in the order of the module docstring of :mod:`~twinspec
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -20,6 +21,7 @@ from twinspect.sensor.model import DetectionLimits, SensorModel, detection_limit
 
 if TYPE_CHECKING:  # verdicts imports this module
     from twinspect.inspect.verdicts import Verdict
+    from twinspect.pose.local import LocalFit
 
 __all__ = ["JudgeState", "ramp", "dilate"]
 
@@ -103,6 +105,7 @@ class JudgeState:
             self.judged.append(jud)
         self.evidence = self._part_evidence()
         self.colour_tolerances: dict[int, float] = {}
+        self.refit: Callable[[int], LocalFit | None] | None = None
         self.limits: list[DetectionLimits | None] = []
         for p in range(self.n):
             exp = self.expected[p]

@@ -6,7 +6,7 @@ Rules of :func:`~twinspect.inspect.verdicts.judge_parts`, run on its :class:`~tw
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -75,6 +75,42 @@ def judge_local_fits(st: JudgeState, fits: Sequence[LocalFit], observed: Render 
         st.explained |= mask
 
 
+def _in_place(st: JudgeState, p: int, evidence: dict[str, Any]) -> bool:
+    """Whether a local best-fit of part ``p`` (when the pipeline offers one) finds it where the twin has it: its
+    surface matched, moved by less than half the offset the frame resolves and turned by less than what moves its
+    rim by that much. Then the farther and nearer pixels around it are someone else's (a neighbour's displaced
+    copy, its extra material), not a displacement; the fit's figures go into the evidence either way.
+
+    The refit underestimates a lateral shift that only the part's silhouette holds (a flat top whose walls along
+    the shift are hidden: 6 mm reads about 3 on the test motor), hence the margin of half the resolved offset."""
+    if st.refit is None:
+        return False
+    fit = st.refit(p)
+    lim = st.limits[p]
+    if fit is None or not fit.ok or lim is None:
+        return False
+    figures = {"refit_offset_mm": round(fit.offset_mm, 3), "refit_rotation_deg": round(fit.rotation_deg, 3),
+               "refit_fitness": round(fit.fitness, 3)}
+    evidence.update(figures)
+    st.evidence[p].update(figures)  # kept whichever rule decides the part
+    radius_mm = 0.5 * float(np.sqrt(np.count_nonzero(st.expected[p]))) / max(st.px_per_mm[p], 1e-9)
+    least_turn_deg = float(np.degrees(0.5 * lim.offset_mm / max(radius_mm, 1e-9)))
+    return fit.offset_mm < 0.5 * lim.offset_mm and fit.rotation_deg < least_turn_deg
+
+
+def _standing_still(st: JudgeState, movers: list[int]) -> np.ndarray:
+    """(H, W) bool: the expected pixels of the parts that stand out of their surroundings (positive relief) and
+    show no sign of having moved: nearer pixels on them are their own (extra material), not a neighbour's copy."""
+    out = np.zeros(st.shape, bool)
+    for q in range(st.n):
+        if q in movers or not st.expected[q].any():
+            continue
+        r = st.relief_mm(q)
+        if np.isfinite(r) and r > st.cmp.depth_threshold_mm:
+            out |= st.expected[q]
+    return out
+
+
 def _least_vacated_fraction(st: JudgeState, p: int, exp: np.ndarray) -> float:
     """The share of part ``p``'s pixels that the smallest displacement the frame resolves would vacate (its
     lateral resolution over the part's size): less farther surface than that is no displacement it can see."""
@@ -111,6 +147,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
     # under the other parts: the nearer pixels on it are theirs)
     movers = [p for p in cands if np.isfinite(relief[p]) and relief[p] > cmp.depth_threshold_mm]
     owner = _owners(st, movers)
+    standing = _standing_still(st, movers) if cmp.nearer_unbanded is not None else None
     info = {}
     for p in cands:
         reach = cfg.position_search_mm * st.px_per_mm[p]
@@ -122,8 +159,11 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         if p in movers:
             lift = cfg.position_min_height_fraction * relief[p]
             near = cmp.nearer_raw[win] & dilate(exp, reach) & ~st.explained[win]
-            outside = near if cmp.nearer_unbanded is None else (
-                cmp.nearer_unbanded[win] & dilate(exp, reach) & ~st.explained[win])
+            outside = near
+            if cmp.nearer_unbanded is not None and standing is not None:
+                # inside the edge band too, but not over another standing part (its own extra material)
+                outside = near | (cmp.nearer_unbanded[win] & dilate(exp, reach) & ~st.explained[win]
+                                  & ~standing[win])
             with np.errstate(invalid="ignore"):
                 ring_near = outside & ~exp & (st.signed[win] < -lift)
             own = (near & exp) | ring_near
@@ -141,7 +181,12 @@ def judge_missing_or_moved(st: JudgeState) -> None:
                   "farther_raw_px": n_far, "nearer_owned_px": n_near}
         full = np.zeros(st.shape, bool)
         min_near = max(st.area_px(cfg.position_min_area_mm2, p), cfg.position_min_near_ratio * n_far)
-        if min_near <= n_near <= cfg.position_max_near_ratio * n_far:
+        moved = min_near <= n_near <= cfg.position_max_near_ratio * n_far
+        wide = not moved and far_frac < cfg.existence_min_far_fraction and st.width_mm(far, p) > \
+            cfg.crack_max_width_mm and far_frac >= _least_vacated_fraction(st, p, exp)
+        if (moved or wide) and _in_place(st, p, common):
+            continue
+        if moved:
             # where it should be and where it is (as the ground truth of a position defect), the blind band
             # between the two (tolerance grows at the silhouette) closed
             region = _close(exp | ring_near, cfg.position_close_mm * st.px_per_mm[p]) & (exp | dilate(ring_near, 2))
@@ -160,7 +205,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
             else:
                 st.decide(p, "existence", score, full, **common,
                           reason=f"surface behind the part seen on {far_frac:.0%} of its pixels")
-        elif st.width_mm(far, p) > cfg.crack_max_width_mm and far_frac >= _least_vacated_fraction(st, p, exp):
+        elif wide:
             full[win] = exp
             st.decide(p, "position", 0.5, full, **common, width_mm=st.width_mm(far, p),
                       reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -284,7 +285,8 @@ class Inspector:
             colour_tol = {i: 2.0 * st.delta_e_own for i, p in enumerate(self.model.parts)
                           if (st := self.station.parts.get(p.name)) is not None and st.delta_e_own is not None}
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
-                               local_fits=fits, observed=observed, colour_tolerances=colour_tol)
+                               local_fits=fits, observed=observed, colour_tolerances=colour_tol,
+                               refit=self._refitter(frame, pose, render, sensor))
         if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
             from twinspect.inspect.swaps import resolve_swaps
 
@@ -309,6 +311,21 @@ class Inspector:
             floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(np.median(render.depth_mm[twin]))))
         thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
         return Render(render.rgb, depth, render.part_id), thresholds
+
+    def _refitter(self, frame: RGBDFrame, pose: Pose, render: Render, sensor: SensorModel | None
+                  ) -> Callable[[int], LocalFit | None] | None:
+        """A local best-fit of one part on demand, bounded by the position rule's search distance."""
+        if sensor is None:
+            return None
+        from twinspect.cad.model import Tolerance
+        from twinspect.pose.local import refit_part
+
+        bound = Tolerance(self.config.verdicts.position_search_mm / self.config.local.search_factor, 10.0)
+
+        def refit(p: int) -> LocalFit | None:
+            return refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local, bound)
+
+        return refit
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
                     ) -> tuple[Render, list[LocalFit], Render | None]:

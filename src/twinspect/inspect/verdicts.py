@@ -27,7 +27,7 @@ its co-facing pixels. Decision order, first match wins:
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Literal
@@ -169,6 +169,7 @@ def judge_parts(
     local_fits: Sequence[LocalFit] = (),
     observed: Render | None = None,
     colour_tolerances: Mapping[int, float] | None = None,
+    refit: Callable[[int], LocalFit | None] | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -198,6 +199,9 @@ def judge_parts(
         The twin with every fitted part where it is seen (the mask of a ``position`` verdict).
     colour_tolerances : mapping of part index to ΔE, optional
         Least colour tolerance of single parts (a station's teach-in: twice their good colour distance).
+    refit : callable, optional
+        ``refit(part) -> LocalFit``: a local best-fit of one part on demand; a part about to be called displaced
+        that it finds confidently in place is not (:func:`~twinspect.inspect.logical.judge_missing_or_moved`).
 
     Returns
     -------
@@ -219,6 +223,7 @@ def judge_parts(
         return _unknown_all(model, shape, reason, render)
     st = JudgeState(render, frame, model, cmp, cfg, sensor)
     st.colour_tolerances = dict(colour_tolerances or {})
+    st.refit = refit
     _mark_unjudgeable(st)
     judge_local_fits(st, local_fits, observed)
     judge_missing_or_moved(st)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from twinspect.cad.model import TwinModel
+from twinspect.cad.model import Tolerance, TwinModel
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
@@ -25,7 +25,7 @@ from twinspect.pose.refine import ICPConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 
-__all__ = ["LocalFitConfig", "LocalFit", "fit_parts_locally"]
+__all__ = ["LocalFitConfig", "LocalFit", "fit_parts_locally", "refit_part"]
 
 
 @dataclass(frozen=True)
@@ -120,11 +120,19 @@ def _residual_spread(src: Source, R: np.ndarray, t: np.ndarray, target: ICPTarge
     return 1.4826 * float(np.median(np.abs(r - np.median(r))))
 
 
-def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
-             icp: ICPConfig, config: LocalFitConfig) -> LocalFit | None:
-    tol = model.parts[p].tolerance
+def refit_part(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
+               icp: ICPConfig | None = None, config: LocalFitConfig | None = None,
+               tolerance: Tolerance | None = None) -> LocalFit | None:
+    """The local best-fit of one part (:func:`fit_parts_locally`), with ``tolerance`` (else its own) bounding the
+    search; None when the part has neither or is not in view."""
+    tol = tolerance or model.parts[p].tolerance
     if tol is None:
         return None
+    return _fit_one(frame, model, render, pose, p, sensor, icp or ICPConfig(), config or LocalFitConfig(), tol)
+
+
+def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
+             icp: ICPConfig, config: LocalFitConfig, tol: Tolerance) -> LocalFit | None:
     intr = frame.intrinsics
     mine = render.part_id == p
     ys, xs = np.nonzero(mine)
@@ -205,7 +213,8 @@ def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: 
     config = config or LocalFitConfig()
     out = []
     for p in range(len(model.parts)):
-        fit = _fit_one(frame, model, render, pose, p, sensor, icp, config)
+        tol = model.parts[p].tolerance
+        fit = None if tol is None else _fit_one(frame, model, render, pose, p, sensor, icp, config, tol)
         if fit is not None:
             out.append(fit)
     return out

@@ -1,0 +1,81 @@
+"""The position rule's refit veto: a part about to be called displaced is refitted on its own; found in place, it
+is not displaced (the stray pixels are a neighbour's); found moved, the verdict stands."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tests.compare import scenes
+from tests.compare.scenes import Mods
+from twinspect.cad.model import Tolerance
+from twinspect.inspect import judge_parts
+from twinspect.pose.local import LocalFit, refit_part
+from twinspect.sensor.measure import measure_sensor
+
+MOVED = 6  # coil 5, shifted 6 mm outwards
+
+
+@pytest.fixture(scope="module")
+def model():
+    return scenes.motor_model()
+
+
+@pytest.fixture(scope="module")
+def twin(model):
+    return scenes.twin_render(model)
+
+
+@pytest.fixture(scope="module")
+def moved_frame():
+    return scenes.simulate_frame(scenes.scene_model(Mods(radial_shift_mm={5: 6.0})), np.random.default_rng(13))
+
+
+def _fit(part: int, offset_mm: float, rotation_deg: float = 0.0, ok: bool = True) -> LocalFit:
+    return LocalFit(part, ok, np.eye(4), offset_mm, rotation_deg, 0.9, 0.5, False, 1.0, 1.0)
+
+
+def _defects(vs):
+    return {v.part_index: v.verdict for v in vs if v.verdict != "ok"}
+
+
+def test_without_a_refit_the_moved_coil_is_a_position(model, twin, moved_frame):
+    sensor = measure_sensor(moved_frame)
+    assert _defects(judge_parts(twin, moved_frame, model, sensor=sensor)) == {MOVED: "position"}
+
+
+def test_a_confident_in_place_refit_vetoes_and_a_moved_one_does_not(model, twin, moved_frame):
+    sensor = measure_sensor(moved_frame)
+    asked = []
+
+    def in_place(p):
+        asked.append(p)
+        return _fit(p, 0.1)
+
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, refit=in_place)
+    assert MOVED in asked and vs[MOVED].verdict != "position"
+    assert vs[MOVED].evidence["refit_offset_mm"] == pytest.approx(0.1)
+    for fit in (_fit(MOVED, 6.0), _fit(MOVED, 0.1, rotation_deg=30.0), _fit(MOVED, 0.1, ok=False)):
+        vs = judge_parts(twin, moved_frame, model, sensor=sensor, refit=lambda p, f=fit: dataclasses.replace(f, part=p))
+        assert _defects(vs) == {MOVED: "position"}, fit
+    # no refit on demand for the parts that pass
+    assert set(asked) <= {MOVED}
+
+
+def test_the_real_refit_keeps_a_true_shift_and_finds_good_coils_in_place(model, twin, moved_frame):
+    """With the pipeline's own refit the moved coil stays a position defect (its refit moves it by more than the
+    veto allows) and a good coil refits in place. The refit underestimates a lateral shift of a flat-topped part
+    whose walls along the shift are hidden (here 6 mm reads about 3): the veto only asks for less than half the
+    offset the frame resolves."""
+    sensor = measure_sensor(moved_frame)
+    pose = scenes.estimated_pose()  # the pose the twin was rendered at
+    bound = Tolerance(5.0, 10.0)
+
+    def refit(p):
+        return refit_part(moved_frame, model, twin, pose, p, sensor, tolerance=bound)
+
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, refit=refit)
+    assert _defects(vs) == {MOVED: "position"}
+    assert vs[MOVED].evidence["refit_offset_mm"] > 2.0
+    good = refit(3)
+    assert good is not None and good.ok and good.offset_mm < 1.0, good

@@ -40,6 +40,7 @@ def test_evaluation_numbers(report):
     assert ev["n_frames"] == 4 and ev["n_scenes"] == 2
     assert ev["pose"]["failed"] == 0
     assert ev["mean_iou"]["existence"]["mean_iou"] > 0.5
+    assert set(ev["resolvable"]) >= {"mean_iou", "verdicts", "views_below_limit"}
     assert ev["defect_free_frames_with_false_defect"] == 0.0
 
 

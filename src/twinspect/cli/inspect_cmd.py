@@ -183,13 +183,21 @@ def evaluate(
     from rich.table import Table
 
     t = Table(title=f"{dataset}: {report['n_scenes']} scenes, {report['n_frames']} frames")
-    for c in ("category", "mean IoU", "precision", "recall", "F1", "support"):
+    # resolvable: over the defects whose true size reaches the frame's detection limits (below: views left out)
+    for c in ("category", "IoU", "prec", "rec", "F1", "n", "IoU res", "F1 res", "below"):
         t.add_column(c)
     per = report["verdicts"]["per_category"]
+    res = report["resolvable"]
+
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
     for c, v in per.items():
-        iou = report["mean_iou"].get(c, {}).get("mean_iou")
-        t.add_row(c, "-" if iou is None else f"{iou:.3f}", f"{v['precision']:.3f}", f"{v['recall']:.3f}",
-                  f"{v['f1']:.3f}", str(v["support"]))
+        rv = res["verdicts"]["per_category"][c]
+        t.add_row(c, num(report["mean_iou"].get(c, {}).get("mean_iou")), num(v["precision"]), num(v["recall"]),
+                  num(v["f1"]), str(v["support"]), num(res["mean_iou"].get(c, {}).get("mean_iou")),
+                  num(rv["f1"]) if rv["support"] else "-", str(res["views_below_limit"].get(c, 0)))
     console.print(t)
-    console.print(f"mean F1 {report['verdicts']['mean_f1']}, defect-free frames with a false defect: "
-                  f"{report['defect_free_frames_with_false_defect']}")
+    console.print(f"mean F1 {num(report['verdicts']['mean_f1'])} (over the defects the frames resolve: "
+                  f"{num(res['verdicts']['mean_f1'])}); defect-free frames with a false defect: "
+                  f"{num(report['defect_free_frames_with_false_defect'])}")

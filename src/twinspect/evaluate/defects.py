@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from twinspect.evaluate.resolvable import defect_part, defect_size, part_radii_mm, resolvable
+
 __all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
 
 CATEGORIES = ("deformation", "crack", "existence", "position", "type", "color")
@@ -119,6 +121,11 @@ class _Tally:
     timings: dict = field(default_factory=lambda: defaultdict(list))
     scene_pairs: list = field(default_factory=list)
     peak_rss: list = field(default_factory=list)
+    # over the defects the frame resolves (twinspect.evaluate.resolvable): pairs and masks without the others
+    resolved_pairs: list = field(default_factory=list)
+    below_limit: list = field(default_factory=list)  # (scene, image, category) of defects below the frame's limits
+    resolved_masks_skip: set = field(default_factory=set)  # (scene, image id, category) left out of the IoU
+    radii: list = field(default_factory=list)  # per part, mm (what a turn moves its rim by)
 
 
 def _scene_truth(scene: Path) -> tuple[dict[int, str], bool]:
@@ -126,13 +133,30 @@ def _scene_truth(scene: Path) -> tuple[dict[int, str], bool]:
     info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
     truth = {}
     for d in info.get("defects", []):
-        truth[d["coil"] + 1] = d["category"]
+        truth[defect_part(d)] = d["category"]
         if d["category"] == "type":
-            truth[d["swapped_with"] + 1] = "type"
+            truth[defect_part({"part": d["swapped_with"]} if "part" in d else {"coil": d["swapped_with"]})] = "type"
     return truth, bool(info) and not info.get("defects")
 
 
-def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose, pts) -> dict:
+def _scene_sizes(scene: Path, radii: list[float]) -> dict[int, tuple[str, dict[str, float]]]:
+    """Per defective part: its category and true size (:func:`~twinspect.evaluate.resolvable.defect_size`)."""
+    info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
+    out = {}
+    for d in info.get("defects", []):
+        p = defect_part(d)
+        out[p] = (d["category"], defect_size(d, radii[p] if 0 <= p < len(radii) else 0.0))
+    return out
+
+
+def _below_limits(res: dict, sizes: dict[int, tuple[str, dict[str, float]]]) -> set[int]:
+    """The defective parts whose true size is below the limits this frame's result records for them."""
+    limits = {v["part_index"]: (v.get("evidence") or {}).get("limits") for v in res["verdicts"]}
+    return {p for p, (cat, size) in sizes.items() if not resolvable(cat, size, limits.get(p))}
+
+
+def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose, pts,
+              below: frozenset[int] | set[int] = frozenset(), key: tuple[int, int] = (-1, -1)) -> dict:
     """Count one frame's result: verdict pairs, timings, memory, pose error; return its view for combining."""
     from twinspect.core.pose import Pose
     from twinspect.evaluate.pose_metrics import add, rotation_error_deg, translation_error_mm
@@ -140,7 +164,12 @@ def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose
     view, any_defect = {}, False
     for v in res["verdicts"]:
         p = v["verdict"]
-        tally.pairs.append((labels.get(v["part_index"], "ok"), p))
+        gt = labels.get(v["part_index"], "ok")
+        tally.pairs.append((gt, p))
+        if v["part_index"] in below:
+            tally.below_limit.append((*key, gt))
+        else:
+            tally.resolved_pairs.append((gt, p))
         view[v["part_index"]] = (p, float(v.get("score", 1.0)))
         any_defect |= p in CATEGORIES
     if defect_free:
@@ -178,6 +207,7 @@ def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) 
     gt_labels = _gt_part_labels(gt_file, tree)
     scene_gt = read_scene_gt(scene / "scene_gt.json")
     truth, defect_free = _scene_truth(scene)
+    sizes = _scene_sizes(scene, tally.radii)
     name_to_index = {p.name: p.index for p in model.parts}
     views = []
     for im in gt_file.images:
@@ -187,10 +217,28 @@ def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) 
         labels = {name_to_index.get(k[1], -1) if isinstance(k, tuple) else k: v
                   for k, v in gt_labels.get(im.id, {}).items()}
         gt_pose = scene_gt[im.im_id][0].pose if im.im_id in scene_gt else None
-        views.append(_add_view(tally, json.loads(res_path.read_text()), labels, defect_free, gt_pose, pts))
+        res = json.loads(res_path.read_text())
+        below = _below_limits(res, sizes)
+        if below:
+            cats = {labels.get(p) for p in below}
+            tally.resolved_masks_skip.update((sid, im.id, c) for c in cats if c is not None)
+        views.append(_add_view(tally, res, labels, defect_free, gt_pose, pts, below, (sid, im.im_id)))
     combined = combine_views(views)
     for part in range(len(model.parts)):
         tally.scene_pairs.append((truth.get(part, "ok"), combined.get(part, "unknown")))
+
+
+def _resolvable_report(tally: _Tally) -> dict:
+    """The figures over the defects each frame resolves, and how many views of each category fell below."""
+    gt = {k: {c: m for c, m in cats.items() if (*k, c) not in tally.resolved_masks_skip}
+          for k, cats in tally.gt_masks.items()}
+    below: dict[str, int] = defaultdict(int)
+    for *_, cat in tally.below_limit:
+        below[cat] += 1
+    return {"mean_iou": category_mean_iou(gt, tally.pred_masks), "verdicts": verdict_scores(tally.resolved_pairs),
+            "views_below_limit": dict(sorted(below.items())),
+            "note": "defects whose true size (scene_info.json) is below the detection limits that the frame's result "
+                    "records for the part are left out (twinspect.evaluate.resolvable)"}
 
 
 def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diameter_mm: float) -> dict:
@@ -217,6 +265,7 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
         },
         "latency_ms": {k: {"median": _pct(v, 50), "p95": _pct(v, 95), "n": len(v)}
                        for k, v in sorted(tally.timings.items())},
+        "resolvable": _resolvable_report(tally),
         "peak_rss_mb": max(tally.peak_rss) if tally.peak_rss else None,
         "n_frames": len(rows),
     }
@@ -235,7 +284,7 @@ def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.Path
     scenes = sorted((dataset / "scenes").glob("[0-9]*"))
     if not scenes:
         raise TwinspectError(f"{dataset}: no scenes/NNNNNN folders found")
-    tally = _Tally()
+    tally = _Tally(radii=part_radii_mm(model))
     for n_scene, scene in enumerate(scenes):
         _add_scene(tally, scene, predictions, tree, model, pts)
         if progress:

@@ -23,6 +23,7 @@ import numpy as np
 from twinspect.core.pose import Pose
 from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene, look_at
 from twinspect.synth.motor import (
+    CRACK_WIDTH_MM,
     WRONG_COLORS,
     MotorParams,
     PartGeometry,
@@ -145,8 +146,10 @@ def _defective_parts(plan: dict, p: MotorParams, rng: np.random.Generator):
             m["volume_cm3"] = (parts[i].solid.volume() - before) / 1000.0
         elif cat == "crack":
             nominal = parts[i].solid
-            parts[i], cutter = cut_crack(parts[i], p, d["coil"], d["depth_mm"], rng)
+            width = float(d.get("width_mm", CRACK_WIDTH_MM))
+            parts[i], cutter = cut_crack(parts[i], p, d["coil"], d["depth_mm"], rng, width)
             m["depth_mm"] = crack_depth_mm(nominal, cutter)
+            m["width_mm"] = width
             m["volume_cm3"] = (nominal.volume() - parts[i].solid.volume()) / 1000.0
         elif cat == "existence":
             parts[i] = PartGeometry(parts[i].name, parts[i].type, parts[i].color, None, parts[i].meta)

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from manifold3d import Manifold
 
 __all__ = ["MotorParams", "COIL_COLORS", "WRONG_COLORS", "PartGeometry", "motor_parts", "assemble",
-           "write_motor_assembly", "add_blob", "cut_crack", "crack_depth_mm"]
+           "write_motor_assembly", "add_blob", "cut_crack", "crack_depth_mm", "CRACK_WIDTH_MM"]
 
 # 12 coil albedos, far apart in CIELAB (sRGB 0-255)
 COIL_COLORS = (
@@ -196,8 +196,11 @@ def add_blob(coil: PartGeometry, p: MotorParams, slot: int, volume_cm3: float, r
     return PartGeometry(coil.name, coil.type, coil.color, solid, {**coil.meta, "blob_mm": [foot_a, foot_b, height]})
 
 
+CRACK_WIDTH_MM = 2.0  # the paper's fractures: a couple of millimetres wide
+
+
 def cut_crack(coil: PartGeometry, p: MotorParams, slot: int, depth_mm: float, rng: np.random.Generator,
-              width_mm: float = 2.0):
+              width_mm: float = CRACK_WIDTH_MM):
     """A straight fracture ``width_mm`` wide and ``depth_mm`` deep cut from the coil's top across one side."""
     from manifold3d import Manifold
 

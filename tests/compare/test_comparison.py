@@ -154,21 +154,54 @@ def test_ignore_box_validation_and_assembly(tmp_path):
 
 
 def test_bleeding_depth_edges_are_not_missing_material(twin):
-    """A sensor whose depth edges bleed (the 2 px inside the silhouette read the table, 60 mm behind) is
-    recognised: the band is measured, and nothing is reported; with the band off, the rim is reported."""
+    """A sensor whose depth edges bleed (the 2 px inside the silhouette read 60 mm behind) is recognised: the band
+    is measured, and at the outline, where the table lies behind, nothing is reported; inside the outline, where
+    the twin itself says what lies within reach, only a deviation beyond all of it is (60 mm is); with the band
+    off, the whole rim is reported."""
+    import cv2
+
     from twinspect.compare import silhouette_distance_px
 
     frame = _frame()
     d = silhouette_distance_px(twin.depth_mm)
     rim = twin.mask & (d <= 2) & (frame.depth_mm > 0)
+    to_background = cv2.distanceTransform(twin.mask.astype(np.uint8), cv2.DIST_L2, 5)
+    outline, inner = twin.mask & (to_background <= 2.5), twin.mask & (to_background > 4.5)
     depth = frame.depth_mm.copy()
     depth[rim] += 60.0
     bled = RGBDFrame(frame.rgb, depth, frame.intrinsics)
     c = compare_frame(twin, bled)
     assert c.silhouette_band_px == 2
-    assert not c.regions_of("farther") and not (c.farther_raw & rim).any()
+    assert not (c.farther_raw & rim & outline).any()
+    assert (c.farther_raw & rim & inner).sum() > 0.5 * (rim & inner).sum()
     off = compare_frame(twin, bled, CompareConfig(silhouette_band_px=0))
     assert off.silhouette_band_px == 0 and (off.farther_raw & rim).sum() > 0.5 * rim.sum()
     assert compare_frame(twin, frame).silhouette_band_px == 0  # the simulated sensor drops edges, no bleeding
     with pytest.raises(ValueError, match="silhouette_band_px"):
         CompareConfig(silhouette_band_px=-1)
+
+
+def test_inside_the_edge_band_depth_within_reach_is_bleeding_and_beyond_it_a_defect(twin):
+    """The near side of each depth step reads the farthest depth within 2 px (a structured-light sensor's
+    bleeding): nothing reported. A blob standing 10 mm proud on a coil's rim, inside that band, still is."""
+    import cv2
+
+    from twinspect.compare import silhouette_distance_px
+
+    frame = _frame()
+    d = silhouette_distance_px(twin.depth_mm)
+    band = twin.mask & (d <= 2)
+    farthest = cv2.dilate(frame.depth_mm, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    depth = frame.depth_mm.copy()
+    depth[band] = farthest[band]
+    cfg = CompareConfig(silhouette_band_px=2)
+    c = compare_frame(twin, RGBDFrame(frame.rgb, depth, frame.intrinsics), cfg)
+    assert not (c.farther_raw & band).any() and not (c.nearer_raw & band).any()
+    coil = (twin.part_id == 3) & band & (np.abs(frame.depth_mm - twin.depth_mm) < 1.0)  # the coil itself seen
+    ys, xs = np.nonzero(coil)
+    yy, xx = np.mgrid[: depth.shape[0], : depth.shape[1]]
+    blob = coil & (np.hypot(yy - ys[len(ys) // 2], xx - xs[len(xs) // 2]) < 4)
+    assert blob.sum() >= 5
+    depth[blob] = frame.depth_mm[blob] - 6.0  # seen on the coil itself
+    c = compare_frame(twin, RGBDFrame(frame.rgb, depth, frame.intrinsics), cfg)
+    assert (c.nearer_raw & blob).sum() > 0.5 * blob.sum()

@@ -373,8 +373,12 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
                    _bleed_band(dist, farther_base, usable, render.part_id, cfg.max_silhouette_band_px))
         if band_px > 0:
             bleed = twin & (dist <= band_px)
-            nearer_raw &= ~bleed
-            farther_raw &= ~bleed
+            # in the band the sensor mixes the depths within band_px of the edge, i.e. up to band_px + 1 from the
+            # pixel across it: only a deviation beyond all of them is real
+            band_far, band_near = shift_deviation_bounds_mm(render.depth_mm, max(band_px + 1, shift_px))
+            with np.errstate(invalid="ignore"):
+                nearer_raw = (nearer_raw & ~bleed) | (bleed & usable & (dd.signed_mm < -(thr_map + band_near)))
+                farther_raw = (farther_raw & ~bleed) | (bleed & usable & (dd.signed_mm > thr_map + band_far))
     return _DepthCandidates(nearer_unbanded, occluded, usable, thr, far_tol, near_tol, nearer_raw, farther_raw, bleed,
                             band_px)
 

@@ -121,34 +121,17 @@ def _least_vacated_fraction(st: JudgeState, p: int, exp: np.ndarray) -> float:
     return float(min(1.0, lim.offset_mm / max(size_mm, 1e-9)))
 
 
-def judge_missing_or_moved(st: JudgeState) -> None:
-    """``existence`` / ``position``: parts whose expected pixels see a surface farther than the twin.
-
-    A displaced (shifted or rotated) part leaves farther pixels where it should be and shows nearer pixels,
-    standing out by about its relief, just outside (or inside, over its own hole or side faces) its expected
-    region; a missing part only leaves farther pixels, on most of its region. Nearer pixels are owned by the
-    nearest candidate that stands out of its surroundings (positive relief). Farther pixels without nearer
-    ones on a small fraction of the part are left to the crack rule (unless the band is wider than a crack:
-    a displaced part whose copy is not in view).
-    """
+def _displacement_evidence(st: JudgeState, cands: list[int]) -> dict[int, tuple[Any, ...]]:
+    """Per candidate part: its window, expected, farther and owned nearer pixels (inside and in the ring around
+    it), their counts, the farther share of its judgeable pixels and its relief."""
     cfg, cmp = st.cfg, st.cmp
-    cands = []
-    for p in range(st.n):
-        if p in st.verdict or st.evidence[p]["valid_px"] == 0:
-            continue
-        y0, y1, x0, x1 = st.bbox[p]
-        n_far = int((st.expected[p][y0:y1, x0:x1] & cmp.farther_raw[y0:y1, x0:x1]).sum())
-        if n_far >= max(st.area_px(cfg.position_min_area_mm2, p), 1.0):
-            cands.append(p)
-    if not cands:
-        return
     relief = {p: st.relief_mm(p) for p in cands}
     # only a part standing out of its surroundings shows a nearer copy when moved (not, e.g., a base plate
     # under the other parts: the nearer pixels on it are theirs)
     movers = [p for p in cands if np.isfinite(relief[p]) and relief[p] > cmp.depth_threshold_mm]
     owner = _owners(st, movers)
     standing = _standing_still(st, movers) if cmp.nearer_unbanded is not None else None
-    info = {}
+    info: dict[int, tuple[Any, ...]] = {}
     for p in cands:
         reach = cfg.position_search_mm * st.px_per_mm[p]
         win = st.window(p, reach + 2)
@@ -174,6 +157,31 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         n_far, n_near = int(far.sum()), int(own.sum())
         n_valid = int((exp & cmp.depth_judgeable[win]).sum())
         info[p] = (win, exp, far, own, ring_near, n_far, n_near, n_far / max(n_valid, 1), relief[p])
+    return info
+
+
+def judge_missing_or_moved(st: JudgeState) -> None:
+    """``existence`` / ``position``: parts whose expected pixels see a surface farther than the twin.
+
+    A displaced (shifted or rotated) part leaves farther pixels where it should be and shows nearer pixels,
+    standing out by about its relief, just outside (or inside, over its own hole or side faces) its expected
+    region; a missing part only leaves farther pixels, on most of its region. Nearer pixels are owned by the
+    nearest candidate that stands out of its surroundings (positive relief). Farther pixels without nearer
+    ones on a small fraction of the part are left to the crack rule (unless the band is wider than a crack:
+    a displaced part whose copy is not in view).
+    """
+    cfg, cmp = st.cfg, st.cmp
+    cands = []
+    for p in range(st.n):
+        if p in st.verdict or st.evidence[p]["valid_px"] == 0:
+            continue
+        y0, y1, x0, x1 = st.bbox[p]
+        n_far = int((st.expected[p][y0:y1, x0:x1] & cmp.farther_raw[y0:y1, x0:x1]).sum())
+        if n_far >= max(st.area_px(cfg.position_min_area_mm2, p), 1.0):
+            cands.append(p)
+    if not cands:
+        return
+    info = _displacement_evidence(st, cands)
     for p in sorted(info, key=lambda q: -info[q][7]):
         win, exp, far, own, ring_near, n_far, n_near, far_frac, relief_p = info[p]
         far_dev = float(np.nanmean(st.signed[win][far]))

@@ -396,6 +396,18 @@ def _pick_coloured_twin(scene: _Scene, model: TwinModel, renderer: Renderer, bes
     return best, [best] + sym[1:], ratio
 
 
+def _refine_best(scene: _Scene, model: TwinModel, renderer: Renderer, cands: list[PoseCandidate],
+                 config: InitialPoseConfig) -> list[PoseCandidate]:
+    """The ``keep_best`` highest-scoring hypotheses refined and rescored, best first (those that refine)."""
+    cands.sort(key=lambda c: -c.score)
+    refined = []
+    for c in cands[: config.keep_best]:
+        rc = _refine_and_score(scene, model, renderer, c.pose, config.final_icp, config, c.method)
+        if rc is not None:
+            refined.append(rc)
+    return sorted(refined, key=lambda c: -c.score)
+
+
 def estimate_initial_pose(
     frame: RGBDFrame,
     model: TwinModel,
@@ -450,13 +462,7 @@ def estimate_initial_pose(
     cands, n_hyp = _generate(scene, model, renderer, config)
     if not cands:
         return fail("no hypothesis could be refined", n_hyp)
-    cands.sort(key=lambda c: -c.score)
-    refined = []
-    for c in cands[: config.keep_best]:
-        rc = _refine_and_score(scene, model, renderer, c.pose, config.final_icp, config, c.method)
-        if rc is not None:
-            refined.append(rc)
-    refined.sort(key=lambda c: -c.score)
+    refined = _refine_best(scene, model, renderer, cands, config)
     if not refined:
         return fail("no candidate survived the full refinement", n_hyp, cands)
     best = refined[0]

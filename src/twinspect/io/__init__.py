@@ -15,13 +15,15 @@ from twinspect.io.bop import (
     write_scene_camera,
     write_scene_gt,
 )
-from twinspect.io.images import read_depth, read_rgb, write_depth, write_rgb
+from twinspect.io.images import decode_depth, decode_rgb, read_depth, read_rgb, write_depth, write_rgb
 
 __all__ = [
     "GTInstance",
     "SceneCamera",
     "atomic_write_bytes",
     "atomic_write_text",
+    "decode_depth",
+    "decode_rgb",
     "image_path",
     "load_bop_frame",
     "read_camera_json",

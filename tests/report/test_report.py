@@ -61,16 +61,27 @@ def test_report_renders_in_headless_chromium(report):
         page.on("requestfailed", lambda r: problems.append(f"failed: {r.url}"))
         page.goto(index.as_uri())
         assert page.locator("#summary-table tr").count() == 7  # header + six categories
+        banners = page.locator("#scenes .banner")
+        assert banners.count() == 2  # one per scene, views combined
+        assert set(banners.evaluate_all("bs => bs.map(b => b.dataset.banner)")) <= {"PASS", "FAIL", "CANNOT TELL"}
         assert page.evaluate("Array.from(document.images).every(i => i.complete && i.naturalWidth > 0)")
         page.screenshot(path=str(ARTIFACTS / "report_index.png"), full_page=True)
         frame_links = page.locator("#frames a")
         assert frame_links.count() == 4
         frame_links.first.click()
         page.wait_for_load_state("load")
-        n_images = page.evaluate("document.images.length")
-        assert n_images == 5, n_images  # rgb, render, depth + colour heatmaps, overlay
+        n_images, n_crops = page.evaluate("document.images.length"), page.locator("figure.crop").count()
+        assert n_images == 5 + n_crops, n_images  # rgb, render, depth + colour heatmaps, overlay, defect crops
         assert page.evaluate("Array.from(document.images).every(i => i.complete && i.naturalWidth > 0)")
         assert page.locator("#verdicts tr").count() == 14  # header + 13 parts
+        words = page.locator("#verdicts td.words").all_inner_texts()
+        assert all("=" not in w for w in words), words  # evidence in words, not a key=value dump
+        verdicts = page.locator("#verdicts tr td:nth-child(3)").all_inner_texts()
+        n_defects = sum(v not in ("ok", "unknown") for v in verdicts)
+        assert verdicts[:n_defects] == [v for v in verdicts if v not in ("ok", "unknown")]  # defects first
+        assert n_crops == n_defects and page.locator(".banner").count() == 1
+        expect = "FAIL" if n_defects else ("CANNOT TELL" if "unknown" in verdicts else "PASS")
+        assert page.locator(".banner").get_attribute("data-banner") == expect
         page.screenshot(path=str(ARTIFACTS / "report_frame.png"), full_page=True)
         browser.close()
     assert not problems, problems

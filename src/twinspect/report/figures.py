@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["heatmap_png", "overlay_png", "histogram_png", "save_png_bytes"]
+__all__ = ["heatmap_png", "heatmap_fast_png", "overlay_png", "histogram_png", "save_png_bytes", "defect_crop",
+           "defect_crop_png"]
 
 VERDICT_COLORS = {
     "existence": (255, 60, 60), "position": (255, 160, 0), "type": (200, 80, 255), "color": (255, 0, 200),
@@ -112,3 +113,100 @@ def histogram_png(series: dict[str, np.ndarray], path: str | os.PathLike[str], x
     if title:
         ax.set_title(title, fontsize=10)
     return atomic_write_bytes(path, save_png_bytes(fig))
+
+
+def _colour_bar(height: int, vmax: float, label: str, cmap: int) -> np.ndarray:
+    """A vertical colour bar (RGB uint8, 70 px wide) from 0 at the bottom to ``vmax`` at the top, labelled."""
+    import cv2
+
+    bar = np.full((height, 70, 3), 255, np.uint8)
+    top, bottom = 24, height - 12
+    ramp = np.linspace(255, 0, max(bottom - top, 2)).astype(np.uint8)[:, None]
+    colours = cv2.cvtColor(cv2.applyColorMap(ramp, cmap), cv2.COLOR_BGR2RGB)
+    bar[top:bottom, 4:18] = colours[: bottom - top]
+    for frac in (0.0, 0.5, 1.0):
+        y = int(round(bottom - frac * (bottom - top - 1)))
+        cv2.putText(bar, f"{frac * vmax:.3g}", (21, min(max(y + 4, top + 8), bottom)), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(bar, label, (2, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+    return bar
+
+
+def heatmap_fast_png(values: np.ndarray, path: str | os.PathLike[str], label: str, vmax: float,
+                     background: np.ndarray | None = None, cmap: str = "inferno", title: str | None = None) -> Path:
+    """:func:`heatmap_png` drawn with OpenCV in milliseconds (for the station service): the same colour maps,
+    NaN shown as the dimmed background, a colour bar in the unit of ``label`` (ASCII only)."""
+    import cv2
+
+    from twinspect.io.images import write_rgb
+
+    cv_map = {"inferno": cv2.COLORMAP_INFERNO, "viridis": cv2.COLORMAP_VIRIDIS}.get(cmap, cv2.COLORMAP_INFERNO)
+    vmax = max(float(vmax), 1e-6)
+    finite = np.isfinite(values)
+    scaled = np.clip(np.where(finite, values, 0.0) / vmax * 255.0, 0, 255).astype(np.uint8)
+    img = cv2.cvtColor(cv2.applyColorMap(scaled, cv_map), cv2.COLOR_BGR2RGB)
+    base = (background.astype(np.float32) * 0.35).astype(np.uint8) if background is not None \
+        else np.zeros_like(img)
+    img = np.where(finite[..., None], img, base)
+    if title:
+        cv2.putText(img, title, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    out = np.concatenate([img, _colour_bar(img.shape[0], vmax, label, cv_map)], axis=1)
+    return write_rgb(path, np.ascontiguousarray(out))
+
+
+def defect_crop(rgb: np.ndarray, mask: np.ndarray, verdict: str, size: int = 240, margin: float = 0.6,
+                min_px: int = 24) -> tuple[np.ndarray, float]:
+    """A zoomed crop of the camera image around one defect, its outline drawn in the verdict's colour.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8
+    mask : (H, W) bool
+        The defect's pixels (empty: the crop is the whole image).
+    verdict : str
+        Picks the outline colour (as in :func:`overlay_png`).
+    size : int
+        The longer side of the crop, px.
+    margin : float
+        Context around the defect's box, as a fraction of its longer side (at least 12 px).
+    min_px : int
+        Smallest box side shown (a tiny defect is shown with its surroundings).
+
+    Returns
+    -------
+    crop : (h, w, 3) uint8
+    zoom : float
+        Crop pixels per camera pixel.
+    """
+    import cv2
+
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0:
+        y0, y1, x0, x1 = 0, h, 0, w
+    else:
+        side = max(int(ys.max() - ys.min() + 1), int(xs.max() - xs.min() + 1), min_px)
+        pad = max(int(margin * side), 12)
+        cy, cx = (int(ys.min()) + int(ys.max())) // 2, (int(xs.min()) + int(xs.max())) // 2
+        half = side // 2 + pad
+        y0, y1 = max(cy - half, 0), min(cy + half + 1, h)
+        x0, x1 = max(cx - half, 0), min(cx + half + 1, w)
+    crop = np.ascontiguousarray(rgb[y0:y1, x0:x1])
+    zoom = size / max(y1 - y0, x1 - x0)
+    big = cv2.resize(crop, (max(int(round((x1 - x0) * zoom)), 1), max(int(round((y1 - y0) * zoom)), 1)),
+                     interpolation=cv2.INTER_NEAREST if zoom >= 2 else cv2.INTER_AREA)
+    small = np.ascontiguousarray(mask[y0:y1, x0:x1]).astype(np.uint8)
+    sub = cv2.resize(small, (big.shape[1], big.shape[0]), interpolation=cv2.INTER_NEAREST)
+    contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    col = tuple(int(c) for c in VERDICT_COLORS.get(verdict, (255, 255, 255)))
+    cv2.drawContours(big, contours, -1, col, 2)
+    return big, float(zoom)
+
+
+def defect_crop_png(rgb: np.ndarray, mask: np.ndarray, verdict: str, path: str | os.PathLike[str],
+                    size: int = 240) -> tuple[Path, float]:
+    """Write :func:`defect_crop` as a PNG; returns the path and the zoom."""
+    from twinspect.io.images import write_rgb
+
+    crop, zoom = defect_crop(rgb, mask, verdict, size)
+    return write_rgb(path, crop), zoom

@@ -18,7 +18,7 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from twinspect.cli import bench, calibrate_cmd, demo, inspect_cmd, synth_cmd, train_cmd
+    from twinspect.cli import bench, calibrate_cmd, demo, inspect_cmd, serve_cmd, synth_cmd, train_cmd
 
     app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
     app.command("demo")(demo.demo)
@@ -27,6 +27,7 @@ def _register() -> None:
     app.command("evaluate")(inspect_cmd.evaluate)
     app.command("calibrate")(calibrate_cmd.calibrate)
     app.command("train-detector")(train_cmd.train_detector)
+    app.command("serve")(serve_cmd.serve)
     import importlib
 
     annotations_cli = importlib.import_module("twinspect.cli.annotations")

@@ -1,0 +1,278 @@
+"""A worker process of the station service: one Inspector (model, renderer with its GL context, detector), made in
+the process that uses it, inspecting one frame at a time.
+
+Protocol on its pipe (pickled tuples): the worker sends ``("ready", info)`` once, then for every :class:`Job` it
+receives ``("result", id, record, decode_ms)`` or ``("bad", id, status, message)`` as soon as the verdicts are
+known, and is ready for the next frame; a thread writes the frame's images meanwhile and then sends
+``("images", id, names)``. ``None`` (or the pipe closing: the service died) ends it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from twinspect.core.errors import FrameError, TwinspectError
+
+if TYPE_CHECKING:
+    from twinspect.core.camera import CameraIntrinsics
+    from twinspect.core.frame import RGBDFrame
+    from twinspect.inspect.pipeline import InspectionResult, Inspector
+
+__all__ = ["Job", "Outcome", "run_job", "unknown_result", "image_links", "write_images", "worker_main"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Job:
+    """One frame to inspect: the uploaded bytes as sent, the depth scale, an initial pose and the answer's extras.
+
+    ``initial_pose`` is ``(R (9 values, row-major), t_mm (3))`` or None; ``pose_source`` is ``external`` or
+    ``carried``. ``extra`` goes into the result record as is.
+    """
+
+    id: str
+    rgb: bytes
+    depth: bytes
+    depth_scale: float
+    initial_pose: tuple[list[float], list[float]] | None = None
+    pose_source: str = "external"
+    extra: dict[str, Any] = field(default_factory=dict)
+    images: bool = True
+    rgb_ext: str = "png"
+
+
+@dataclass
+class Outcome:
+    """What a job came to: ``status`` 200 with ``record`` (and the result and frame, for the images), or a 4xx
+    with ``message``."""
+
+    status: int
+    record: dict[str, Any] | None = None
+    message: str = ""
+    result: InspectionResult | None = None
+    frame: RGBDFrame | None = None
+    decode_ms: float = 0.0
+
+
+def unknown_result(parts: tuple[tuple[int, str, str], ...], reason: str, timings: dict[str, float] | None = None
+                   ) -> InspectionResult:
+    """An inspection result with every part ``unknown`` for ``reason`` (a frame the pipeline could not judge)."""
+    from twinspect.inspect.pipeline import InspectionResult
+    from twinspect.inspect.verdicts import PartVerdict
+
+    verdicts = [PartVerdict(i, name, typ, "unknown", 0.0, MappingProxyType({"reason": reason}), np.zeros((0, 0), bool))
+                for i, name, typ in parts]
+    return InspectionResult(None, "failed", "global", reason, None, None, None, None, verdicts,
+                            dict(timings or {"total": 0.0}))
+
+
+def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -> RGBDFrame:
+    """The frame from the uploaded bytes, decoded as the CLI reads files (both images at once when ``pool``)."""
+    from twinspect.core.frame import RGBDFrame
+    from twinspect.io.images import decode_depth, decode_rgb
+
+    if pool is None:
+        rgb, depth = decode_rgb(job.rgb, intr, "rgb"), decode_depth(job.depth, job.depth_scale, intr, "depth")
+    else:
+        f_rgb = pool.submit(decode_rgb, job.rgb, intr, "rgb")
+        f_depth = pool.submit(decode_depth, job.depth, job.depth_scale, intr, "depth")
+        rgb, depth = f_rgb.result(), f_depth.result()
+    return RGBDFrame(rgb, depth, intr)
+
+
+def image_links(res: InspectionResult, rgb_ext: str) -> dict[str, Any]:
+    """The images a frame gets (names in its folder): camera image, overlay, render, heatmaps, defect crops."""
+    names: dict[str, Any] = {"rgb": f"rgb.{rgb_ext}", "overlay": "overlay.png"}
+    if res.render is not None:
+        names["render"] = "render.png"
+    if res.comparison is not None:
+        names["depth_dev"], names["color_dev"] = "depth_dev.png", "color_dev.png"
+    crops = {v.part_name: f"crop_{v.part_name}_{v.verdict}.png" for v in res.defects
+             if v.mask is not None and v.mask.size and v.mask.any()}
+    if crops:
+        names["crops"] = crops
+    return names
+
+
+def run_job(inspector: Inspector, parts: tuple[tuple[int, str, str], ...], intr: CameraIntrinsics, job: Job,
+            pool: ThreadPoolExecutor | None = None) -> Outcome:
+    """Decode and inspect one frame. Bad images are a 4xx; a pipeline that fails gives ``unknown`` verdicts."""
+    from twinspect.core.pose import Pose
+    from twinspect.inspect.outputs import result_record
+    from twinspect.report.words import banner
+
+    t0 = time.perf_counter()
+    try:
+        frame = _decode(job, intr, pool)
+    except TwinspectError as exc:  # the wrong size is 422, an unreadable image 400
+        return Outcome(422 if isinstance(exc, FrameError) else 400, message=str(exc))
+    decode_ms = (time.perf_counter() - t0) * 1000
+    initial = None if job.initial_pose is None else Pose(np.reshape(job.initial_pose[0], (3, 3)),
+                                                         np.asarray(job.initial_pose[1], float))
+    try:
+        res = inspector.inspect(frame, initial_pose=initial, pose_source=job.pose_source)
+    except Exception as exc:  # a frame the pipeline cannot judge is answered, with unknown verdicts
+        log.exception("frame %s: the pipeline failed", job.id)
+        res = unknown_result(parts, f"the pipeline failed on this frame: {type(exc).__name__}: {exc}",
+                             {"total": (time.perf_counter() - t0) * 1000 - decode_ms})
+    record = result_record(res, job.extra)
+    record["banner"] = banner(record["verdicts"])
+    record["images"] = image_links(res, job.rgb_ext) if job.images else {}
+    return Outcome(200, record, result=res, frame=frame, decode_ms=decode_ms)
+
+
+def write_images(out: Outcome, job: Job, folder: Path) -> list[str]:
+    """Write the frame's images (atomically) into ``folder``: the upload as sent, overlay, render, fast heatmaps
+    with colour bars, a zoomed crop of each defect. Returns the names written."""
+    from twinspect.io.atomic import atomic_write_bytes
+    from twinspect.io.images import write_rgb
+    from twinspect.report.figures import defect_crop_png, heatmap_fast_png, overlay_png
+
+    res, frame = out.result, out.frame
+    assert res is not None and frame is not None and out.record is not None  # only for answered frames
+    names = out.record["images"]
+    atomic_write_bytes(folder / names["rgb"], job.rgb)
+    regions = [(v.mask, v.verdict, v.part_name) for v in res.defects if v.mask is not None and v.mask.size]
+    overlay_png(frame.rgb, regions, folder / names["overlay"],
+                title=None if res.pose is not None else f"pose failed: {res.reason}")
+    if res.render is not None:
+        write_rgb(folder / names["render"], res.render.rgb)
+    c = res.comparison
+    if c is not None:
+        depth = np.where(c.usable, c.depth.abs_mm, np.nan)
+        heatmap_fast_png(depth, folder / names["depth_dev"], "|dz| mm", max(3 * float(c.depth_threshold_mm), 3.0),
+                         frame.rgb, title=f"depth deviation, threshold {c.depth_threshold_mm:.2f} mm")
+        heatmap_fast_png(c.delta_e, folder / names["color_dev"], "dE", max(2 * float(c.delta_e_threshold), 20.0),
+                         frame.rgb, cmap="viridis", title=f"colour deviation, threshold dE {c.delta_e_threshold:.1f}")
+    for v in res.defects:
+        if v.part_name in names.get("crops", {}):
+            defect_crop_png(frame.rgb, np.asarray(v.mask, bool), v.verdict, folder / names["crops"][v.part_name])
+    return [n for k, n in names.items() if k != "crops"] + list(names.get("crops", {}).values())
+
+
+def _build(settings_dict: dict[str, Any]) -> tuple[Inspector, tuple[tuple[int, str, str], ...], CameraIntrinsics]:
+    from twinspect.cad import load_model
+    from twinspect.inspect import InspectConfig, Inspector
+    from twinspect.io.bop import read_camera_json
+    from twinspect.serve.settings import ServeSettings
+
+    s = ServeSettings.from_dict(settings_dict)
+    intr, _ = read_camera_json(s.camera)
+    model = load_model(s.model, unit=s.mesh_unit)
+    station = None
+    if s.station is not None:
+        from twinspect.inspect.station import read_station
+
+        station = read_station(s.station)
+    ins = Inspector(model, InspectConfig(renderer=s.renderer, detector=s.detector, method=s.method), station=station)
+    return ins, tuple((p.index, p.name, p.type) for p in model.parts), intr
+
+
+def _warm_up(ins: Inspector, intr: CameraIntrinsics, pool: ThreadPoolExecutor) -> None:
+    """Inspect the twin's own render once (with and without a pose), so the first real frame finds every stage
+    imported and every buffer made: the service answers it as fast as the next."""
+    from twinspect.core.frame import RGBDFrame
+    from twinspect.core.pose import Pose
+    from twinspect.io.images import decode_depth, decode_rgb, encode_png
+
+    try:
+        dist = max(500.0, 3.0 * float(np.ptp(ins.model.vertices_mm, axis=0).max()))
+        pose = Pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, dist]))
+        render = ins.renderer.render(pose, intr)
+        depth = np.where(render.mask, render.depth_mm, 0).astype(np.float32)
+        rgb_png, depth_png = encode_png(render.rgb), encode_png(np.rint(depth * 10).astype(np.uint16))
+        for _ in range(2):  # both decoding threads
+            f_rgb, f_depth = pool.submit(decode_rgb, rgb_png, intr), pool.submit(decode_depth, depth_png, 0.1, intr)
+            rgb, _ = f_rgb.result(), f_depth.result()
+        frame = RGBDFrame(rgb, depth, intr)
+        ins.inspect(frame, initial_pose=pose)
+        ins.inspect(frame)
+    except Exception:  # a warm-up is only a warm-up
+        log.debug("warm-up inspection failed", exc_info=True)
+
+
+class _ImageWriter:
+    """Writes the images of answered frames on a thread of the worker, while the worker takes the next frame;
+    at most two frames behind (then the worker waits: the images keep up)."""
+
+    def __init__(self, conn: Any, send: Any, out_dir: Path) -> None:
+        import queue
+        import threading
+
+        self._send, self._out_dir = send, out_dir
+        self._jobs: queue.Queue[tuple[Outcome, Job] | None] = queue.Queue(maxsize=2)
+        self._thread = threading.Thread(target=self._run, name="images", daemon=True)
+        self._thread.start()
+
+    def put(self, out: Outcome, job: Job) -> None:
+        self._jobs.put((out, job))
+
+    def _run(self) -> None:
+        while (item := self._jobs.get()) is not None:
+            out, job = item
+            written: list[str] = []
+            try:
+                written = write_images(out, job, self._out_dir / job.id)
+            except Exception:  # the answer stands; a missing image is reported by its link (404)
+                log.exception("frame %s: images not written", job.id)
+            if not self._send(("images", job.id, written)):
+                return
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._thread.join(60.0)
+
+
+def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
+    """The worker process: build the Inspector here (its GL context belongs to this process), then serve jobs."""
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which then stops its workers
+    try:
+        ins, parts, intr = _build(settings_dict)
+    except Exception as exc:  # reported to the service, which stops with this line
+        conn.send(("failed", f"{type(exc).__name__}: {exc}" if not isinstance(exc, TwinspectError) else str(exc)))
+        return
+    pool = ThreadPoolExecutor(2, thread_name_prefix="decode")
+    _warm_up(ins, intr, pool)
+    lock = threading.Lock()
+
+    def send(msg: tuple[Any, ...]) -> bool:
+        try:
+            with lock:
+                conn.send(msg)
+            return True
+        except (BrokenPipeError, EOFError, OSError):  # the service is gone
+            return False
+
+    send(("ready", {"renderer": type(ins.renderer).__name__, "detector": type(ins.detector).__name__}))
+    images = _ImageWriter(conn, send, Path(settings_dict["out"]) / "images")
+    with pool:
+        while True:
+            try:
+                job = conn.recv()
+            except (EOFError, OSError):
+                break
+            if job is None:
+                break
+            out = run_job(ins, parts, intr, job, pool)
+            if out.record is None:
+                ok = send(("bad", job.id, out.status, out.message))
+            else:
+                ok = send(("result", job.id, out.record, out.decode_ms))
+                if job.images:
+                    images.put(out, job)
+            if not ok:
+                break
+    images.close()
+    ins.close()

@@ -1,0 +1,73 @@
+"""SIGKILL the service while clients post: every answered frame is in the store after a restart, the others can be
+sent again, and no frame id is stored twice."""
+
+import http.client
+import json
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.serve.conftest import service_args
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "build" / "test-artifacts"
+pytestmark = pytest.mark.slow
+
+
+def _client_loop(svc, view, prefix, n, answered, unanswered, lock):
+    c = svc.client()
+    for j in range(n):
+        fid = f"{prefix}-{j}"
+        try:
+            status, _, answer = c.post_frame(view["rgb"], view["depth"], frame_id=fid, pose=view["pose"])
+        except (OSError, http.client.HTTPException):  # the service died: this frame and the rest got no answer
+            with lock:
+                unanswered.extend(f"{prefix}-{k}" for k in range(j, n))
+            return
+        with lock:
+            (answered.__setitem__(fid, answer) if status == 200 else unanswered.append(fid))
+    c.close()
+
+
+def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_data, tmp_path):
+    from twinspect.serve.client import ServiceProcess
+
+    out = tmp_path / "store"
+    args = service_args(station_data, out, "--workers", "2", "--queue", "8")
+    answered, unanswered, lock = {}, [], threading.Lock()
+    svc = ServiceProcess(args, log=tmp_path / "service.log").start()
+    threads = [threading.Thread(target=_client_loop, args=(svc, station_data["views"][c % 2], f"c{c}", 8, answered,
+                                                           unanswered, lock)) for c in range(3)]
+    for t in threads:
+        t.start()
+    deadline = time.monotonic() + 120
+    while len(answered) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    svc.kill()  # SIGKILL while the clients post
+    for t in threads:
+        t.join(60)
+    assert len(answered) >= 4 and unanswered, (len(answered), unanswered)
+    with ServiceProcess(args, log=tmp_path / "service.log") as again:
+        c = again.client()
+        try:
+            for fid, answer in answered.items():
+                status, stored = c.get_json(f"/results/{fid}")
+                assert status == 200 and stored == answer, fid
+            for fid in sorted(unanswered) + sorted(answered):  # every client resends what it has no answer to
+                view = station_data["views"][int(fid[1]) % 2]
+                status, headers, answer = c.post_frame(view["rgb"], view["depth"], frame_id=fid, pose=view["pose"])
+                assert status == 200 and answer["id"] == fid
+                if fid in answered:
+                    assert headers.get("twinspect-resent") == "true" and answer == answered[fid]
+        finally:
+            c.close()
+    db = sqlite3.connect(out / "results.sqlite")
+    ids = [r[0] for r in db.execute("SELECT id FROM frames")]
+    assert sorted(ids) == sorted(set(answered) | set(unanswered)) and len(ids) == len(set(ids)) == 24
+    assert db.execute("SELECT count(*) FROM parts").fetchone()[0] == 13 * len(ids)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    (ARTIFACTS / "kill_restart.json").write_text(json.dumps({"answered_before_kill": len(answered),
+                                                             "unanswered_resent": len(unanswered),
+                                                             "stored": len(ids), "stored_twice": 0}))

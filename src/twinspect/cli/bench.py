@@ -64,4 +64,41 @@ def render(
         console.print(f"{k}: {v}x")
 
 
+@app.command("serve")
+def serve(
+    dataset: Path | None = typer.Option(None, help="BOP-layout dataset (default: a synthetic VGA one, made here)."),
+    frames: int = typer.Option(20, min=1, help="Frames of the latency run."),
+    repeats: int = typer.Option(1, min=1, help="Times each frame is posted (each under a new frame id)."),
+    workers: list[int] = typer.Option(None, help="Worker counts of the throughput runs (default: 1 and 2)."),
+    clients: int = typer.Option(4, min=1, help="Concurrent clients of the throughput runs."),
+    per_client: int = typer.Option(6, min=1, help="Frames each client posts in a throughput run."),
+    pose: str = typer.Option("global", help="global (the service estimates the pose) or given (the ground-truth "
+                                            "pose is sent with each frame)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Latency of POST /inspect against the in-process Inspector.inspect on the same frames, and throughput."""
+    from twinspect.bench.serve import bench_serve
+
+    if pose not in ("global", "given"):
+        fail(f"--pose must be global or given, got {pose!r}")
+    if dataset is not None and not (dataset / "camera.json").is_file():
+        fail(f"--dataset {dataset}: no camera.json (expected a BOP-layout dataset)")
+    with progress_bar(quiet or json_out) as update:
+        report = bench_serve(dataset, frames, repeats, tuple(workers or (1, 2)), clients, per_client, pose, update)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    lat = report["latency"]
+    console.print(f"{report['frames']} frames {report['resolution']}, pose {report['pose']}: in process "
+                  f"{lat['inprocess_ms']['median']} ms median (p95 {lat['inprocess_ms']['p95']}), service "
+                  f"{lat['service_ms']['median']} ms (p95 {lat['service_ms']['p95']}); the service adds "
+                  f"{lat['added_ms']['median']} ms median (p95 {lat['added_ms']['p95']})")
+    for k, t in report["throughput"].items():
+        console.print(f"{k.replace('_', ' ')}, {t['clients']} clients: {t['frames_per_s']} frames/s "
+                      f"(latency {t['latency_ms']['median']} ms median)")
+
+
 _register_pose()

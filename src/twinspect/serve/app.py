@@ -184,8 +184,10 @@ def create_app(settings: ServeSettings, info: ServiceInfo, pool: WorkerPool, sto
             on_ready()
         try:
             yield
-        finally:
+        finally:  # uvicorn ends the process with the signal that stopped it: close here, not after run()
             service.events.closed.set()
+            await asyncio.to_thread(pool.close)
+            store.close()
 
     app = FastAPI(title="twinspect station service", version=__version__, lifespan=lifespan, docs_url="/docs",
                   redoc_url=None)

@@ -13,6 +13,7 @@ import asyncio
 import logging
 import math
 import multiprocessing
+import socket
 import statistics
 import threading
 import time
@@ -28,6 +29,19 @@ from twinspect.serve.worker import Job, worker_main
 __all__ = ["WorkerPool"]
 
 log = logging.getLogger(__name__)
+
+
+def _widen(conn: Any, size: int = 8 << 20) -> None:
+    """Let a frame (~1 MB of PNGs for VGA) pass the pipe in one write instead of several round trips through the
+    scheduler (the kernel caps the size at net.core.wmem_max / rmem_max)."""
+    s = socket.fromfd(conn.fileno(), socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, size)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    except OSError:
+        pass
+    finally:
+        s.close()
 
 
 @dataclass(eq=False)
@@ -67,6 +81,8 @@ class WorkerPool:
     # ------------------------------------------------------------------------------------------------
     def _spawn(self, index: int) -> _Worker:
         parent, child = self._ctx.Pipe()
+        _widen(parent)
+        _widen(child)
         proc = self._ctx.Process(target=worker_main, args=(child, self.settings.to_dict()), daemon=True,
                                  name=f"twinspect-worker-{index}")
         proc.start()
@@ -189,8 +205,8 @@ class WorkerPool:
         w.job_id, w.future = job.id, self._loop.create_future()
         fut = w.future
         t0 = time.perf_counter()
-        try:
-            await asyncio.to_thread(w.conn.send, job)
+        try:  # the worker waits in recv(): it takes the frame at once
+            w.conn.send(job)
         except (BrokenPipeError, OSError):
             pass  # the reader thread sees the pipe close and fails the future
         try:

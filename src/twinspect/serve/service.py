@@ -106,7 +106,7 @@ class Service:
         the upload took to read and check (for the answer's ``service_ms``)."""
         frame_id = up.frame_id or uuid.uuid4().hex
         while True:
-            stored = await asyncio.to_thread(self.store.get, frame_id)
+            stored = self.store.get(frame_id)  # an indexed read of the WAL reader: microseconds
             if stored is not None:
                 return stored, True
             pending = self._inflight.get(frame_id)
@@ -154,7 +154,7 @@ class Service:
         """The worker's job: the initial pose (given, or carried through the scene) and the answer's extras."""
         model_to_world, view = None, None
         if up.scene is not None:
-            model_to_world, view = await asyncio.to_thread(self.store.scene_state, up.scene)
+            model_to_world, view = self.store.scene_state(up.scene)
         initial, source = None, "external"
         if up.pose is not None:
             initial = up.pose
@@ -213,6 +213,8 @@ class Service:
         from twinspect.serve.page import render_panels
 
         self.recent.appendleft(record)
+        if not self.events.listeners:
+            return
         try:
             self.events.publish("frame", {"id": record["id"], "seq": record.get("seq"), "banner": record["banner"],
                                           **render_panels(record, list(self.recent), self.settings.recent)})

@@ -53,7 +53,9 @@ CREATE TABLE IF NOT EXISTS scenes (scene TEXT PRIMARY KEY, model_to_world TEXT N
 
 
 class Store:
-    """The SQLite store; thread-safe (one connection behind a lock; call it from worker threads, not the loop).
+    """The SQLite store; thread-safe. Writes go through one connection behind a lock (each commit waits for the
+    disk: call :meth:`put` off the event loop); reads use a second connection (WAL readers do not wait for the
+    writer), fast enough for the loop.
 
     Parameters
     ----------
@@ -66,13 +68,14 @@ class Store:
     def __init__(self, out: Path, model_name: str) -> None:
         self.path = Path(out) / "results.sqlite"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
+        self._lock, self._read_lock = threading.Lock(), threading.Lock()
         try:
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(_SCHEMA)
+            self._reader = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         except sqlite3.DatabaseError as exc:
             raise DataFormatError(f"{self.path}: not a usable SQLite store ({exc})") from None
         self._check_meta(model_name)
@@ -93,7 +96,8 @@ class Store:
                                   f"inspects {model_name!r}; give another --out")
 
     def close(self) -> None:
-        with self._lock:
+        with self._lock, self._read_lock:
+            self._reader.close()
             self._db.close()
 
     # ------------------------------------------------------------------------------------------------
@@ -135,9 +139,9 @@ class Store:
 
     def scene_state(self, scene: str) -> tuple[dict[str, list[float]] | None, int]:
         """The object's place in the world of ``scene`` (None before a view had a pose) and its views so far."""
-        with self._lock:
-            row = self._db.execute("SELECT model_to_world FROM scenes WHERE scene = ?", (scene,)).fetchone()
-            n = self._db.execute("SELECT count(*) FROM frames WHERE scene = ?", (scene,)).fetchone()[0]
+        with self._read_lock:
+            row = self._reader.execute("SELECT model_to_world FROM scenes WHERE scene = ?", (scene,)).fetchone()
+            n = self._reader.execute("SELECT count(*) FROM frames WHERE scene = ?", (scene,)).fetchone()[0]
         return (None if row is None else json.loads(row[0])), int(n)
 
     # ------------------------------------------------------------------------------------------------
@@ -147,28 +151,28 @@ class Store:
 
     def get(self, frame_id: str) -> dict[str, Any] | None:
         """The stored answer of ``frame_id`` (with its ``seq``), or None."""
-        with self._lock:
-            row = self._db.execute("SELECT seq, record FROM frames WHERE id = ?", (frame_id,)).fetchone()
+        with self._read_lock:
+            row = self._reader.execute("SELECT seq, record FROM frames WHERE id = ?", (frame_id,)).fetchone()
         return None if row is None else self._record(row)
 
     def since(self, seq: int | None = None, after_time: float | None = None, limit: int = 100
               ) -> list[dict[str, Any]]:
         """Answers after sequence number ``seq`` or received after ``after_time`` (unix s), oldest first."""
-        with self._lock:
+        with self._read_lock:
             if after_time is not None:
-                rows = self._db.execute("SELECT seq, record FROM frames WHERE received_at > ? ORDER BY seq LIMIT ?",
+                rows = self._reader.execute("SELECT seq, record FROM frames WHERE received_at > ? ORDER BY seq LIMIT ?",
                                         (after_time, limit)).fetchall()
             else:
-                rows = self._db.execute("SELECT seq, record FROM frames WHERE seq > ? ORDER BY seq LIMIT ?",
+                rows = self._reader.execute("SELECT seq, record FROM frames WHERE seq > ? ORDER BY seq LIMIT ?",
                                         (seq or 0, limit)).fetchall()
         return [self._record(r) for r in rows]
 
     def latest(self, n: int) -> list[dict[str, Any]]:
         """The last ``n`` answers, newest first."""
-        with self._lock:
-            rows = self._db.execute("SELECT seq, record FROM frames ORDER BY seq DESC LIMIT ?", (n,)).fetchall()
+        with self._read_lock:
+            rows = self._reader.execute("SELECT seq, record FROM frames ORDER BY seq DESC LIMIT ?", (n,)).fetchall()
         return [self._record(r) for r in rows]
 
     def count(self) -> int:
-        with self._lock:
-            return int(self._db.execute("SELECT count(*) FROM frames").fetchone()[0])
+        with self._read_lock:
+            return int(self._reader.execute("SELECT count(*) FROM frames").fetchone()[0])

@@ -53,7 +53,10 @@ def run(settings: ServeSettings) -> None:
         app = create_app(settings, info, pool, store, on_ready=ready)
         config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=2,
                                 lifespan="on")
-        uvicorn.Server(config).run(sockets=[sock])
+        try:
+            uvicorn.Server(config).run(sockets=[sock])
+        except KeyboardInterrupt:  # Ctrl-C: uvicorn has shut down; it re-raises the signal as it leaves
+            pass
     finally:
         pool.close()
         store.close()

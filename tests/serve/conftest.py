@@ -34,9 +34,9 @@ def service_args(data: dict, out: Path, *extra: str) -> list[str]:
     return ["--model", str(data["model"]), "--camera", str(data["camera"]), "--out", str(out), *extra]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def service(station_data, tmp_path_factory):
-    """One service (1 worker, no queue beyond the worker: a second frame at once is refused) for a module."""
+    """One service (1 worker, no queue beyond the worker: a second frame at once is refused) for the session."""
     from twinspect.serve.client import ServiceProcess
 
     out = tmp_path_factory.mktemp("store")

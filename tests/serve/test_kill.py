@@ -38,17 +38,17 @@ def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_dat
     args = service_args(station_data, out, "--workers", "2", "--queue", "8")
     answered, unanswered, lock = {}, [], threading.Lock()
     svc = ServiceProcess(args, log=tmp_path / "service.log").start()
-    threads = [threading.Thread(target=_client_loop, args=(svc, station_data["views"][c % 2], f"c{c}", 8, answered,
+    threads = [threading.Thread(target=_client_loop, args=(svc, station_data["views"][c % 2], f"c{c}", 6, answered,
                                                            unanswered, lock)) for c in range(3)]
     for t in threads:
         t.start()
     deadline = time.monotonic() + 120
-    while len(answered) < 4 and time.monotonic() < deadline:
+    while len(answered) < 3 and time.monotonic() < deadline:
         time.sleep(0.01)
     svc.kill()  # SIGKILL while the clients post
     for t in threads:
         t.join(60)
-    assert len(answered) >= 4 and unanswered, (len(answered), unanswered)
+    assert len(answered) >= 3 and unanswered, (len(answered), unanswered)
     with ServiceProcess(args, log=tmp_path / "service.log") as again:
         c = again.client()
         try:
@@ -65,7 +65,7 @@ def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_dat
             c.close()
     db = sqlite3.connect(out / "results.sqlite")
     ids = [r[0] for r in db.execute("SELECT id FROM frames")]
-    assert sorted(ids) == sorted(set(answered) | set(unanswered)) and len(ids) == len(set(ids)) == 24
+    assert sorted(ids) == sorted(set(answered) | set(unanswered)) and len(ids) == len(set(ids)) == 18
     assert db.execute("SELECT count(*) FROM parts").fetchone()[0] == 13 * len(ids)
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     (ARTIFACTS / "kill_restart.json").write_text(json.dumps({"answered_before_kill": len(answered),

@@ -186,7 +186,7 @@ def create_app(settings: ServeSettings, info: ServiceInfo, pool: WorkerPool, sto
             yield
         finally:  # uvicorn ends the process with the signal that stopped it: close here, not after run()
             service.events.closed.set()
-            await asyncio.to_thread(pool.close)
+            pool.close()  # on the loop: it stops reading the workers' pipes
             store.close()
 
     app = FastAPI(title="twinspect station service", version=__version__, lifespan=lifespan, docs_url="/docs",

@@ -2,8 +2,8 @@
 
 Each worker (:mod:`~twinspect.serve.worker`) holds its own Inspector. A frame waits (FIFO) for an idle worker,
 is sent to it, and its answer comes back as soon as the verdicts are known; the worker is then idle again (it
-writes the frame's images on a thread of its own and says when they are written). A reader thread per worker
-turns its messages into the event loop's futures. A worker that dies (or overruns its time limit and is
+writes the frame's images on a thread of its own and says when they are written). The pipe of each worker
+is read on the event loop as its messages arrive. A worker that dies (or overruns its time limit and is
 stopped) fails its frame with :class:`WorkerDied` and is replaced.
 """
 
@@ -15,7 +15,6 @@ import math
 import multiprocessing
 import socket
 import statistics
-import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -122,19 +121,18 @@ class WorkerPool:
             self._idle.put_nowait(w)
 
     def _listen(self, w: _Worker) -> None:
-        threading.Thread(target=self._read, args=(w,), name=f"twinspect-reader-{w.index}", daemon=True).start()
+        """Read the worker's messages on the loop as they arrive (no thread between the worker and the answer)."""
+        assert self._loop is not None  # attach() set it
+        self._loop.add_reader(w.conn.fileno(), self._readable, w)
 
-    def _read(self, w: _Worker) -> None:
-        loop = self._loop
-        assert loop is not None  # attach() set it
-        while True:
-            try:
-                msg = w.conn.recv()
-            except (EOFError, OSError):
-                break
-            loop.call_soon_threadsafe(self._on_message, w, msg)
-        if not loop.is_closed():
-            loop.call_soon_threadsafe(self._on_exit, w)
+    def _readable(self, w: _Worker) -> None:
+        try:
+            while w.conn.poll(0):
+                self._on_message(w, w.conn.recv())
+        except (EOFError, OSError):
+            assert self._loop is not None  # attach() set it
+            self._loop.remove_reader(w.conn.fileno())
+            self._on_exit(w)
 
     def _on_message(self, w: _Worker, msg: tuple[Any, ...]) -> None:
         if msg[0] in ("result", "bad"):
@@ -254,4 +252,6 @@ class WorkerPool:
                 w.process.kill()
                 w.process.join(1.0)
             w.dead = True
+            if self._loop is not None and not self._loop.is_closed() and not w.conn.closed:
+                self._loop.remove_reader(w.conn.fileno())
             w.conn.close()

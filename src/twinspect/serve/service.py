@@ -147,7 +147,7 @@ class Service:
             record["service_ms"] = {"upload": round(upload_ms, 3), "wait_for_worker": round(wait_ms, 3),
                                     "decode": round(msg[3], 3), "worker": round(run_ms, 3)}
         record["links"] = self._links(frame_id, record.get("images", {}))
-        await self._commit(record, received_at, up, model_to_world)
+        self._commit(record, received_at, up, model_to_world)
         return record
 
     async def _job(self, up: Upload, frame_id: str, received_at: float) -> tuple[Job, dict[str, Any] | None]:
@@ -194,18 +194,19 @@ class Service:
                 links[kind] = f"{base}/images/{name}"
         return links
 
-    async def _commit(self, record: dict[str, Any], received_at: float, up: Upload,
+    def _commit(self, record: dict[str, Any], received_at: float, up: Upload,
                       model_to_world: dict[str, Any] | None) -> None:
         """Store the frame and its parts (before the answer goes out); fix the scene's object in the world."""
         from twinspect.report.words import evidence_words
 
         parts = [{**v, "words": evidence_words(v)} for v in record["verdicts"]]
-        seq, _ = await asyncio.to_thread(self.store.put, record, parts, received_at)
+        # on the loop: a commit waits ~2 ms for the disk, less than handing it to a thread and back under load
+        seq, _ = self.store.put(record, parts, received_at)
         record["seq"] = seq
         if up.scene is not None and model_to_world is None and up.world_to_camera is not None \
                 and record.get("pose") is not None:
             m2w = up.world_to_camera.inverse() @ _pose(record["pose"])
-            await asyncio.to_thread(self.store.set_scene_pose, up.scene, _pose_dict(m2w))
+            self.store.set_scene_pose(up.scene, _pose_dict(m2w))
 
     # ------------------------------------------------------------------------------------------------
     async def publish(self, record: dict[str, Any]) -> None:

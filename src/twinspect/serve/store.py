@@ -53,9 +53,8 @@ CREATE TABLE IF NOT EXISTS scenes (scene TEXT PRIMARY KEY, model_to_world TEXT N
 
 
 class Store:
-    """The SQLite store; thread-safe. Writes go through one connection behind a lock (each commit waits for the
-    disk: call :meth:`put` off the event loop); reads use a second connection (WAL readers do not wait for the
-    writer), fast enough for the loop.
+    """The SQLite store; thread-safe. Writes go through one connection behind a lock (a commit waits for the disk,
+    about 2 ms); reads use a second connection (WAL readers do not wait for the writer).
 
     Parameters
     ----------

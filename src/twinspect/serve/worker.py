@@ -83,9 +83,11 @@ def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -
     if pool is None:
         rgb, depth = decode_rgb(job.rgb, intr, "rgb"), decode_depth(job.depth, job.depth_scale, intr, "depth")
     else:
-        f_rgb = pool.submit(decode_rgb, job.rgb, intr, "rgb")
-        f_depth = pool.submit(decode_depth, job.depth, job.depth_scale, intr, "depth")
-        rgb, depth = f_rgb.result(), f_depth.result()
+        f_rgb = pool.submit(decode_rgb, job.rgb, intr, "rgb")  # the larger one on the other thread
+        try:
+            depth = decode_depth(job.depth, job.depth_scale, intr, "depth")
+        finally:
+            rgb = f_rgb.result()
     return RGBDFrame(rgb, depth, intr)
 
 
@@ -190,9 +192,9 @@ def _warm_up(ins: Inspector, intr: CameraIntrinsics, pool: ThreadPoolExecutor) -
         render = ins.renderer.render(pose, intr)
         depth = np.where(render.mask, render.depth_mm, 0).astype(np.float32)
         rgb_png, depth_png = encode_png(render.rgb), encode_png(np.rint(depth * 10).astype(np.uint16))
-        for _ in range(2):  # both decoding threads
-            f_rgb, f_depth = pool.submit(decode_rgb, rgb_png, intr), pool.submit(decode_depth, depth_png, 0.1, intr)
-            rgb, _ = f_rgb.result(), f_depth.result()
+        f_rgb = pool.submit(decode_rgb, rgb_png, intr)  # the decoding thread, and this one
+        decode_depth(depth_png, 0.1, intr)
+        rgb = f_rgb.result()
         frame = RGBDFrame(rgb, depth, intr)
         ins.inspect(frame, initial_pose=pose)
         ins.inspect(frame)
@@ -243,7 +245,7 @@ def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
     except Exception as exc:  # reported to the service, which stops with this line
         conn.send(("failed", f"{type(exc).__name__}: {exc}" if not isinstance(exc, TwinspectError) else str(exc)))
         return
-    pool = ThreadPoolExecutor(2, thread_name_prefix="decode")
+    pool = ThreadPoolExecutor(1, thread_name_prefix="decode")
     _warm_up(ins, intr, pool)
     lock = threading.Lock()
 

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from twinspect.serve.errors import ServeError, WorkerDied
+from twinspect.serve.errors import Busy, ServeError, WorkerDied
 from twinspect.serve.settings import ServeSettings
 from twinspect.serve.worker import Job, worker_main
 
@@ -192,12 +192,17 @@ class WorkerPool:
         ------
         WorkerDied
             The worker ended while on this frame, or overran ``timeout_s`` and was stopped.
+        Busy
+            No worker became free within ``timeout_s``.
         """
         assert self._loop is not None  # attach() set it
         self.waiting += 1
         t_wait = time.perf_counter()
         try:
-            w = await self._take()
+            w = await asyncio.wait_for(self._take(), timeout_s)
+        except TimeoutError:
+            raise Busy(f"no worker became free within {timeout_s:.0f} s ({self.alive} of {self.settings.workers} "
+                       "running)", self.retry_after(self.waiting)) from None
         finally:
             self.waiting -= 1
         w.job_id, w.future = job.id, self._loop.create_future()

@@ -139,6 +139,9 @@ class Service:
         except WorkerDied as exc:
             self._images_done(frame_id, [])
             record = self._after_crash(frame_id, str(exc), job)
+        except BaseException:  # no worker (503), or the request was cancelled: no images will come
+            self._images_done(frame_id, [])
+            raise
         else:
             if msg[0] == "bad":
                 self._images_done(frame_id, [])

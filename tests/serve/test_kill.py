@@ -71,3 +71,30 @@ def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_dat
     (ARTIFACTS / "kill_restart.json").write_text(json.dumps({"answered_before_kill": len(answered),
                                                              "unanswered_resent": len(unanswered),
                                                              "stored": len(ids), "stored_twice": 0}))
+
+
+def test_a_worker_killed_mid_frame_is_replaced_and_the_frame_resent(service, station_data):
+    import psutil
+
+    v = station_data["views"][1]
+    workers = [p for p in psutil.Process(service.pid).children() if "spawn_main" in " ".join(p.cmdline())]
+    assert len(workers) == 1
+    got = {}
+    t = threading.Thread(target=lambda: got.update(r=service.client().post_frame(
+        v["rgb"], v["depth"], frame_id="crash-1")))  # estimated from scratch: long enough to be caught at it
+    c = service.client()
+    try:
+        t.start()
+        deadline = time.monotonic() + 30
+        while c.get_json("/health")[1]["workers"]["busy"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        workers[0].kill()
+        t.join(60)
+        status, headers, answer = got["r"]
+        assert status == 503 and int(headers["retry-after"]) >= 1 and "stopped" in answer["error"], answer
+        assert c.get_json("/results/crash-1")[0] == 404
+        status, _, answer = c.post_frame(v["rgb"], v["depth"], frame_id="crash-1")  # waits for the new worker
+        assert status == 200 and answer["id"] == "crash-1" and answer["pose_status"] == "ok"
+        assert c.get_json("/health")[1]["workers"]["alive"] == 1
+    finally:
+        c.close()

@@ -5,7 +5,9 @@ frame) and posted to ``twinspect serve`` (one worker; the PNGs as stored, decode
 one run so that the machine's drift hits both alike. Before each post the service is idle (the images of the
 previous frame written): the latency of a frame, not of a queue. What the service adds is measured per request,
 as the answer's wall time at the client minus the pipeline's own time inside the worker (HTTP, upload, decoding,
-hand-over to the worker, storing the answer); the difference of the two medians is given beside it.
+hand-over to the worker, storing the answer); the difference of the two medians is given beside it, and the
+decoding time and the CPU time of the service's main process per frame (its polls of ``/health`` included) for
+a reading that the machine's load does not stretch.
 
 Throughput: ``clients`` threads post the frames as fast as they are answered, to a service with 1 and with 2
 workers (images written as in production).
@@ -78,9 +80,13 @@ def _pose_field(f: _Frame, pose: str) -> dict[str, str]:
 def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, progress: Callable | None
              ) -> dict[str, Any]:
     """Interleaved: each frame in process and through the service, the order alternating."""
+    import psutil
+
     client = svc.client()
-    local, remote, added, same = [], [], [], 0
+    local, remote, added, decode, same = [], [], [], [], 0
     total = len(frames) * repeats
+    main = psutil.Process(svc.pid)
+    cpu0 = sum(main.cpu_times()[:2])
     try:
         for i in range(total):
             f = frames[i % len(frames)]
@@ -101,13 +107,16 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
                         raise RuntimeError(f"POST /inspect answered {status}: {answer}")
                     remote.append(wall)
                     added.append(wall - float(answer["timings_ms"]["total"]))
+                    decode.append(float(answer["service_ms"]["decode"]))
                     theirs = [v["verdict"] for v in answer["verdicts"]]
             same += mine == theirs
             if progress:
                 progress("latency", i + 1, total)
     finally:
         client.close()
+    main_cpu = (sum(main.cpu_times()[:2]) - cpu0) * 1000 / total
     return {"inprocess_ms": _stats(local), "service_ms": _stats(remote), "added_ms": _stats(added),
+            "decode_ms": _stats(decode), "service_process_cpu_ms_per_frame": round(main_cpu, 2),
             "median_difference_ms": round(statistics.median(remote) - statistics.median(local), 2),
             "same_verdicts": f"{same} of {total}"}
 

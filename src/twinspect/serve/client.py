@@ -127,7 +127,7 @@ class ServiceProcess:
                 _, h = c.get_json("/health")
                 if h["queue"]["in_work"] == 0 and h["workers"]["writing_images"] == 0:
                     return
-                time.sleep(0.02)
+                time.sleep(0.05)
         finally:
             c.close()
 

@@ -18,7 +18,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from twinspect.serve.errors import Busy, ServeError, WorkerDied
@@ -26,6 +26,8 @@ from twinspect.serve.settings import ServeSettings
 from twinspect.serve.worker import Job, worker_main
 
 __all__ = ["WorkerPool"]
+
+SHARED_BYTES = 32 << 20  # per worker: a 2 MP frame's PNGs fit; a larger upload goes through the pipe
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +55,7 @@ class _Worker:
     future: asyncio.Future | None = None
     dead: bool = False
     drawing: set[str] = field(default_factory=set)  # frames whose images it is writing
+    shm: Any = None  # the shared buffer frames are handed over in
 
 
 class WorkerPool:
@@ -79,14 +82,37 @@ class WorkerPool:
 
     # ------------------------------------------------------------------------------------------------
     def _spawn(self, index: int) -> _Worker:
+        from multiprocessing import shared_memory
+
         parent, child = self._ctx.Pipe()
         _widen(parent)
         _widen(child)
-        proc = self._ctx.Process(target=worker_main, args=(child, self.settings.to_dict()), daemon=True,
-                                 name=f"twinspect-worker-{index}")
+        try:  # frames go to the worker through shared memory, not copied through the pipe
+            shm = shared_memory.SharedMemory(create=True, size=SHARED_BYTES)
+        except OSError:
+            shm = None
+        proc = self._ctx.Process(target=worker_main, args=(child, self.settings.to_dict(), shm and shm.name),
+                                 daemon=True, name=f"twinspect-worker-{index}")
         proc.start()
         child.close()
-        return _Worker(index, proc, parent)
+        return _Worker(index, proc, parent, shm=shm)
+
+    @staticmethod
+    def _wire(w: _Worker, job: Job) -> Job:
+        """The job as sent: its images copied into the worker's shared buffer when they fit."""
+        n_rgb, n_depth = len(job.rgb), len(job.depth)
+        if w.shm is None or n_rgb + n_depth > w.shm.size:
+            return job
+        w.shm.buf[:n_rgb] = job.rgb
+        w.shm.buf[n_rgb:n_rgb + n_depth] = job.depth
+        return replace(job, rgb=b"", depth=b"", shared=(n_rgb, n_depth))
+
+    @staticmethod
+    def _release(w: _Worker) -> None:
+        if w.shm is not None:
+            w.shm.close()
+            w.shm.unlink()
+            w.shm = None
 
     @staticmethod
     def _wait_ready(w: _Worker, timeout_s: float) -> None:
@@ -152,6 +178,7 @@ class WorkerPool:
         if w.dead and w not in self._workers:
             return
         w.dead = True
+        self._release(w)
         if w.future is not None and not w.future.done():
             w.future.set_exception(WorkerDied(f"worker {w.index} stopped (exit code {w.process.exitcode}) while "
                                               f"inspecting frame {w.job_id}"))
@@ -165,11 +192,12 @@ class WorkerPool:
             task.add_done_callback(self._tasks.discard)
 
     async def _replace(self, old: _Worker) -> None:
+        w = await asyncio.to_thread(self._spawn, old.index)
         try:
-            w = await asyncio.to_thread(self._spawn, old.index)
             await asyncio.to_thread(self._wait_ready, w, 300.0)
         except ServeError as exc:
             log.error("could not replace worker %d: %s", old.index, exc)
+            self._release(w)
             return
         self._workers[self._workers.index(old)] = w
         self._listen(w)
@@ -209,7 +237,7 @@ class WorkerPool:
         fut = w.future
         t0 = time.perf_counter()
         try:  # the worker waits in recv(): it takes the frame at once
-            w.conn.send(job)
+            w.conn.send(self._wire(w, job))
         except (BrokenPipeError, OSError):
             pass  # the reader thread sees the pipe close and fails the future
         try:
@@ -260,3 +288,4 @@ class WorkerPool:
             if self._loop is not None and not self._loop.is_closed() and not w.conn.closed:
                 self._loop.remove_reader(w.conn.fileno())
             w.conn.close()
+            self._release(w)

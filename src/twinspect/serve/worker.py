@@ -48,6 +48,26 @@ class Job:
     extra: dict[str, Any] = field(default_factory=dict)
     images: bool = True
     rgb_ext: str = "png"
+    shared: tuple[int, int] | None = None  # the images' sizes when they came in the worker's shared buffer
+
+
+def _attach(name: str | None) -> Any:
+    """The shared buffer the service hands frames over in (the service owns and removes it; a spawned worker
+    shares the service's resource tracker, which removes it should the service be killed)."""
+    if name is None:
+        return None
+    from multiprocessing import shared_memory
+
+    return shared_memory.SharedMemory(name=name)
+
+
+def _unpack(job: Job, shm: Any) -> Job:
+    if job.shared is None or shm is None:
+        return job
+    n_rgb, n_depth = job.shared
+    job.rgb, job.depth = bytes(shm.buf[:n_rgb]), bytes(shm.buf[n_rgb:n_rgb + n_depth])
+    job.shared = None
+    return job
 
 
 @dataclass
@@ -234,8 +254,9 @@ class _ImageWriter:
         self._thread.join(60.0)
 
 
-def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
-    """The worker process: build the Inspector here (its GL context belongs to this process), then serve jobs."""
+def worker_main(conn: Any, settings_dict: dict[str, Any], shared: str | None = None) -> None:
+    """The worker process: build the Inspector here (its GL context belongs to this process), then serve jobs
+    (their images in the shared memory ``shared`` when the service put them there)."""
     import signal
     import threading
 
@@ -259,6 +280,7 @@ def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
 
     send(("ready", {"renderer": type(ins.renderer).__name__, "detector": type(ins.detector).__name__}))
     images = _ImageWriter(conn, send, Path(settings_dict["out"]) / "images")
+    shm = _attach(shared)
     with pool:
         while True:
             try:
@@ -267,7 +289,7 @@ def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
                 break
             if job is None:
                 break
-            out = run_job(ins, parts, intr, job, pool)
+            out = run_job(ins, parts, intr, _unpack(job, shm), pool)
             if out.record is None:
                 ok = send(("bad", job.id, out.status, out.message))
             else:
@@ -278,3 +300,5 @@ def worker_main(conn: Any, settings_dict: dict[str, Any]) -> None:
                 break
     images.close()
     ins.close()
+    if shm is not None:
+        shm.close()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import datetime as _dt
 import json
+import logging
 import re
 import time
 from collections.abc import AsyncIterator
@@ -69,6 +70,11 @@ def _handlers(app: Any) -> None:
         first = exc.errors()[0] if exc.errors() else {}
         where = ".".join(str(x) for x in first.get("loc", ()))
         return _error(f"{where}: {first.get('msg', 'invalid request')}", 422)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request: Any, exc: Exception) -> Any:  # a bug: still one line of JSON, logged in full
+        logging.getLogger(__name__).error("%s %s failed", request.method, request.url.path, exc_info=exc)
+        return _error(f"internal error: {type(exc).__name__}: {exc}", 500)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Any, exc: StarletteHTTPException) -> Any:

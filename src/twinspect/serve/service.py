@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import datetime as _dt
 import logging
+import sqlite3
 import time
 import uuid
 from collections import deque
@@ -204,7 +205,11 @@ class Service:
 
         parts = [{**v, "words": evidence_words(v)} for v in record["verdicts"]]
         # on the loop: a commit waits ~2 ms for the disk, less than handing it to a thread and back under load
-        seq, _ = self.store.put(record, parts, received_at)
+        try:
+            seq, _ = self.store.put(record, parts, received_at)
+        except sqlite3.Error as exc:  # never an answer that is not stored
+            log.error("frame %s: not stored: %s", record["id"], exc)
+            raise Busy(f"the answer could not be stored ({exc}); resend the frame", 10) from None
         record["seq"] = seq
         if up.scene is not None and model_to_world is None and up.world_to_camera is not None \
                 and record.get("pose") is not None:

@@ -43,12 +43,12 @@ def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_dat
     for t in threads:
         t.start()
     deadline = time.monotonic() + 120
-    while len(answered) < 3 and time.monotonic() < deadline:
+    while len(answered) < 6 and time.monotonic() < deadline:
         time.sleep(0.01)
     svc.kill()  # SIGKILL while the clients post
     for t in threads:
         t.join(60)
-    assert len(answered) >= 3 and unanswered, (len(answered), unanswered)
+    assert len(answered) >= 6 and unanswered, (len(answered), unanswered)
     with ServiceProcess(args, log=tmp_path / "service.log") as again:
         c = again.client()
         try:

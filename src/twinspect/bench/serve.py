@@ -6,8 +6,8 @@ one run so that the machine's drift hits both alike. Before each post the servic
 previous frame written): the latency of a frame, not of a queue. What the service adds is measured per request,
 as the answer's wall time at the client minus the pipeline's own time inside the worker (HTTP, upload, decoding,
 hand-over to the worker, storing the answer); the difference of the two medians is given beside it, and the
-decoding time and the CPU time of the service's main process per frame (its polls of ``/health`` included) for
-a reading that the machine's load does not stretch.
+decoding time and the CPU time of the service's main process during the posts (HTTP, upload, hand-over, store;
+in clock ticks of 10 ms, averaged), a reading that the machine's load does not stretch.
 
 Throughput: ``clients`` threads post the frames as fast as they are answered, to a service with 1 and with 2
 workers (images written as in production).
@@ -86,7 +86,7 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
     local, remote, added, decode, same = [], [], [], [], 0
     total = len(frames) * repeats
     main = psutil.Process(svc.pid)
-    cpu0 = sum(main.cpu_times()[:2])
+    main_cpu = 0.0
     try:
         for i in range(total):
             f = frames[i % len(frames)]
@@ -100,9 +100,11 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
                 else:
                     svc.wait_idle()
                     body_fields = {"frame_id": uuid.uuid4().hex, **_pose_field(f, pose)}
+                    cpu0 = sum(main.cpu_times()[:2])
                     t0 = time.perf_counter()
                     status, _, answer = client.post_frame(f.rgb, f.depth, **body_fields)
                     wall = (time.perf_counter() - t0) * 1000
+                    main_cpu += sum(main.cpu_times()[:2]) - cpu0
                     if status != 200:
                         raise RuntimeError(f"POST /inspect answered {status}: {answer}")
                     remote.append(wall)
@@ -114,9 +116,8 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
                 progress("latency", i + 1, total)
     finally:
         client.close()
-    main_cpu = (sum(main.cpu_times()[:2]) - cpu0) * 1000 / total
     return {"inprocess_ms": _stats(local), "service_ms": _stats(remote), "added_ms": _stats(added),
-            "decode_ms": _stats(decode), "service_process_cpu_ms_per_frame": round(main_cpu, 2),
+            "decode_ms": _stats(decode), "service_process_cpu_ms_per_frame": round(main_cpu * 1000 / total, 2),
             "median_difference_ms": round(statistics.median(remote) - statistics.median(local), 2),
             "same_verdicts": f"{same} of {total}"}
 

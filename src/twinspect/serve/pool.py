@@ -179,6 +179,7 @@ class WorkerPool:
             return
         w.dead = True
         self._release(w)
+        w.process.join(0.5)  # its exit code, for the message
         if w.future is not None and not w.future.done():
             w.future.set_exception(WorkerDied(f"worker {w.index} stopped (exit code {w.process.exitcode}) while "
                                               f"inspecting frame {w.job_id}"))
@@ -243,6 +244,7 @@ class WorkerPool:
         try:
             msg = await asyncio.wait_for(asyncio.shield(fut), timeout_s)
         except TimeoutError:
+            fut.cancel()
             w.process.kill()
             raise WorkerDied(f"frame {job.id}: the worker took longer than {timeout_s:.0f} s and was stopped"
                              ) from None

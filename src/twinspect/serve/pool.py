@@ -200,6 +200,10 @@ class WorkerPool:
             log.error("could not replace worker %d: %s", old.index, exc)
             self._release(w)
             return
+        if self._closing:  # the service stopped meanwhile
+            w.process.kill()
+            self._release(w)
+            return
         self._workers[self._workers.index(old)] = w
         self._listen(w)
         if self._idle is not None:

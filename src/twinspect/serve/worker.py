@@ -260,7 +260,9 @@ def worker_main(conn: Any, settings_dict: dict[str, Any], shared: str | None = N
     import signal
     import threading
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the service, which then stops its workers
+    # Ctrl-C or a service manager's SIGTERM reach the whole process group: the service stops, then its workers
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     try:
         ins, parts, intr = _build(settings_dict)
     except Exception as exc:  # reported to the service, which stops with this line

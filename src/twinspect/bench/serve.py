@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from twinspect.serve.errors import ServeError
+
 __all__ = ["bench_serve"]
 
 
@@ -106,7 +108,7 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
                     wall = (time.perf_counter() - t0) * 1000
                     main_cpu += sum(main.cpu_times()[:2]) - cpu0
                     if status != 200:
-                        raise RuntimeError(f"POST /inspect answered {status}: {answer}")
+                        raise ServeError(f"bench serve: POST /inspect answered {status}, expected 200: {answer}", 500)
                     remote.append(wall)
                     added.append(wall - float(answer["timings_ms"]["total"]))
                     decode.append(float(answer["service_ms"]["decode"]))

@@ -176,6 +176,7 @@ class Inspector:
         self.config = config or InspectConfig()
         self.station = station
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
+        self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
         if detector is not None:
             self.detector: Detector = detector
         elif self.config.detector == "plane":
@@ -185,6 +186,9 @@ class Inspector:
 
     def close(self) -> None:
         self.renderer.close()
+        for r in self._swap_renderers.values():
+            r.close()
+        self._swap_renderers.clear()
 
     def __enter__(self) -> Inspector:
         return self
@@ -291,7 +295,7 @@ class Inspector:
             from twinspect.inspect.swaps import resolve_swaps
 
             verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
-                                     self.config.swaps)
+                                     self.config.swaps, self._swap_renderers)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts
 

@@ -9,6 +9,7 @@ better than the part itself, the verdict becomes ``type`` with the partner named
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
 from dataclasses import replace
 from types import MappingProxyType
 
@@ -20,11 +21,12 @@ from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
 from twinspect.inspect.config import SwapConfig
 from twinspect.inspect.verdicts import PartVerdict
-from twinspect.render.base import Render, create_renderer
+from twinspect.render.base import Render, Renderer, create_renderer
 
 __all__ = ["resolve_swaps"]
 
 _GEOMETRIC = ("existence", "position", "deformation", "crack")
+_MAX_CACHED = 16
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -49,8 +51,8 @@ def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: 
 
 
 def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
-                  verdicts: list[PartVerdict], backend: str = "moderngl", config: SwapConfig | None = None
-                  ) -> list[PartVerdict]:
+                  verdicts: list[PartVerdict], backend: str = "moderngl", config: SwapConfig | None = None,
+                  renderers: MutableMapping[tuple[int, int], Renderer] | None = None) -> list[PartVerdict]:
     """``verdicts`` with the geometric ones turned into ``type`` where another part's shape stands in the place.
 
     Parameters
@@ -62,6 +64,9 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
     backend : str
         Render backend for the swapped twins.
     config : SwapConfig, optional
+    renderers : mutable mapping, optional
+        Renderers of the swapped twins by (part, other part), reused across calls (the caller closes them); a
+        renderer per try, closed at once, when None.
     """
     cfg = config or SwapConfig()
     # only parts placed by the assembly file have a frame to carry another shape into
@@ -80,8 +85,15 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
             if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
                     or model.parts[q].frame is None):
                 continue  # the same shape in its place changes nothing the depth can see (colour tells those)
-            with create_renderer(model.with_part_geometry(p, q), backend) as r:
-                rv = r.render(pose, frame.intrinsics)
+            if renderers is None:
+                with create_renderer(model.with_part_geometry(p, q), backend) as r:
+                    rv = r.render(pose, frame.intrinsics)
+            else:
+                if (p, q) not in renderers:
+                    while len(renderers) >= _MAX_CACHED:  # the oldest out (each holds a GL copy of the twin)
+                        renderers.pop(next(iter(renderers))).close()
+                    renderers[(p, q)] = create_renderer(model.with_part_geometry(p, q), backend)
+                rv = renderers[(p, q)].render(pose, frame.intrinsics)
             region = own_region | (rv.part_id == p)
             a_swap = _agreement(frame, rv.depth_mm, region, usable, tol)
             a_own = _agreement(frame, render.depth_mm, region, usable, tol)

@@ -26,21 +26,24 @@ _MIN_SAMPLES = 200
 _MAD_TO_SIGMA = 1.4826
 
 
-def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None = None
-                 ) -> tuple[float, float, int]:
-    """(noise mm, quantisation step mm, samples) of the valid pixels with depth in ``[z_lo, z_hi)``.
-
-    NaN when fewer than 200 second differences (or 5 distinct values) are available.
-    """
-    z = np.asarray(depth_mm, np.float32)
-    vals = np.unique(z[(z >= z_lo) & (z < z_hi)])
-    step = float(np.median(np.diff(vals))) if len(vals) >= 5 else math.nan
-    parts = []
-    for a in (z, z.T):
+def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The centre depths and second differences along rows and columns where all three pixels are valid."""
+    cs, ds = [], []
+    for a in (z, np.ascontiguousarray(z.T)):
         c, left, right = a[:, 1:-1], a[:, :-2], a[:, 2:]
-        ok = (c >= z_lo) & (c < z_hi) & (left > 0) & (right > 0)
-        parts.append((left - 2.0 * c + right)[ok])
-    d2 = np.concatenate(parts)
+        ok = (c > 0) & (left > 0) & (right > 0)
+        cs.append(c[ok])
+        ds.append((left - 2.0 * c + right)[ok])
+    return np.concatenate(cs), np.concatenate(ds)
+
+
+def _band(sorted_values: np.ndarray, centres: np.ndarray, d2_all: np.ndarray, z_lo: float, z_hi: float,
+          gate_mm: float | None) -> tuple[float, float, int]:
+    a, b = np.searchsorted(sorted_values, [z_lo, z_hi])
+    vals = sorted_values[a:b]
+    vals = vals[np.r_[True, vals[1:] != vals[:-1]]] if len(vals) else vals  # the distinct values
+    step = float(np.median(np.diff(vals))) if len(vals) >= 5 else math.nan
+    d2 = d2_all[(centres >= z_lo) & (centres < z_hi)]
     if gate_mm is None:  # edges and creases out: far beyond a first robust estimate (or the quantisation step)
         rough = _MAD_TO_SIGMA * float(np.median(np.abs(d2))) if len(d2) else 0.0
         gate_mm = max(10.0 * (step if math.isfinite(step) else 0.0), 8.0 * rough, 1e-3)
@@ -50,6 +53,17 @@ def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float 
     mag = np.sort(np.abs(d2))[: max(int(_TRIM * len(d2)), 1)].astype(np.float64)
     noise = float(np.sqrt(np.mean(mag * mag)) / _TRIMMED_RMS_90 / math.sqrt(6.0))
     return noise, step, int(len(d2))
+
+
+def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None = None
+                 ) -> tuple[float, float, int]:
+    """(noise mm, quantisation step mm, samples) of the valid pixels with depth in ``[z_lo, z_hi)``.
+
+    NaN when fewer than 200 second differences (or 5 distinct values) are available.
+    """
+    z = np.asarray(depth_mm, np.float32)
+    centres, d2 = _second_differences(z)
+    return _band(np.sort(z[z > 0]), centres, d2, z_lo, z_hi, gate_mm)
 
 
 def _power_law(z: np.ndarray, v: np.ndarray, w: np.ndarray, ref: float, default_exp: float,
@@ -101,10 +115,13 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
     if len(valid) < _MIN_SAMPLES:
         ref = float(np.median(valid)) if len(valid) else 1000.0
         return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
-    edges = np.unique(np.quantile(valid, np.linspace(0.02, 0.98, bands + 1)))
+    valid_sorted = np.sort(valid)
+    edges = np.unique(np.quantile(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
+    ys, xs = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
+    centres, d2 = _second_differences(z[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1])  # one pass for all bands
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        noise, step, n = band_figures(z, float(lo), float(hi))
+        noise, step, n = _band(valid_sorted, centres, d2, float(lo), float(hi), None)
         rows.append((0.5 * (lo + hi), noise, step, n))
     zc = np.array([r[0] for r in rows], np.float64)
     w = np.array([r[3] for r in rows], np.float64)

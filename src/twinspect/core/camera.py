@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,7 +10,19 @@ from numpy.typing import ArrayLike
 
 from twinspect.core.errors import CameraError, FrameError
 
-__all__ = ["CameraIntrinsics"]
+__all__ = ["CameraIntrinsics", "MAX_IMAGE_SIDE_PX", "MAX_IMAGE_PIXELS"]
+
+MAX_IMAGE_SIDE_PX = 65535
+"""Widest or highest image (and camera) accepted, pixels: in camera, image and annotation files alike."""
+MAX_IMAGE_PIXELS = 2**28
+"""Largest image accepted, pixels (width x height), about 16k x 16k."""
+
+
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        return False
 
 
 @dataclass(frozen=True)
@@ -34,16 +47,24 @@ class CameraIntrinsics:
     height: int
 
     def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy", "width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+                raise CameraError(f"camera {name} must be a number, got {value!r} ({type(value).__name__})")
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not np.isfinite(value):
+            if not _finite(value):
                 raise CameraError(f"camera {name} must be a finite number, got {value!r}")
         if self.fx <= 0 or self.fy <= 0:
             raise CameraError(f"camera focal lengths must be > 0 px, got fx={self.fx}, fy={self.fy}")
-        if int(self.width) != self.width or int(self.height) != self.height:
+        if not (_finite(self.width) and _finite(self.height)) or int(self.width) != self.width \
+                or int(self.height) != self.height:
             raise CameraError(f"camera width/height must be integers, got {self.width}x{self.height}")
         if self.width <= 0 or self.height <= 0:
             raise CameraError(f"camera size must be > 0 px, got {self.width}x{self.height}")
+        if max(self.width, self.height) > MAX_IMAGE_SIDE_PX or self.width * self.height > MAX_IMAGE_PIXELS:
+            raise CameraError(f"camera size must be at most {MAX_IMAGE_SIDE_PX} px a side and {MAX_IMAGE_PIXELS} px "
+                              f"in all, got {self.width}x{self.height}")
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
         for name in ("fx", "fy", "cx", "cy"):
@@ -52,7 +73,13 @@ class CameraIntrinsics:
     @classmethod
     def from_K(cls, K: ArrayLike, width: int, height: int) -> CameraIntrinsics:
         """Build from a 3x3 camera matrix ``K`` (or its 9 values, row-major)."""
-        arr = np.asarray(K, dtype=np.float64)
+        try:
+            raw = np.asarray(K)
+        except ValueError:  # ragged nesting
+            raw = np.asarray(None)
+        if raw.dtype.kind not in "iuf":
+            raise CameraError(f"camera matrix K must hold 9 numbers, got {K!r:.120}")
+        arr = raw.astype(np.float64)
         if arr.size != 9:
             raise CameraError(f"camera matrix K must be 3x3 (9 values), got shape {arr.shape}")
         arr = arr.reshape(3, 3)

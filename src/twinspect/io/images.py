@@ -1,27 +1,127 @@
-"""Colour and depth images on disk (PNG/JPEG/TIFF via OpenCV). Depth is converted to mm here, and only here."""
+"""Colour and depth images on disk (PNG/JPEG/TIFF via OpenCV). Depth is converted to mm here, and only here.
+
+Images are read as bytes and decoded from memory (``cv2.imdecode``): no path ever reaches a C library (OpenCV's
+``imread`` crashes on some non-UTF-8 paths). A PNG's chunk structure (lengths, CRCs, the closing ``IEND``) and
+its size are checked before decoding, so a truncated or corrupt file fails with one error naming it, and what
+libpng/libjpeg print on stderr while decoding is captured into that error instead of appearing beside it.
+"""
 
 from __future__ import annotations
 
 import os
+import tempfile
+import threading
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.camera import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE_PX, CameraIntrinsics
 from twinspect.core.errors import DataFormatError, FrameError
 from twinspect.io.atomic import atomic_write_bytes
 
-__all__ = ["read_rgb", "write_rgb", "read_depth", "write_depth", "encode_png"]
+__all__ = ["read_rgb", "write_rgb", "read_depth", "write_depth", "encode_png", "decode_image", "MAX_IMAGE_SIDE_PX",
+           "MAX_IMAGE_PIXELS"]
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_STDERR_LOCK = threading.Lock()
+_DECODER_ERRORS = ("libpng error", "Premature end of JPEG file", "Corrupt JPEG data")
+"""What the decoders print on stderr when the data is broken (they may still return an image)."""
+
+
+def _check_size(path: Path, width: int, height: int) -> None:
+    if not (0 < width <= MAX_IMAGE_SIDE_PX and 0 < height <= MAX_IMAGE_SIDE_PX) or width * height > MAX_IMAGE_PIXELS:
+        raise DataFormatError(f"{path}: image is {width}x{height} px; expected at most {MAX_IMAGE_SIDE_PX} px a side "
+                              f"and {MAX_IMAGE_PIXELS} px in all")
+
+
+def _check_png(path: Path, data: bytes) -> None:
+    """Walk the PNG chunks: lengths inside the file, CRCs right, IHDR first, IEND last; check the size."""
+    view = memoryview(data)
+    pos, n = 8, len(data)
+    while True:
+        if pos + 12 > n:
+            raise DataFormatError(f"{path}: truncated PNG: the file ends at byte {n} before its IEND chunk; "
+                                  "expected a complete PNG file")
+        length = int.from_bytes(view[pos:pos + 4], "big")
+        kind = bytes(view[pos + 4:pos + 8])
+        end = pos + 12 + length
+        if end > n:
+            raise DataFormatError(f"{path}: truncated PNG: chunk {kind.decode('latin-1')!r} at byte {pos} needs "
+                                  f"{length} bytes, the file ends {n - pos - 8} bytes into it; expected a complete "
+                                  "PNG file")
+        if zlib.crc32(view[pos + 4:end - 4]) != int.from_bytes(view[end - 4:end], "big"):
+            raise DataFormatError(f"{path}: corrupt PNG: chunk {kind.decode('latin-1')!r} at byte {pos} fails its "
+                                  "CRC check")
+        if pos == 8:
+            if kind != b"IHDR" or length < 8:
+                raise DataFormatError(f"{path}: corrupt PNG: expected the IHDR chunk first, got {kind!r}")
+            _check_size(path, int.from_bytes(view[16:20], "big"), int.from_bytes(view[20:24], "big"))
+        if kind == b"IEND":
+            return
+        pos = end
+
+
+@contextmanager
+def _captured_stderr() -> Iterator[list[bytes]]:
+    """Collect what C code writes to file descriptor 2 meanwhile (libpng's ``libpng error: ...``)."""
+    got: list[bytes] = []
+    with _STDERR_LOCK, tempfile.TemporaryFile() as sink:
+        try:
+            saved = os.dup(2)
+        except OSError:  # no stderr to redirect
+            yield got
+            return
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield got
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            got.append(sink.read())
+
+
+def decode_image(path: str | os.PathLike[str], flags: int) -> np.ndarray:
+    """Read an image file's bytes and decode them with ``cv2.imdecode`` (``flags`` as for ``cv2.imread``).
+
+    Raises
+    ------
+    DataFormatError
+        Missing, empty, unreadable, truncated or corrupt file (naming it, with the decoder's own message), an
+        image over :data:`MAX_IMAGE_SIDE_PX` / :data:`MAX_IMAGE_PIXELS`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(f"{path}: image file not found")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise DataFormatError(f"{path}: cannot read the image file: {exc.strerror or exc}") from None
+    if not data:
+        raise DataFormatError(f"{path}: image file is empty")
+    if data.startswith(_PNG_SIGNATURE):
+        _check_png(path, data)
+    img = None
+    with _captured_stderr() as captured:
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        except cv2.error as exc:
+            captured.append(str(exc).encode())
+    text = b"".join(captured).decode("utf-8", "replace").strip()
+    if img is None or any(w in text for w in _DECODER_ERRORS):
+        detail = f" ({' '.join(text.split())[:200]})" if text else ""
+        raise DataFormatError(f"{path}: not a readable image{detail}")
+    if text:  # harmless decoder warnings: pass them on
+        os.write(2, (text + "\n").encode())
+    return img
 
 
 def _read(path: Path, flags: int) -> np.ndarray:
-    if not path.is_file():
-        raise DataFormatError(f"{path}: image file not found")
-    img = cv2.imread(str(path), flags)
-    if img is None:
-        raise DataFormatError(f"{path}: not a readable image")
-    return img
+    return decode_image(path, flags)
 
 
 def read_rgb(path: str | os.PathLike[str], intrinsics: CameraIntrinsics | None = None) -> np.ndarray:

@@ -76,9 +76,9 @@ def test_assembly_mesh_and_primitive(tmp_path):
         ({"parts": [{"name": "x", "type": "t", "color": [1, 2, 3], "mesh": "missing.stl"}]},
          "missing.stl: mesh file not found"),
         ({"parts": [{"name": "x", "type": "t", "color": [1, 2, 300],
-                     "primitive": {"kind": "box", "size_mm": [1, 1, 1]}}]}, "parts.0.color"),
+                     "primitive": {"kind": "box", "size_mm": [1, 1, 1]}}]}, r"parts\[0\] \('x'\)\.color"),
         ({"parts": [{"name": "x", "type": "t", "color": [1, 2, 3], "primitive": {"kind": "box", "size_mm": [1, 1, 1]},
-                     "pose": {"R": [1, 0, 0, 0, 2, 0, 0, 0, 1]}}]}, "parts.0.pose.R"),
+                     "pose": {"R": [1, 0, 0, 0, 2, 0, 0, 0, 1]}}]}, r"parts\[0\] \('x'\)\.pose\.R"),
     ],
 )
 def test_assembly_errors_name_the_field(tmp_path, change, message):

@@ -26,7 +26,6 @@ with a tolerance is refined locally after the global fit (a local best-fit) and 
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -56,7 +55,12 @@ class PoseSpec(_Strict):
     @field_validator("R", mode="before")
     @classmethod
     def _flatten(cls, v: Any) -> Any:
-        return np.asarray(v, dtype=float).reshape(-1).tolist() if isinstance(v, list) else v
+        if not isinstance(v, list):
+            return v
+        try:
+            return np.asarray(v, dtype=float).reshape(-1).tolist()
+        except (TypeError, ValueError, OverflowError):
+            raise ModelError(f"R must be 9 numbers (row-major) or 3 rows of 3, got {_short(v)}") from None
 
     @field_validator("R")
     @classmethod
@@ -72,6 +76,8 @@ class PoseSpec(_Strict):
     def _three(cls, v: list[float]) -> list[float]:
         if len(v) != 3:
             raise ModelError(f"t_mm must have 3 values, got {len(v)}")
+        if not all(np.isfinite(v)):
+            raise ModelError(f"t_mm must be 3 finite numbers (mm), got {v}")
         return v
 
 
@@ -206,28 +212,48 @@ class AssemblySpec(_Strict):
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str]) -> AssemblySpec:
+        """Read and validate an ``assembly.json``; every problem raises :class:`ModelError` naming the file, the
+        field and, for a part's field, the part (``parts[3] ('coil_02').pose.t_mm: ...``)."""
+        from twinspect.io.jsonio import load_json
+
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: assembly file not found")
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ModelError(f"{path}: not valid JSON ({exc})") from None
+        data = load_json(path, error=ModelError, what="assembly file")
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
             lines = []
             for err in exc.errors():
-                loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
                 got = err.get("input")
-                got_s = f" (got {got!r})" if not isinstance(got, dict | list) else ""
-                lines.append(f"{loc}: {err['msg']}{got_s}")
+                got_s = f" (got {_short(got)})" if not isinstance(got, dict | list) else ""
+                lines.append(f"{_where(data, err['loc'])}: {err['msg']}{got_s}")
             raise ModelError(f"{path}: invalid assembly file: " + "; ".join(lines)) from None
 
     def to_file(self, path: str | os.PathLike[str]) -> Path:
         from twinspect.io.atomic import atomic_write_text
 
         return atomic_write_text(path, self.model_dump_json(indent=2, exclude_none=True) + "\n")
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _where(data: Any, loc: tuple[int | str, ...]) -> str:
+    """A pydantic error location as ``parts[3] ('coil_02').pose.t_mm`` (the part named when the file names it)."""
+    out = ""
+    for i, key in enumerate(loc):
+        if isinstance(key, int):
+            out += f"[{key}]"
+            if loc[:i] == ("parts",) and isinstance(data, dict) and isinstance(data.get("parts"), list):
+                part = data["parts"][key] if key < len(data["parts"]) else None
+                name = part.get("name") if isinstance(part, dict) else None
+                out += f" ({_short(name, 40)})" if isinstance(name, str) else ""
+        else:
+            out += f".{key}" if out else str(key)
+    return out or "(top level)"
 
 
 def primitive_mesh(prim: Primitive) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from twinspect.cad.assembly import AssemblySpec, PartSpec, Primitive, primitive_mesh
 from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, Tolerance, TwinModel
-from twinspect.core.errors import ModelError
+from twinspect.core.errors import ModelError, TwinspectError
 from twinspect.core.pose import Pose
 
 __all__ = ["load_mesh_arrays", "load_mesh", "load_assembly", "load_model"]
@@ -92,6 +92,10 @@ def load_mesh_arrays(
     if colors is None:
         colors = np.tile(np.asarray(default_color or _DEFAULT_GREY, np.uint8), (len(mesh.vertices), 1))
     verts = np.asarray(mesh.vertices, dtype=np.float64) * scale
+    bad = ~np.isfinite(verts).all(axis=1)
+    if bad.any():
+        raise ModelError(f"{path}: {int(bad.sum())} of {len(verts)} vertices are not finite (NaN or inf), the first "
+                         f"is vertex {int(np.argmax(bad))}; expected finite coordinates")
     return verts.astype(np.float32), np.asarray(mesh.faces, np.int64), np.asarray(colors, np.uint8)
 
 
@@ -114,8 +118,13 @@ def load_assembly(path: str | os.PathLike[str]) -> TwinModel:
     items = []
     poses: dict[str, Pose] = {}
     for n, ps in enumerate(spec.parts):
-        v, f, c = _part_geometry(ps, spec, path.parent, f"{path}: parts[{n}] ({ps.name!r})")
-        pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3), np.asarray(ps.pose.t_mm, dtype=np.float64))
+        where = f"{path}: parts[{n}] ({ps.name!r})"
+        v, f, c = _part_geometry(ps, spec, path.parent, where)
+        try:
+            pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3),
+                        np.asarray(ps.pose.t_mm, dtype=np.float64))
+        except TwinspectError as exc:
+            raise ModelError(f"{where}: pose: {exc}") from None
         poses[ps.name] = pose
         v = pose.apply(v).astype(np.float32)
         tol = ps.tolerance or spec.tolerance

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, TypeGuard, cast
 
 from twinspect.annotations.issues import ValidationIssue, raise_if_issues
-from twinspect.annotations.schema import Category, Geometry
+from twinspect.annotations.schema import MAX_ID, Category, Geometry
 from twinspect.core.errors import AnnotationError
 
 __all__ = ["CategoryTree", "USER_CATEGORIES_FILE", "check_category_file"]
@@ -74,8 +74,9 @@ def _parse_nodes(raw: Any, file: str) -> tuple[list[_Node], list[ValidationIssue
             bad = True
         ident: Any = entry.get("id")
         name: Any = entry.get("name")
-        if not _is_int(ident) or ident < 1:
-            issues.append(ValidationIssue(file, f"{where}.id", f"expected an integer >= 1, got {ident!r}"))
+        if not _is_int(ident) or not 1 <= int(ident) <= MAX_ID:
+            msg = f"expected an integer from 1 to {MAX_ID}, got {ident!r}"
+            issues.append(ValidationIssue(file, f"{where}.id", msg))
             bad = True
         if not isinstance(name, str) or not name.strip():
             issues.append(ValidationIssue(file, f"{where}.name", f"expected a non-empty string, got {name!r}"))
@@ -211,10 +212,13 @@ def _read_user_nodes(user_file: Path) -> tuple[list[_Node], list[ValidationIssue
     file = str(user_file)
     if not user_file.is_file():
         return [], [ValidationIssue(file, "(file)", "expected a JSON file of category nodes, got no such file")]
+    from twinspect.io.jsonio import load_json
+
     try:
-        raw = json.loads(user_file.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        return [], [ValidationIssue(file, "(file)", f"expected valid JSON, got a parse error: {exc}")]
+        raw = load_json(user_file, error=AnnotationError, what="category file")
+    except AnnotationError as exc:
+        problem = str(exc).removeprefix(f"{file}: ")
+        return [], [ValidationIssue(file, "(file)", f"expected a readable JSON file, got: {problem}")]
     return _parse_nodes(raw, file)
 
 

@@ -10,7 +10,6 @@ Dataset layout (BOP scenes plus one ``defects.json`` per scene)::
 
 from __future__ import annotations
 
-import json
 import os
 import struct
 from collections import Counter, defaultdict
@@ -36,6 +35,7 @@ __all__ = [
 ]
 
 DATASET_INFO_FILE = "dataset_info.json"
+ASSEMBLY_FILE = "models/assembly.json"
 SCENES_DIR = "scenes"
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -102,22 +102,27 @@ def _version_issue(version: Any, file: str) -> ValidationIssue | None:
 
 def read_format_version(root: str | os.PathLike[str]) -> str | None:
     """``format_version`` of ``root/dataset_info.json``, or ``None`` when absent or unreadable."""
+    from twinspect.io.jsonio import load_json
+
     try:
-        info = json.loads((Path(root) / DATASET_INFO_FILE).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        info = load_json(Path(root) / DATASET_INFO_FILE, error=AnnotationError)
+    except AnnotationError:
         return None
     version = info.get("format_version") if isinstance(info, dict) else None
     return None if version is None else str(version)
 
 
 def _check_info(root: Path) -> list[ValidationIssue]:
+    from twinspect.io.jsonio import load_json
+
     path = root / DATASET_INFO_FILE
     if not path.is_file():
         return []
     try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        return [ValidationIssue(str(path), "(file)", f"expected valid JSON, got a parse error: {exc}")]
+        info = load_json(path, error=AnnotationError, what="dataset info file")
+    except AnnotationError as exc:
+        problem = str(exc).removeprefix(f"{path}: ")
+        return [ValidationIssue(str(path), "(file)", f"expected a readable JSON file, got: {problem}")]
     if not isinstance(info, dict):
         return [ValidationIssue(str(path), "(root)", f"expected a JSON object, got {type(info).__name__}")]
     if "format_version" not in info:
@@ -166,14 +171,35 @@ def _check_scene_images(defect_file: DefectFile, scene_dir: Path, file: str) -> 
     return issues
 
 
+def _part_names(root: Path) -> tuple[list[str] | None, list[ValidationIssue]]:
+    """The part names of ``root/models/assembly.json`` in index order (``None`` without the file)."""
+    from twinspect.io.jsonio import load_json
+
+    path = root / ASSEMBLY_FILE
+    if not path.is_file():
+        return None, []
+    try:
+        spec = load_json(path, error=AnnotationError, what="assembly file")
+    except AnnotationError as exc:
+        return None, [ValidationIssue(str(path), "(file)", f"expected a readable JSON file, got: "
+                                      f"{str(exc).removeprefix(f'{path}: ')}")]
+    parts = spec.get("parts") if isinstance(spec, dict) else None
+    names = [p.get("name") for p in parts if isinstance(p, dict)] if isinstance(parts, list) else []
+    if not names or not all(isinstance(n, str) for n in names) or len(names) != len(parts or []):
+        msg = "expected a list of parts with names (to check the annotations' part references), got none"
+        return None, [ValidationIssue(str(path), "parts", msg)]
+    return [str(n) for n in names], []
+
+
 def validate_dataset(root: str | os.PathLike[str]) -> ValidationReport:
     """Validate every annotation file of a dataset and collect all problems.
 
     Checks ``dataset_info.json``'s ``format_version`` (when present), ``defect_categories.json``
     (duplicates, unknown parents, cycles), then every ``scenes/*/defects.json`` in full
     (:func:`twinspect.annotations.validation.check_defect_data`) and, for each valid file, that its
-    images exist on disk with the listed size and scene id. When the category file is invalid the
-    annotation files are not checked (they cannot be judged without the tree).
+    images exist on disk with the listed size and scene id. With ``models/assembly.json`` every
+    annotation's ``part`` must name a part of the assembly (index and name). When the category file is
+    invalid the annotation files are not checked (they cannot be judged without the tree).
 
     Parameters
     ----------
@@ -202,9 +228,11 @@ def validate_dataset(root: str | os.PathLike[str]) -> ValidationReport:
     if not scenes:
         msg = "expected a scenes/ folder with one sub-folder per scene, got none"
         issues.append(ValidationIssue(str(root / SCENES_DIR), "(folder)", msg))
+    parts, part_issues = _part_names(root)
+    issues.extend(part_issues)
     for scene_dir in scenes:
         path = scene_dir / DEFECTS_FILE
-        defect_file, file_issues = check_defects(path, tree)
+        defect_file, file_issues = check_defects(path, tree, parts)
         files_checked += 1
         issues.extend(file_issues)
         if defect_file is not None:

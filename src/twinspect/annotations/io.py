@@ -95,7 +95,7 @@ def write_json_atomic(path: str | os.PathLike[str], data: Any, *, coco_layout: b
 
 
 def check_defects(
-    path: str | os.PathLike[str], categories: CategoryTree | None = None
+    path: str | os.PathLike[str], categories: CategoryTree | None = None, parts: Sequence[str] | None = None
 ) -> tuple[DefectFile | None, tuple[ValidationIssue, ...]]:
     """Read and validate a ``defects.json``, collecting every problem instead of raising.
 
@@ -105,29 +105,33 @@ def check_defects(
         The file.
     categories : CategoryTree, optional
         The dataset's category tree; the default tree when ``None``.
+    parts : sequence of str, optional
+        The assembly's part names in index order, to check each annotation's ``part`` against.
 
     Returns
     -------
     defect_file : DefectFile or None
         The file, or ``None`` when there are issues.
     issues : tuple of ValidationIssue
-        See :func:`twinspect.annotations.validation.check_defect_data` for what is checked.
+        See :func:`twinspect.annotations.validation.check_defect_data` for what is checked. A file that cannot
+        be read as JSON (missing, empty, not UTF-8, malformed, too large or nested too deep) is one issue.
     """
+    from twinspect.io.jsonio import load_json
+
     file = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not Path(path).is_file():
         return None, (ValidationIssue(file, "(file)", "expected a defects JSON file, got no such file"),)
-    except (OSError, UnicodeDecodeError) as exc:
-        return None, (ValidationIssue(file, "(file)", f"expected a readable UTF-8 file, got {exc}"),)
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        return None, (ValidationIssue(file, "(file)", f"expected valid JSON, got a parse error: {exc}"),)
-    return check_defect_data(data, file, categories)
+        data = load_json(path, error=AnnotationError, what="defects file")
+    except AnnotationError as exc:
+        problem = str(exc).removeprefix(f"{file}: ")
+        return None, (ValidationIssue(file, "(file)", f"expected a readable JSON file, got: {problem}"),)
+    return check_defect_data(data, file, categories, parts)
 
 
-def read_defects(path: str | os.PathLike[str], categories: CategoryTree | None = None) -> DefectFile:
+def read_defects(
+    path: str | os.PathLike[str], categories: CategoryTree | None = None, parts: Sequence[str] | None = None
+) -> DefectFile:
     """Read a ``defects.json`` and validate it fully.
 
     Parameters
@@ -136,6 +140,8 @@ def read_defects(path: str | os.PathLike[str], categories: CategoryTree | None =
         The file.
     categories : CategoryTree, optional
         The dataset's category tree (:meth:`CategoryTree.for_dataset`); the default tree when ``None``.
+    parts : sequence of str, optional
+        The assembly's part names in index order, to check each annotation's ``part`` against.
 
     Returns
     -------
@@ -146,7 +152,7 @@ def read_defects(path: str | os.PathLike[str], categories: CategoryTree | None =
     AnnotationError
         Listing every problem, one per line, each naming the file, the annotation id and the field.
     """
-    defect_file, issues = check_defects(path, categories)
+    defect_file, issues = check_defects(path, categories, parts)
     raise_if_issues(issues)
     return defect_file  # type: ignore[return-value]
 

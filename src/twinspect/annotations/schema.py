@@ -29,8 +29,10 @@ from pydantic import (
     WithJsonSchema,
     field_validator,
     model_serializer,
+    model_validator,
 )
 
+from twinspect.core.camera import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE_PX
 from twinspect.core.errors import AnnotationError
 
 __all__ = [
@@ -55,6 +57,8 @@ Geometry = Literal["mask", "polygon"]
 """How a category's defects are drawn: ``"mask"`` (COCO RLE) or ``"polygon"`` (COCO polygons)."""
 
 _STRICT = ConfigDict(strict=True, extra="forbid", frozen=True, allow_inf_nan=False)
+MAX_ID = 2**63 - 1
+"""Largest id (image, annotation, category, scene, image in a scene): COCO tools keep ids as signed 64-bit ints."""
 
 
 class Category(BaseModel):
@@ -76,10 +80,10 @@ class Category(BaseModel):
 
     model_config = _STRICT
 
-    id: int = Field(ge=1)
+    id: int = Field(ge=1, le=MAX_ID)
     name: str = Field(min_length=1)
     supercategory: str = Field(min_length=1)
-    parent_id: int | None
+    parent_id: Annotated[int, Field(ge=1, le=MAX_ID)] | None
     geometry: Geometry
 
 
@@ -93,7 +97,7 @@ class ImageEntry(BaseModel):
     file_name : str
         Path of the colour image relative to the scene folder, e.g. ``"rgb/000000.png"``.
     width, height : int
-        Image size in pixels (> 0).
+        Image size in pixels (> 0, at most 65535 each and 2^28 in all).
     scene_id : int
         BOP scene id (the number of the scene folder).
     im_id : int
@@ -104,12 +108,19 @@ class ImageEntry(BaseModel):
 
     model_config = ConfigDict(strict=True, extra="allow", frozen=True, allow_inf_nan=False)
 
-    id: int = Field(ge=0)
+    id: int = Field(ge=0, le=MAX_ID)
     file_name: str = Field(min_length=1)
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    scene_id: int = Field(ge=0)
-    im_id: int = Field(ge=0)
+    width: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
+    height: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
+    scene_id: int = Field(ge=0, le=MAX_ID)
+    im_id: int = Field(ge=0, le=MAX_ID)
+
+    @model_validator(mode="after")
+    def _pixels(self) -> ImageEntry:
+        if self.width * self.height > MAX_IMAGE_PIXELS:
+            raise AnnotationError(f"expected an image of at most {MAX_IMAGE_PIXELS} px, got {self.width}x"
+                                  f"{self.height} = {self.width * self.height} px")
+        return self
 
 
 class PartRef(BaseModel):
@@ -125,7 +136,7 @@ class PartRef(BaseModel):
 
     model_config = _STRICT
 
-    index: int = Field(ge=-1)
+    index: int = Field(ge=-1, le=MAX_ID)
     name: str | None = Field(default=None, min_length=1)
 
 
@@ -196,7 +207,7 @@ class RleSegmentation(BaseModel):
 
     model_config = _STRICT
 
-    size: list[Annotated[int, Field(ge=1)]] = Field(min_length=2, max_length=2)
+    size: list[Annotated[int, Field(ge=1, le=MAX_IMAGE_SIDE_PX)]] = Field(min_length=2, max_length=2)
     counts: str
 
 
@@ -266,9 +277,9 @@ class DefectAnnotation(BaseModel):
 
     model_config = _STRICT
 
-    id: int = Field(ge=0)
-    image_id: int = Field(ge=0)
-    category_id: int = Field(ge=1)
+    id: int = Field(ge=0, le=MAX_ID)
+    image_id: int = Field(ge=0, le=MAX_ID)
+    category_id: int = Field(ge=1, le=MAX_ID)
     segmentation: Segmentation
     area: float = Field(ge=0)
     bbox: list[float] = Field(min_length=4, max_length=4)

@@ -6,7 +6,7 @@ there is one), the field, what was expected and what came. Nothing here touches 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import PurePosixPath
 from typing import Any
 
@@ -188,7 +188,33 @@ def _mask_of(
             issues.append(ValidationIssue(file, f"segmentation[{index}]", msg, ann.id))
     if issues:
         return None, issues
-    return polygons_to_mask(seg, height, width), []
+    try:
+        return polygons_to_mask(seg, height, width), []
+    except AnnotationError as exc:
+        return None, [ValidationIssue(file, "segmentation", f"expected polygons that rasterise: {exc}", ann.id)]
+
+
+def _check_part(ann: DefectAnnotation, file: str, parts: Sequence[str]) -> list[ValidationIssue]:
+    """``part`` and ``attributes.swapped_with`` against the assembly's part names (in index order)."""
+    issues: list[ValidationIssue] = []
+    index, name = ann.part.index, ann.part.name
+    listed = ", ".join(f"{i}={n}" for i, n in enumerate(parts[:20])) + (", ..." if len(parts) > 20 else "")
+    if index == -1:
+        if name is not None:
+            hint = f" (the assembly's part {parts.index(name)})" if name in parts else " (no part of the assembly)"
+            msg = f"expected no name for index -1 (a defect tied to no part), got {name!r}{hint}"
+            issues.append(ValidationIssue(file, "part.name", msg, ann.id))
+    elif index >= len(parts):
+        msg = f"expected a part index of the assembly (0..{len(parts) - 1}: {listed}) or -1, got {index}"
+        issues.append(ValidationIssue(file, "part.index", msg, ann.id))
+    elif name is not None and name != parts[index]:
+        msg = f"expected the name of part {index}, {parts[index]!r}, got {name!r}"
+        issues.append(ValidationIssue(file, "part.name", msg, ann.id))
+    other = ann.attributes.swapped_with
+    if other is not None and not (other in parts if isinstance(other, str) else 0 <= other < len(parts)):
+        msg = f"expected the name or index of a part of the assembly ({listed}), got {other!r}"
+        issues.append(ValidationIssue(file, "attributes.swapped_with", msg, ann.id))
+    return issues
 
 
 def _check_annotation(
@@ -197,8 +223,9 @@ def _check_annotation(
     images: dict[int, ImageEntry],
     file_categories: dict[int, Category],
     tree: CategoryTree,
+    parts: Sequence[str] | None = None,
 ) -> list[ValidationIssue]:
-    issues: list[ValidationIssue] = []
+    issues: list[ValidationIssue] = [] if parts is None else _check_part(ann, file, parts)
     image = images.get(ann.image_id)
     if image is None:
         msg = f"expected the id of an image in 'images' ({sorted(images)}), got {ann.image_id}"
@@ -241,7 +268,7 @@ def _check_annotation(
 
 
 def check_defect_data(
-    data: Any, file: str, categories: CategoryTree | None = None
+    data: Any, file: str, categories: CategoryTree | None = None, parts: Sequence[str] | None = None
 ) -> tuple[DefectFile | None, tuple[ValidationIssue, ...]]:
     """Validate the parsed JSON of a ``defects.json`` against the format and a category tree.
 
@@ -259,6 +286,9 @@ def check_defect_data(
         Name of the file, used in every issue.
     categories : CategoryTree, optional
         The dataset's category tree; the default tree when ``None``.
+    parts : sequence of str, optional
+        The assembly's part names in index order: then every ``part`` must be -1 without a name, or the index
+        of a part with its name (or no name), and ``attributes.swapped_with`` a part's name or index.
 
     Returns
     -------
@@ -306,7 +336,7 @@ def check_defect_data(
             )
             issues.append(ValidationIssue(file, "id", msg, ann.id))
         seen.setdefault(ann.id, index)
-        issues.extend(_check_annotation(ann, file, images_by_id, cats_by_id, tree))
+        issues.extend(_check_annotation(ann, file, images_by_id, cats_by_id, tree, parts))
 
     if issues:
         return None, tuple(issues)

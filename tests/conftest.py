@@ -48,3 +48,38 @@ def box_model(size=(50.0, 50.0, 50.0), color=(200, 100, 50), name="cube") -> Twi
 @pytest.fixture
 def cube():
     return box_model()
+
+
+def _hypothesis_profiles() -> None:
+    """Fuzz profiles: ``ci`` (default: a few hundred examples per format, derandomised, so every run tries the
+    same inputs) and ``long`` (``TWINSPECT_FUZZ=long``: 5,000 per format, fresh random inputs each run)."""
+    import os
+
+    from hypothesis import HealthCheck, settings
+
+    common = {"deadline": None, "database": None, "print_blob": True,
+              "suppress_health_check": [HealthCheck.too_slow, HealthCheck.data_too_large,
+                                        HealthCheck.function_scoped_fixture]}
+    settings.register_profile("ci", max_examples=300, derandomize=True, **common)
+    settings.register_profile("long", max_examples=5000, **common)
+    settings.load_profile(os.environ.get("TWINSPECT_FUZZ", "ci"))
+
+
+_hypothesis_profiles()
+
+
+@pytest.fixture(scope="session")
+def small_inspected(tmp_path_factory):
+    """A two-scene, two-view synthetic dataset and its predictions (``inspect --dataset``, no images); copy
+    them before changing anything."""
+    from twinspect.cad import load_assembly
+    from twinspect.inspect import Inspector
+    from twinspect.inspect.dataset import inspect_dataset
+    from twinspect.synth import SynthConfig, generate_dataset
+
+    root = tmp_path_factory.mktemp("small_inspected")
+    ds, pred = root / "dataset", root / "pred"
+    generate_dataset(ds, SynthConfig(preset="small", seed=5, waypoints=2), scene_ids=[4, 8])
+    with Inspector(load_assembly(ds / "models" / "assembly.json")) as ins:
+        inspect_dataset(ds, pred, ins, images=False)
+    return ds, pred

@@ -18,13 +18,13 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    from twinspect.cli import bench, demo, inspect_cmd, synth_cmd, train_cmd
+    from twinspect.cli import bench, demo, evaluate_cmd, inspect_cmd, synth_cmd, train_cmd
 
     app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
     app.command("demo")(demo.demo)
     app.command("synth")(synth_cmd.synth)
     app.command("inspect")(inspect_cmd.inspect)
-    app.command("evaluate")(inspect_cmd.evaluate)
+    app.command("evaluate")(evaluate_cmd.evaluate)
     app.command("train-detector")(train_cmd.train_detector)
     import importlib
 

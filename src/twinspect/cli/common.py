@@ -61,16 +61,27 @@ def progress_bar(quiet: bool = False):
         yield update
 
 
+def printable(text: str) -> str:
+    """``text`` with what cannot be printed as UTF-8 (the undecodable bytes of a path) as backslash escapes."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
+def _error_line(message: str) -> None:
+    err_console.print(f"[bold red]error:[/] {escape(printable(message))}", highlight=False, soft_wrap=True)
+
+
 def run_cli(app: typer.Typer, argv: list[str]) -> int:
-    """Run the typer ``app``; a :class:`TwinspectError` becomes one line on stderr and exit code 2 (or its own)."""
+    """Run the typer ``app``; a :class:`TwinspectError` becomes one line on stderr and exit code 2 (or its own,
+    130 for a run stopped by SIGINT / SIGTERM); Ctrl-C elsewhere prints one line and exits with 130."""
     try:
         rc = app(args=argv, standalone_mode=False, prog_name="twinspect")
     except typer.Exit as exc:
         return exc.exit_code
     except TwinspectError as exc:
-        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        _error_line(str(exc))
         return int(getattr(exc, "exit_code", 2))
-    except click.exceptions.Abort:
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        _error_line("interrupted; every output written so far is complete (atomic writes)")
         return 130
     except click.exceptions.ClickException as exc:  # usage errors: wrong or missing options
         exc.show()

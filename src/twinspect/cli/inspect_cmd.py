@@ -1,13 +1,15 @@
-"""``twinspect inspect`` and ``twinspect evaluate``"""
+"""``twinspect inspect``: one frame, or every frame of a dataset (resumable)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import cast
 
 import typer
+from rich.markup import escape
 
-from twinspect.cli.common import console, fail, print_json, progress_bar
+from twinspect.cli.common import console, fail, print_json, printable, progress_bar
 
 
 def _ignore_boxes(specs: list[str] | None):
@@ -27,7 +29,7 @@ def _ignore_boxes(specs: list[str] | None):
     return boxes
 
 
-def _inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None):
+def build_inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None):
     from twinspect.cad import load_model
     from twinspect.inspect import InspectConfig, Inspector
 
@@ -50,7 +52,8 @@ def inspect(
     detector: str = typer.Option("plane", help="plane (training-free) or onnx:PATH."),
     renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
     images: bool = typer.Option(True, help="Write heatmaps and overlays (dataset mode)."),
-    resume: bool = typer.Option(True, help="Skip scenes already inspected (dataset mode)."),
+    resume: bool = typer.Option(True, help="Skip the scenes the run manifest records as finished from the same "
+                                           "inputs under the same settings, with intact files (dataset mode)."),
     ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
                                                      "(repeatable; adds to the assembly's ignore_regions)."),
     json_out: bool = typer.Option(False, "--json"),
@@ -70,8 +73,12 @@ def inspect(
         if not p.is_file():
             fail(f"{name} {p}: file not found")
     from twinspect.core.frame import RGBDFrame
+    from twinspect.io.atomic import prepare_output_dir, remove_stale_temp_files
     from twinspect.io.bop import read_camera_json
     from twinspect.io.images import read_depth, read_rgb
+
+    prepare_output_dir(out)
+    remove_stale_temp_files(out)
 
     intr, file_scale = read_camera_json(camera)
     scale = depth_scale if depth_scale is not None else file_scale
@@ -82,8 +89,12 @@ def inspect(
     if pose is not None:
         from twinspect.pose import read_pose_file
 
-        initial = read_pose_file(pose)[0]
-    ins = _inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box))
+        poses = read_pose_file(pose)
+        if not poses:
+            fail(f"--pose {pose}: holds no pose; expected {{'R': [9 values], 't_mm': [3 values]}}, a list of "
+                 "them, or BOP scene_gt entries")
+        initial = poses[0]
+    ins = build_inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box))
     res = ins.inspect(frame, initial_pose=initial, pose_source="external")
     record = _write_frame_outputs(res, frame, ins.model, rgb, depth, out)
     if json_out:
@@ -96,17 +107,20 @@ def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: st
                      renderer: str, images: bool, resume: bool, ignore_box: list[str] | None, json_out: bool,
                      quiet: bool) -> None:
     from twinspect.inspect.dataset import inspect_dataset
+    from twinspect.io.atomic import prepare_output_dir
 
     if not dataset.is_dir():
         fail(f"--dataset {dataset}: no such folder")
-    ins = _inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
+    prepare_output_dir(out)
+    ins = build_inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
                      _ignore_boxes(ignore_box))
     with progress_bar(quiet or json_out) as update:
         info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
     if json_out:
         print_json(info)
     elif not quiet:
-        console.print(f"inspected {info['inspected']} scenes ({info['skipped']} already done) into [bold]{out}[/]")
+        console.print(f"inspected {info['inspected']} scenes ({info['skipped']} already done) into "
+                      f"[bold]{escape(printable(str(out)))}[/]")
 
 
 def _write_frame_outputs(res, frame, model, rgb: Path, depth: Path, out: Path) -> dict:
@@ -120,7 +134,8 @@ def _write_frame_outputs(res, frame, model, rgb: Path, depth: Path, out: Path) -
     write_frame_images(res, frame, out, "frame")
     write_json(out / "result.json", record)
     intr = frame.intrinsics
-    img = {"id": 0, "file_name": str(rgb.name), "width": intr.width, "height": intr.height, "scene_id": 0, "im_id": 0}
+    name = os.fsencode(rgb.name).decode("utf-8", "replace")  # a name with undecodable bytes gets U+FFFD
+    img = {"id": 0, "file_name": name, "width": intr.width, "height": intr.height, "scene_id": 0, "im_id": 0}
     write_defects(out / "defects.json", new_defect_file([img], verdicts_to_annotations(res.verdicts, 0, 1, model)))
     return record
 
@@ -135,48 +150,4 @@ def _print_verdicts(res, out: Path) -> None:
         style = "green" if v.verdict == "ok" else ("dim" if v.verdict == "unknown" else "bold red")
         t.add_row(v.part_name, v.part_type, f"[{style}]{v.verdict}[/]", f"{v.score:.2f}")
     console.print(t)
-    console.print(f"results in [bold]{out}[/] ({res.timings_ms['total']:.0f} ms)")
-
-
-def evaluate(
-    dataset: Path = typer.Option(..., help="Dataset with ground truth."),
-    predictions: Path | None = typer.Option(None, help="Output of twinspect inspect --dataset (default: run it)."),
-    out: Path | None = typer.Option(None, help="Write evaluation.json here (and predictions when run)."),
-    json_out: bool = typer.Option(False, "--json"),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
-) -> None:
-    """Mean IoU per category (paper Table 1), per-part verdict P/R/F1, false alarms, pose errors, latency."""
-    from twinspect.evaluate.defects import evaluate_dataset
-    from twinspect.io.atomic import write_json
-
-    if not dataset.is_dir():
-        fail(f"--dataset {dataset}: no such folder")
-    if predictions is None:
-        from twinspect.inspect.dataset import inspect_dataset
-
-        predictions = out or dataset.parent / f"{dataset.name}_predictions"
-        ins = _inspector(dataset / "models" / "assembly.json", None, "plane", "moderngl")
-        with progress_bar(quiet or json_out) as update:
-            inspect_dataset(dataset, predictions, ins, images=False, progress=update)
-    with progress_bar(quiet or json_out) as update:
-        report = evaluate_dataset(dataset, predictions, progress=update)
-    if out is not None:
-        write_json(Path(out) / "evaluation.json", report)
-    if json_out:
-        print_json(report)
-        return
-    if quiet:
-        return
-    from rich.table import Table
-
-    t = Table(title=f"{dataset}: {report['n_scenes']} scenes, {report['n_frames']} frames")
-    for c in ("category", "mean IoU", "precision", "recall", "F1", "support"):
-        t.add_column(c)
-    per = report["verdicts"]["per_category"]
-    for c, v in per.items():
-        iou = report["mean_iou"].get(c, {}).get("mean_iou")
-        t.add_row(c, "-" if iou is None else f"{iou:.3f}", f"{v['precision']:.3f}", f"{v['recall']:.3f}",
-                  f"{v['f1']:.3f}", str(v["support"]))
-    console.print(t)
-    console.print(f"mean F1 {report['verdicts']['mean_f1']}, defect-free frames with a false defect: "
-                  f"{report['defect_free_frames_with_false_defect']}")
+    console.print(f"results in [bold]{escape(printable(str(out)))}[/] ({res.timings_ms['total']:.0f} ms)")

@@ -6,7 +6,6 @@ frame (``results/NNNNNN.json``: pose, per-part verdicts, timings), written by ``
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -14,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
+from twinspect.core.errors import DataFormatError
+from twinspect.evaluate.inputs import CATEGORIES, LABELS, check_same_dataset, check_same_frames, read_result
+from twinspect.evaluate.inputs import read_scene_truth as _scene_truth
 
-CATEGORIES = ("deformation", "crack", "existence", "position", "type", "color")
-LABELS = ("ok", *CATEGORIES, "unknown")
+__all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
 
 
 def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -119,17 +119,7 @@ class _Tally:
     timings: dict = field(default_factory=lambda: defaultdict(list))
     scene_pairs: list = field(default_factory=list)
     peak_rss: list = field(default_factory=list)
-
-
-def _scene_truth(scene: Path) -> tuple[dict[int, str], bool]:
-    """Per part index the scene's ground-truth category (from ``scene_info.json``) and whether it is defect-free."""
-    info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
-    truth = {}
-    for d in info.get("defects", []):
-        truth[d["coil"] + 1] = d["category"]
-        if d["category"] == "type":
-            truth[d["swapped_with"] + 1] = "type"
-    return truth, bool(info) and not info.get("defects")
+    missing: list = field(default_factory=list)
 
 
 def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose, pts) -> dict:
@@ -160,34 +150,69 @@ def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose
     return view
 
 
-def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) -> None:
+def _missing_frames(scene: Path, gt_file, pred_file, predictions: Path, n_parts: int
+                    ) -> tuple[list[int], dict[int, dict]]:
+    """The ground-truth image ids without a prediction (absent from the predicted defects.json, or without a
+    result file), and the checked result of every other image."""
+    gt_path = scene / "defects.json"
+    pred_path = predictions / "scenes" / scene.name / "defects.json"
+    if pred_file is None:
+        return [im.id for im in gt_file.images], {}
+    missing = set(check_same_frames(gt_file, pred_file, gt_path, pred_path))
+    results = {}
+    for im in gt_file.images:
+        res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
+        if im.id in missing:
+            continue
+        if not res_path.is_file():
+            missing.add(im.id)
+            continue
+        res = read_result(res_path, n_parts)
+        for key, want in (("scene_id", im.scene_id), ("im_id", im.im_id)):
+            if key in res and res[key] != want:
+                raise DataFormatError(f"{res_path}: {key}: expected {want} (the ground truth's image {im.id}), got "
+                                      f"{res[key]!r}; predictions and ground truth describe different frames")
+        results[im.id] = res
+    return sorted(missing), results
+
+
+def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts, allow_missing: bool) -> None:
     from twinspect.annotations import read_defects
-    from twinspect.core.errors import TwinspectError
     from twinspect.io.bop import read_scene_gt
 
-    gt_file = read_defects(scene / "defects.json", tree)
+    names = [p.name for p in model.parts]
+    gt_file = read_defects(scene / "defects.json", tree, parts=names)
     pred_path = predictions / "scenes" / scene.name / "defects.json"
-    if not pred_path.is_file():
-        raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
-    pred_file = read_defects(pred_path, tree)
+    pred_file = read_defects(pred_path, tree, parts=names) if pred_path.is_file() else None
+    missing, results = _missing_frames(scene, gt_file, pred_file, predictions, len(names))
+    if missing:
+        what = "the whole scene" if pred_file is None else f"images {missing[:10]}"
+        if not allow_missing:
+            raise DataFormatError(f"{predictions / 'scenes' / scene.name}: no prediction for {what} of scene "
+                                  f"{scene.name}; run twinspect inspect --dataset, or pass --allow-missing to score "
+                                  "the rest and report these frames as missing")
+        tally.missing.append({"scene_id": int(scene.name), "image_ids": missing})
     sid = int(scene.name)
     for im_id, masks in _masks_by_category(gt_file, tree).items():
-        tally.gt_masks[(sid, im_id)] = masks
-    for im_id, masks in _masks_by_category(pred_file, tree).items():
-        tally.pred_masks[(sid, im_id)] = masks
+        if im_id in results:
+            tally.gt_masks[(sid, im_id)] = masks
+    if pred_file is not None:
+        for im_id, masks in _masks_by_category(pred_file, tree).items():
+            tally.pred_masks[(sid, im_id)] = masks
     gt_labels = _gt_part_labels(gt_file, tree)
     scene_gt = read_scene_gt(scene / "scene_gt.json")
-    truth, defect_free = _scene_truth(scene)
+    truth, defect_free = _scene_truth(scene, len(names))
     name_to_index = {p.name: p.index for p in model.parts}
     views = []
     for im in gt_file.images:
-        res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
-        if not res_path.is_file():
-            raise TwinspectError(f"{res_path}: result missing; run twinspect inspect --dataset")
+        if im.id not in results:
+            continue
         labels = {name_to_index.get(k[1], -1) if isinstance(k, tuple) else k: v
                   for k, v in gt_labels.get(im.id, {}).items()}
-        gt_pose = scene_gt[im.im_id][0].pose if im.im_id in scene_gt else None
-        views.append(_add_view(tally, json.loads(res_path.read_text()), labels, defect_free, gt_pose, pts))
+        gt_pose = scene_gt[im.im_id][0].pose if scene_gt.get(im.im_id) else None
+        views.append(_add_view(tally, results[im.id], labels, defect_free, gt_pose, pts))
+    if not views:
+        return
     combined = combine_views(views)
     for part in range(len(model.parts)):
         tally.scene_pairs.append((truth.get(part, "ok"), combined.get(part, "unknown")))
@@ -219,25 +244,48 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
                        for k, v in sorted(tally.timings.items())},
         "peak_rss_mb": max(tally.peak_rss) if tally.peak_rss else None,
         "n_frames": len(rows),
+        "missing": {"frames": sum(len(m["image_ids"]) for m in tally.missing), "scenes": tally.missing},
     }
 
 
-def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], progress=None) -> dict:
-    """Compare a prediction folder with a dataset's ground truth; return every number as a dict."""
+def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], progress=None,
+                     allow_missing: bool = False) -> dict:
+    """Compare a prediction folder with a dataset's ground truth; return every number as a dict.
+
+    Parameters
+    ----------
+    dataset : path
+        The dataset with ground truth (``scenes/NNNNNN/defects.json``, ``scene_gt.json``).
+    predictions : path
+        Output of ``twinspect inspect --dataset``: per scene ``defects.json`` and ``results/NNNNNN.json``.
+    progress : callable, optional
+        ``progress(label, done, total)`` after every scene.
+    allow_missing : bool
+        Score the frames that have predictions and report the others under ``missing`` (never as "no
+        defect"); without it a ground-truth frame without a prediction is an error.
+
+    Raises
+    ------
+    DataFormatError
+        Predictions of another dataset (their run manifest), of other frames, missing ones (without
+        ``allow_missing``), or a malformed result, annotation or scene file (naming it and the field).
+    """
     from twinspect.annotations import CategoryTree
     from twinspect.cad.loaders import load_assembly
-    from twinspect.core.errors import TwinspectError
 
     dataset, predictions = Path(dataset), Path(predictions)
+    if not predictions.is_dir():
+        raise DataFormatError(f"{predictions}: predictions folder not found; run twinspect inspect --dataset")
+    check_same_dataset(dataset, predictions)
     tree = CategoryTree.for_dataset(dataset)
     model = load_assembly(dataset / "models" / "assembly.json")
     pts = model.sample_points(2000, seed=0)
-    scenes = sorted((dataset / "scenes").glob("[0-9]*"))
+    scenes = sorted(p for p in (dataset / "scenes").glob("[0-9]*") if p.is_dir())
     if not scenes:
-        raise TwinspectError(f"{dataset}: no scenes/NNNNNN folders found")
+        raise DataFormatError(f"{dataset}: no scenes/NNNNNN folders found")
     tally = _Tally()
     for n_scene, scene in enumerate(scenes):
-        _add_scene(tally, scene, predictions, tree, model, pts)
+        _add_scene(tally, scene, predictions, tree, model, pts, allow_missing)
         if progress:
             progress("evaluate", n_scene + 1, len(scenes))
     return _report(tally, dataset, predictions, len(scenes), model.diameter_mm)

@@ -103,3 +103,16 @@ def test_bop_files_load_and_depth_matches_twin(small_ds):
     # the camera is lit, the twin unlit: colours differ (shading) but stay correlated
     diff = np.abs(frame.rgb[inner].astype(float) - r.rgb[inner])
     assert diff.mean() > 5
+
+
+def test_more_scenes_repeat_the_mix_deterministically(tmp_path):
+    base = plan_scenes("paper", seed=7)
+    more = plan_scenes("paper", seed=7, n_scenes=200)
+    assert more[:95] == base and [p["scene_id"] for p in more] == list(range(200))
+    assert more == plan_scenes("paper", seed=7, n_scenes=200) and more[95:] != base[:105]
+    assert sum(not p["defects"] for p in more) == 21  # 10 per pass of 95: 10 + 10 + 1 of the third pass' first 10
+    assert len(plan_scenes("small", seed=1, n_scenes=3)) == 3
+    info = generate_dataset(tmp_path / "ds", SynthConfig(preset="small", seed=1, waypoints=1, n_scenes=12),
+                            scene_ids=[11])
+    assert info["generator"]["parameters"]["n_scenes"] == 12
+    assert (tmp_path / "ds" / "scenes" / "000011" / "rgb" / "000000.png").is_file()

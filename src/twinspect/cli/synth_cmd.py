@@ -15,6 +15,8 @@ def synth(
     preset: str = typer.Option("small", help="small (tests, demo) or paper (the paper's defect mix)."),
     seed: int = typer.Option(0, help="Random seed: the same seed gives a byte-identical dataset."),
     waypoints: int | None = typer.Option(None, min=1, help="Camera waypoints per scene (small: 2, paper: 5)."),
+    scenes: int | None = typer.Option(None, min=1, help="Number of scenes (default: the preset's 10 or 95); more "
+                                                         "repeat the preset's mix, each pass from its own seed."),
     resolution: str = typer.Option("vga", help="vga (640x480) or 2mp (1600x1200)."),
     depth_sigma_mm: float = typer.Option(0.2, min=0.0, help="Depth noise sigma at 450 mm."),
     workers: int = typer.Option(1, min=1, help="Worker processes."),
@@ -22,6 +24,7 @@ def synth(
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Generate a synthetic axial-flux-motor inspection dataset (BOP + defects.json)."""
+    from twinspect.io.atomic import prepare_output_dir
     from twinspect.synth.camera import SensorConfig
     from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset
 
@@ -30,7 +33,8 @@ def synth(
     if resolution not in ("vga", "2mp"):
         fail(f"--resolution must be vga or 2mp, got {resolution!r}")
     cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution,
-                      sensor=SensorConfig(sigma_mm=depth_sigma_mm))
+                      sensor=SensorConfig(sigma_mm=depth_sigma_mm), n_scenes=scenes)
+    prepare_output_dir(out)
     t0 = time.perf_counter()
     with progress_bar(quiet or json_out) as update:
         info = generate_dataset(out, cfg, workers=workers, progress=update)

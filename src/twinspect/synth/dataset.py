@@ -59,6 +59,7 @@ class SynthConfig:
     elevation_deg: tuple[float, float] = (50.0, 75.0)
     placement_mm: float = 25.0
     n_distractors: tuple[int, int] = (2, 4)
+    n_scenes: int | None = None
 
     @property
     def n_waypoints(self) -> int:
@@ -75,16 +76,10 @@ class SynthConfig:
         raise TwinspectError(f"resolution must be 'vga' or '2mp', got {self.resolution!r}")
 
 
-def plan_scenes(preset: str, seed: int, n_coils: int = 12) -> list[dict]:
-    """The defect plan of every scene: a list of ``{"scene_id", "defects": [{"category", "coil", ...}]}``.
-
-    ``small``: one scene per defect kind and size (8) plus 2 defect-free. ``paper``: the paper's mix — 48
-    structural and 37 logical anomaly scenes (4 of them with two logical defects: 41 logical annotations)
-    plus 10 defect-free scenes.
-    """
+def _preset_kinds(preset: str, rng: np.random.Generator) -> list[list[tuple[str, float | None]]]:
+    """The defect kinds of one pass over a preset's scenes (the paper preset's in a random order)."""
     from twinspect.core.errors import TwinspectError
 
-    rng = np.random.default_rng([seed, 7919])
     kinds: list[list[tuple[str, float | None]]]
     if preset == "small":
         kinds = [[("deformation", 1.0)], [("deformation", 4.0)], [("crack", 3.0)], [("crack", 10.0)],
@@ -101,8 +96,37 @@ def plan_scenes(preset: str, seed: int, n_coils: int = 12) -> list[dict]:
         kinds = [kinds[i] for i in order]
     else:
         raise TwinspectError(f"preset must be one of {PRESETS}, got {preset!r}")
+    return kinds
+
+
+def plan_scenes(preset: str, seed: int, n_coils: int = 12, n_scenes: int | None = None) -> list[dict]:
+    """The defect plan of every scene: a list of ``{"scene_id", "defects": [{"category", "coil", ...}]}``.
+
+    ``small``: one scene per defect kind and size (8) plus 2 defect-free. ``paper``: the paper's mix — 48
+    structural and 37 logical anomaly scenes (4 of them with two logical defects: 41 logical annotations)
+    plus 10 defect-free scenes.
+
+    ``n_scenes`` (default: one pass, 10 or 95 scenes) makes more (or fewer) scenes: the preset's mix is repeated,
+    each further pass drawn from its own seed, so the first pass is the plan without ``n_scenes`` and the
+    same ``seed`` and ``n_scenes`` always give the same plan.
+    """
+    from twinspect.core.errors import TwinspectError
+
+    if n_scenes is not None and n_scenes < 1:
+        raise TwinspectError(f"n_scenes must be >= 1, got {n_scenes}")
+    rng = np.random.default_rng([seed, 7919])
+    scenes = _plan_pass(_preset_kinds(preset, rng), rng, n_coils, 0)
+    while n_scenes is not None and len(scenes) < n_scenes:
+        extra = np.random.default_rng([seed, 7919, len(scenes)])
+        scenes += _plan_pass(_preset_kinds(preset, extra), extra, n_coils, len(scenes))
+    return scenes if n_scenes is None else scenes[:n_scenes]
+
+
+def _plan_pass(kinds: list[list[tuple[str, float | None]]], rng: np.random.Generator, n_coils: int,
+               first_id: int) -> list[dict]:
+    """One scene plan per entry of ``kinds``, numbered from ``first_id``: coils and defect parameters drawn."""
     scenes = []
-    for sid, spec in enumerate(kinds):
+    for sid, spec in enumerate(kinds, start=first_id):
         coils = rng.permutation(n_coils)
         defects, used = [], 0
         for cat, size in spec:
@@ -317,7 +341,8 @@ def _render_one(args):
 
 def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int = 1, progress=None,
                      scene_ids: list[int] | None = None) -> dict:
-    """Write a whole dataset; deterministic for ``cfg.seed`` whatever ``workers``. Returns dataset_info."""
+    """Write a whole dataset; deterministic for ``cfg.seed`` (and ``cfg.n_scenes``) whatever ``workers``.
+    Returns dataset_info."""
     from twinspect import __version__
     from twinspect.io.atomic import write_json
     from twinspect.io.bop import write_camera_json
@@ -325,7 +350,7 @@ def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     intr = cfg.intrinsics
-    plans = plan_scenes(cfg.preset, cfg.seed)
+    plans = plan_scenes(cfg.preset, cfg.seed, n_scenes=cfg.n_scenes)
     if scene_ids is not None:
         plans = [pl for pl in plans if pl["scene_id"] in set(scene_ids)]
     write_motor_assembly(out / "models")

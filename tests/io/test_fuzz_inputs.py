@@ -1,5 +1,5 @@
 """Property: any file content given as an input (assembly, camera, pose, defects.json, categories, BOP scene
-files, result and scene-info files) gives a result or a TwinspectError, never another exception.
+files, models_info, result and scene-info files) gives a result or a TwinspectError, never another exception.
 
 The ``ci`` profile (default) tries a few hundred derandomised inputs per format; ``TWINSPECT_FUZZ=long`` 5,000
 fresh ones (see ``tests/conftest.py``). Inputs are mostly valid documents a few edits away (a field of another
@@ -18,7 +18,7 @@ from twinspect.annotations import CategoryTree, build_annotation, new_defect_fil
 from twinspect.cad import load_assembly
 from twinspect.core import TwinspectError
 from twinspect.evaluate.inputs import read_result, read_scene_truth
-from twinspect.io import read_camera_json, read_scene_camera, read_scene_gt
+from twinspect.io import read_camera_json, read_models_info, read_scene_camera, read_scene_gt
 from twinspect.pose import read_pose_file
 
 I3 = [1, 0, 0, 0, 1, 0, 0, 0, 1]
@@ -52,6 +52,7 @@ SCENE_CAMERA = {"0": {"cam_K": [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1], "dep
                       "cam_R_w2c": I3, "cam_t_w2c": [0, 0, 450]},
                 "1": {"cam_K": [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1], "depth_scale": 0.1}}
 SCENE_GT = {"0": [{"cam_R_m2c": I3, "cam_t_m2c": [0, 0, 450], "obj_id": 1}], "1": []}
+MODELS_INFO = {"1": {"diameter": 172.1, "min_x": -80.0, "size_x": 160.0}}
 PARTS = ["plate", *[f"coil_{i:02d}" for i in range(12)]]
 RESULT = {
     "pose": {"R": I3, "t_mm": [0, 0, 450]}, "pose_status": "ok", "pose_source": "global", "reason": "",
@@ -126,11 +127,12 @@ def test_categories_file(fuzz_dir, content):
     _survives(CategoryTree.load, fuzz_dir / "defect_categories.json")
 
 
-@given(content=documents(SCENE_CAMERA) | documents(SCENE_GT))
+@given(content=documents(SCENE_CAMERA) | documents(SCENE_GT) | documents(MODELS_INFO))
 def test_scene_files(fuzz_dir, content):
     (fuzz_dir / "scene.json").write_bytes(content)
     _survives(read_scene_camera, fuzz_dir / "scene.json", 640, 480)
     _survives(read_scene_gt, fuzz_dir / "scene.json")
+    _survives(read_models_info, fuzz_dir / "scene.json")
 
 
 @given(content=documents(RESULT) | documents(SCENE_INFO))

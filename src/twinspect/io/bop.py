@@ -76,6 +76,19 @@ def _wrap(path: Path, where: str, fn: Callable[..., _T], *args: Any) -> _T:
 _FILE_ROT_TOL = 1e-2
 
 
+def _int_key(key: str, path: Path, what: str) -> int:
+    """A JSON object key that must be a non-negative integer (an image or object id), as an int."""
+    if not (key.isascii() and key.isdigit()):
+        raise DataFormatError(f"{path}: key {key!r}: expected a {what} (a non-negative integer), got {key!r}")
+    return int(key)
+
+
+def _int_value(value: Any, path: Path, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise DataFormatError(f"{path}: {where}: expected an integer, got {value!r}")
+    return value
+
+
 def _file_pose(R: Any, t: Any) -> Pose:
     return Pose(check_rotation(R, tol=_FILE_ROT_TOL), t)
 
@@ -117,6 +130,7 @@ def read_scene_camera(path: str | os.PathLike[str], width: int, height: int) -> 
         raise DataFormatError(f"{path}: expected an object keyed by image id, got {type(d).__name__}")
     out: dict[int, SceneCamera] = {}
     for key, entry in d.items():
+        im_id = _int_key(key, path, "image id")
         where = f"image {key}"
         K = _field(entry, "cam_K", path, where)
         intr = _wrap(path, f"{where} cam_K", CameraIntrinsics.from_K, K, width, height)
@@ -126,7 +140,7 @@ def read_scene_camera(path: str | os.PathLike[str], width: int, height: int) -> 
             R = _field(entry, "cam_R_w2c", path, where)
             t = _field(entry, "cam_t_w2c", path, where)
             w2c = _wrap(path, f"{where} cam_R_w2c", _file_pose, R, t)
-        out[int(key)] = SceneCamera(intr, scale, w2c)
+        out[im_id] = SceneCamera(intr, scale, w2c)
     return dict(sorted(out.items()))
 
 
@@ -149,6 +163,7 @@ def read_scene_gt(path: str | os.PathLike[str]) -> dict[int, list[GTInstance]]:
         raise DataFormatError(f"{path}: expected an object keyed by image id, got {type(d).__name__}")
     out: dict[int, list[GTInstance]] = {}
     for key, entries in d.items():
+        im_id = _int_key(key, path, "image id")
         if not isinstance(entries, list):
             raise DataFormatError(f"{path}: image {key}: expected a list of instances")
         insts = []
@@ -156,10 +171,10 @@ def read_scene_gt(path: str | os.PathLike[str]) -> dict[int, list[GTInstance]]:
             where = f"image {key} instance {n}"
             R = _field(e, "cam_R_m2c", path, where)
             t = _field(e, "cam_t_m2c", path, where)
-            obj = _field(e, "obj_id", path, where)
+            obj = _int_value(_field(e, "obj_id", path, where), path, f"{where} obj_id")
             pose = _wrap(path, f"{where} cam_R_m2c", _file_pose, R, t)
-            insts.append(GTInstance(int(obj), pose))
-        out[int(key)] = insts
+            insts.append(GTInstance(obj, pose))
+        out[im_id] = insts
     return dict(sorted(out.items()))
 
 
@@ -178,10 +193,12 @@ def read_models_info(path: str | os.PathLike[str]) -> dict[int, dict[str, Any]]:
     """Read ``models_info.json`` (diameter and extents in mm) keyed by object id."""
     path = Path(path)
     d = read_json(path)
+    if not isinstance(d, dict):
+        raise DataFormatError(f"{path}: expected an object keyed by object id, got {type(d).__name__}")
     out = {}
     for key, info in d.items():
         _field(info, "diameter", path, f"object {key}")
-        out[int(key)] = dict(info)
+        out[_int_key(key, path, "object id")] = dict(info)
     return dict(sorted(out.items()))
 
 

@@ -133,7 +133,8 @@ def test_signal_during_a_scene_finishes_it_first(work, inspector):
 
 
 @pytest.mark.slow
-def test_cli_sigterm_is_one_line_exit_130(work):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_signal_is_one_line_exit_130(work, sig):
     ds, out = work
     shutil.rmtree(out)
     for name in ("000001", "000002"):  # four scenes: the signal comes before the last
@@ -147,12 +148,12 @@ def test_cli_sigterm_is_one_line_exit_130(work):
     while time.time() < deadline and proc.poll() is None and not (out / "manifest.json").is_file():
         time.sleep(0.05)
     assert proc.poll() is None, proc.communicate()[1]
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     if len(_units(out)) == 4:
         pytest.skip("the run finished before the signal came")
     assert proc.returncode == 130, err
-    assert err.strip().count("\n") == 0 and "stopped by SIGTERM" in err and "Traceback" not in err
+    assert err.strip().count("\n") == 0 and f"stopped by {sig.name}" in err and "Traceback" not in err
     assert not list(out.rglob("*.tmp"))
     assert main(["inspect", "--dataset", str(ds), "--out", str(out), "-q"]) == 0
     assert _units(out) == ["000001", "000002", "000004", "000008"]

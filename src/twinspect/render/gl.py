@@ -3,9 +3,17 @@
 Camera-space Z is written to a float32 colour attachment (exact, unlike a quantised depth buffer), part ids
 to a second channel. The projection maps OpenCV pixel centres (integers) to GL pixel centres (+0.5) and
 keeps rows top-down, so the read-back needs no flip. Only the model's projected box is rasterised and read.
+
+Renderers of one thread share one standalone context (created on first use, kept for the thread's life): every
+EGL context created and released leaks about 40 kB in Mesa, and the swap check makes a renderer per candidate
+part, so a context per renderer grew a 1,000-frame run by ~400 MB. Each renderer owns (and releases) its
+program, buffers and framebuffers.
 """
 
 from __future__ import annotations
+
+import threading
+from typing import Any
 
 import numpy as np
 
@@ -68,8 +76,22 @@ def gl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> np.n
     return P
 
 
+_SHARED = threading.local()
+
+
+def _shared_context(egl: bool) -> Any:
+    """This thread's standalone context for ``egl`` (created once; see the module docstring)."""
+    contexts = getattr(_SHARED, "contexts", None)
+    if contexts is None:
+        contexts = _SHARED.contexts = {}
+    if egl not in contexts:
+        contexts[egl] = ModernGLRenderer._create_context(egl)
+    return contexts[egl]
+
+
 class ModernGLRenderer:
-    """Renderer on a standalone moderngl context (EGL). One context per instance; the mesh is uploaded once."""
+    """Renderer on a standalone moderngl context (EGL), shared by the renderers of a thread; the mesh is uploaded
+    once per renderer and released by :meth:`close`."""
 
     name = "moderngl"
 
@@ -77,24 +99,21 @@ class ModernGLRenderer:
         """``cull_back_faces``: None = cull when the model is closed and consistently oriented."""
         self.model = model
         self._cull = model.orientation != 0 if cull_back_faces is None else bool(cull_back_faces)
-        self._ctx = self._create_context(egl)
-        ctx = self._ctx
-        self._prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
         # indexed geometry; a vertex shared by two parts is duplicated so each copy carries one part id
         key = model.faces.astype(np.int64) * len(model.parts) + model.face_part[:, None]
         uniq, index = np.unique(key.reshape(-1), return_inverse=True)
         src, part = uniq // len(model.parts), (uniq % len(model.parts)).astype(np.float32)
         self._src = src
-        self._vbo_pos = ctx.buffer(model.vertices_mm[src].astype(np.float32).tobytes())
-        self._vbo_col = ctx.buffer(model.vertex_colors[src].astype(np.uint8).tobytes())
-        self._vbo_part = ctx.buffer(part.tobytes())
-        self._ibo = ctx.buffer(index.astype(np.uint32).tobytes())
-        self._vao = ctx.vertex_array(
-            self._prog,
-            [(self._vbo_pos, "3f", "in_pos"), (self._vbo_col, "3f1", "in_color"), (self._vbo_part, "1f", "in_part")],
-            index_buffer=self._ibo,
-            index_element_size=4,
-        )
+        self._ctx = ctx = _shared_context(egl)
+        with ctx:  # current while the objects are made: another renderer or GL user may have switched
+            self._prog = ctx.program(vertex_shader=_VS, fragment_shader=_FS)
+            self._vbo_pos = ctx.buffer(model.vertices_mm[src].astype(np.float32).tobytes())
+            self._vbo_col = ctx.buffer(model.vertex_colors[src].astype(np.uint8).tobytes())
+            self._vbo_part = ctx.buffer(part.tobytes())
+            self._ibo = ctx.buffer(index.astype(np.uint32).tobytes())
+            attributes = [(self._vbo_pos, "3f", "in_pos"), (self._vbo_col, "3f1", "in_color"),
+                          (self._vbo_part, "1f", "in_part")]
+            self._vao = ctx.vertex_array(self._prog, attributes, index_buffer=self._ibo, index_element_size=4)
         self._fbos: dict[tuple[int, int], object] = {}
 
     @staticmethod
@@ -217,9 +236,19 @@ class ModernGLRenderer:
         return rgba, zp
 
     def close(self) -> None:
-        if self._ctx is not None:
-            self._ctx.release()
-            self._ctx = None
+        """Release this renderer's GL objects (the shared context stays for the next renderer)."""
+        if self._ctx is None:
+            return
+        with self._ctx:
+            for fbo in self._fbos.values():
+                for att in (*fbo.color_attachments, fbo.depth_attachment):  # type: ignore[attr-defined]
+                    if att is not None:
+                        att.release()
+                fbo.release()  # type: ignore[attr-defined]
+            for obj in (self._vao, self._vbo_pos, self._vbo_col, self._vbo_part, self._ibo, self._prog):
+                obj.release()
+        self._fbos = {}
+        self._ctx = None
 
     def __enter__(self):
         return self

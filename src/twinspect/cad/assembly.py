@@ -66,7 +66,8 @@ class PoseSpec(_Strict):
     @classmethod
     def _rotation(cls, v: list[float]) -> list[float]:
         try:
-            check_rotation(v, name="R")
+            with np.errstate(all="ignore"):  # absurd values (1e308) fail the check, without numpy warnings first
+                check_rotation(v, name="R")
         except TwinspectError as exc:
             raise ModelError(str(exc)) from None
         return v

@@ -119,14 +119,18 @@ def load_assembly(path: str | os.PathLike[str]) -> TwinModel:
     poses: dict[str, Pose] = {}
     for n, ps in enumerate(spec.parts):
         where = f"{path}: parts[{n}] ({ps.name!r})"
-        v, f, c = _part_geometry(ps, spec, path.parent, where)
-        try:
-            pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3),
-                        np.asarray(ps.pose.t_mm, dtype=np.float64))
-        except TwinspectError as exc:
-            raise ModelError(f"{where}: pose: {exc}") from None
+        with np.errstate(all="ignore"):  # absurd sizes (1e308) are refused below, without numpy warnings first
+            v, f, c = _part_geometry(ps, spec, path.parent, where)
+            try:
+                pose = Pose(np.asarray(ps.pose.R, dtype=np.float64).reshape(3, 3),
+                            np.asarray(ps.pose.t_mm, dtype=np.float64))
+            except TwinspectError as exc:
+                raise ModelError(f"{where}: pose: {exc}") from None
+            v = pose.apply(v).astype(np.float32)
+        if not np.isfinite(v).all():
+            raise ModelError(f"{where}: vertices placed at its pose are not finite in float32 (a size or t_mm "
+                             "beyond 3e38 mm?); expected finite coordinates")
         poses[ps.name] = pose
-        v = pose.apply(v).astype(np.float32)
         tol = ps.tolerance or spec.tolerance
         tolerance = None if tol is None else Tolerance(tol.position_mm, tol.rotation_deg)
         frame = tuple(tuple(float(x) for x in row) for row in pose.matrix)

@@ -66,7 +66,8 @@ def _field(d: Any, key: str, path: Path, where: str) -> Any:
 
 def _wrap(path: Path, where: str, fn: Callable[..., _T], *args: Any) -> _T:
     try:
-        return fn(*args)
+        with np.errstate(all="ignore"):  # absurd values (1e308) fail the checks, without numpy warnings first
+            return fn(*args)
     except (TwinspectError, TypeError, ValueError) as exc:  # already naming the file when a DataFormatError
         raise DataFormatError(str(exc) if isinstance(exc, DataFormatError) else f"{path}: {where}: {exc}") from None
 

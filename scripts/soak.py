@@ -3,7 +3,7 @@ SIGKILL at random moments and resume, identity of the outputs, peak RSS of a com
 
     python scripts/soak.py rss -- twinspect synth ...            peak RSS of one command (JSON on stderr)
     python scripts/soak.py reference --dataset D --out O --log L  one uninterrupted run, RSS after every frame
-    python scripts/soak.py killresume --dataset D --out O --kills 5 --seed 1
+    python scripts/soak.py killresume --dataset D --out O --kills 5 --seed 1 --over-s 1800
     python scripts/soak.py compare A B                           outputs identical? (timings ignored, see below)
     python scripts/soak.py plot L PNG                            RSS per frame, growth from frame 100 to the end
 
@@ -82,14 +82,17 @@ def _units(out: Path) -> int:
         return 0
 
 
-def cmd_killresume(dataset: str, out: str, kills: int, seed: int, lo: float, hi: float) -> dict:
-    """Start ``inspect --dataset``, SIGKILL it after a random time (uniform in [lo, hi] s, seeded), ``kills``
-    times, then let a last run finish; report what each kill left and that no temp file stays."""
+def cmd_killresume(dataset: str, out: str, kills: int, seed: int, lo: float, over: float) -> dict:
+    """Start ``inspect --dataset`` and SIGKILL it at ``kills`` random moments (uniform over the first ``over``
+    seconds of the run, seeded; each run gets at least ``lo`` s), resuming after each; then let a last run
+    finish. Report what each kill left and that no temp file stays."""
     rng = np.random.default_rng(seed)
+    moments = np.sort(rng.uniform(0.0, over, kills))
+    waits = np.maximum(np.diff(moments, prepend=0.0), lo)
     out_p = Path(out)
     rows = []
     for k in range(kills):
-        wait = float(rng.uniform(lo, hi))
+        wait = float(waits[k])
         before = _units(out_p)
         proc = subprocess.Popen([*CLI, "inspect", "--dataset", dataset, "--out", out, "-q"])
         time.sleep(wait)
@@ -183,8 +186,8 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--kills", type=int, default=5)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--min-s", type=float, default=10.0)
-    p.add_argument("--max-s", type=float, default=180.0)
+    p.add_argument("--min-s", type=float, default=10.0, help="least time a run gets before its kill")
+    p.add_argument("--over-s", type=float, default=1800.0, help="the kill moments spread over this long")
     p = sub.add_parser("compare")
     p.add_argument("a")
     p.add_argument("b")
@@ -197,7 +200,7 @@ def main() -> None:
     elif args.cmd == "reference":
         result = cmd_reference(args.dataset, args.out, args.log)
     elif args.cmd == "killresume":
-        result = cmd_killresume(args.dataset, args.out, args.kills, args.seed, args.min_s, args.max_s)
+        result = cmd_killresume(args.dataset, args.out, args.kills, args.seed, args.min_s, args.over_s)
     elif args.cmd == "compare":
         result = cmd_compare(args.a, args.b)
     else:

@@ -17,7 +17,8 @@ from twinspect.core.errors import DataFormatError
 from twinspect.evaluate.inputs import CATEGORIES, LABELS, check_same_dataset, check_same_frames, read_result
 from twinspect.evaluate.inputs import read_scene_truth as _scene_truth
 
-__all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
+__all__ = ["mask_iou", "image_ious", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES",
+           "combine_views"]
 
 
 def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -41,14 +42,24 @@ def _masks_by_category(defect_file, tree) -> dict[int, dict[str, np.ndarray]]:
     return out
 
 
-def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
-    """Table 1 protocol: per image and category with ground truth, IoU of the union of predictions of that
-    category with the union of annotations; averaged per category."""
+def image_ious(gt_masks: dict, pred_masks: dict) -> dict[str, list[float]]:
+    """Per category, the IoU of every image with ground truth of that category: the union of its predictions of
+    that category against the union of its annotations (no prediction: IoU 0)."""
     ious: dict[str, list[float]] = defaultdict(list)
     for key, cats in gt_masks.items():
         for cat, gm in cats.items():
             pm = pred_masks.get(key, {}).get(cat)
             ious[cat].append(mask_iou(pm if pm is not None else np.zeros_like(gm), gm))
+    return ious
+
+
+def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
+    """Table 1 protocol: per image and category with ground truth, IoU of the union of predictions of that
+    category with the union of annotations; averaged per category."""
+    return _mean_ious(image_ious(gt_masks, pred_masks))
+
+
+def _mean_ious(ious: dict[str, list[float]]) -> dict[str, dict]:
     return {c: {"mean_iou": float(np.mean(v)), "n_images": len(v)} for c, v in sorted(ious.items())}
 
 
@@ -111,8 +122,7 @@ def _pct(values, q):
 class _Tally:
     """What :func:`evaluate_dataset` collects over the scenes."""
 
-    gt_masks: dict = field(default_factory=dict)
-    pred_masks: dict = field(default_factory=dict)
+    ious: dict = field(default_factory=lambda: defaultdict(list))
     pairs: list = field(default_factory=list)
     clean_frames: list = field(default_factory=list)
     pose_rows: list = field(default_factory=list)
@@ -192,13 +202,10 @@ def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts, 
                                   f"{scene.name}; run twinspect inspect --dataset, or pass --allow-missing to score "
                                   "the rest and report these frames as missing")
         tally.missing.append({"scene_id": int(scene.name), "image_ids": missing})
-    sid = int(scene.name)
-    for im_id, masks in _masks_by_category(gt_file, tree).items():
-        if im_id in results:
-            tally.gt_masks[(sid, im_id)] = masks
-    if pred_file is not None:
-        for im_id, masks in _masks_by_category(pred_file, tree).items():
-            tally.pred_masks[(sid, im_id)] = masks
+    gt_masks = {k: m for k, m in _masks_by_category(gt_file, tree).items() if k in results}
+    pred_masks = _masks_by_category(pred_file, tree) if pred_file is not None else {}
+    for cat, values in image_ious(gt_masks, pred_masks).items():  # per scene: no masks kept over the dataset
+        tally.ious[cat] += values
     gt_labels = _gt_part_labels(gt_file, tree)
     scene_gt = read_scene_gt(scene / "scene_gt.json")
     truth, defect_free = _scene_truth(scene, len(names))
@@ -224,7 +231,7 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
     clean = tally.clean_frames
     return {
         "dataset": str(dataset), "predictions": str(predictions), "n_scenes": n_scenes,
-        "mean_iou": category_mean_iou(tally.gt_masks, tally.pred_masks),
+        "mean_iou": _mean_ious(tally.ious),
         "verdicts": verdict_scores(tally.pairs),
         "scene_verdicts": verdict_scores(tally.scene_pairs),
         "scene_part_accuracy": float(np.mean([g == p for g, p in tally.scene_pairs])) if tally.scene_pairs else None,

@@ -3,7 +3,7 @@ SIGKILL at random moments and resume, identity of the outputs, peak RSS of a com
 
     python scripts/soak.py rss -- twinspect synth ...            peak RSS of one command (JSON on stderr)
     python scripts/soak.py reference --dataset D --out O --log L  one uninterrupted run, RSS after every frame
-    python scripts/soak.py killresume --dataset D --out O --kills 5 --seed 1 --over-s 1800
+    python scripts/soak.py killresume --dataset D --out O --kills 5 --seed 1
     python scripts/soak.py compare A B                           outputs identical? (timings ignored, see below)
     python scripts/soak.py plot L PNG                            RSS per frame, growth from frame 100 to the end
 
@@ -82,27 +82,32 @@ def _units(out: Path) -> int:
         return 0
 
 
-def cmd_killresume(dataset: str, out: str, kills: int, seed: int, lo: float, over: float) -> dict:
-    """Start ``inspect --dataset`` and SIGKILL it at ``kills`` random moments (uniform over the first ``over``
-    seconds of the run, seeded; each run gets at least ``lo`` s), resuming after each; then let a last run
-    finish. Report what each kill left and that no temp file stays."""
+def cmd_killresume(dataset: str, out: str, kills: int, seed: int, max_delay: float) -> dict:
+    """Run ``inspect --dataset`` and SIGKILL it at ``kills`` random moments, resuming after each, then let a last
+    run finish. A moment is a random point of progress (the manifest holding a random number of finished scenes,
+    seeded) plus a random delay of up to ``max_delay`` s, so it falls anywhere in a scene: reading, inspecting,
+    writing. Report what each kill left and that no temp file stays."""
     rng = np.random.default_rng(seed)
-    moments = np.sort(rng.uniform(0.0, over, kills))
-    waits = np.maximum(np.diff(moments, prepend=0.0), lo)
+    n_scenes = sum(1 for p in (Path(dataset) / "scenes").glob("[0-9]*") if p.is_dir())
+    targets = np.sort(rng.choice(np.arange(1, n_scenes), kills, replace=False))
     out_p = Path(out)
     rows = []
-    for k in range(kills):
-        wait = float(waits[k])
+    for k, target in enumerate(targets):
         before = _units(out_p)
         proc = subprocess.Popen([*CLI, "inspect", "--dataset", dataset, "--out", out, "-q"])
-        time.sleep(wait)
+        t0 = time.time()
+        while proc.poll() is None and _units(out_p) < target:
+            time.sleep(0.2)
+        delay = float(rng.uniform(0.0, max_delay))
+        time.sleep(delay)
         if proc.poll() is not None:
             rows.append({"kill": k + 1, "note": "run ended before the kill", "rc": proc.returncode})
             break
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         tmp = sorted(str(p.relative_to(out_p)) for p in out_p.rglob(".*.tmp"))
-        rows.append({"kill": k + 1, "after_s": round(wait, 1), "rc": proc.returncode, "scenes_before": before,
+        rows.append({"kill": k + 1, "at_scene": int(target), "delay_s": round(delay, 2),
+                     "after_s": round(time.time() - t0, 1), "rc": proc.returncode, "scenes_before": before,
                      "scenes_after": _units(out_p), "temp_files_left_by_kill": tmp})
     t0 = time.time()
     final = subprocess.run([*CLI, "inspect", "--dataset", dataset, "--out", out, "--json", "-q"],
@@ -186,8 +191,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--kills", type=int, default=5)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--min-s", type=float, default=10.0, help="least time a run gets before its kill")
-    p.add_argument("--over-s", type=float, default=1800.0, help="the kill moments spread over this long")
+    p.add_argument("--max-delay-s", type=float, default=9.0, help="kill this long (at most) after the target scene")
     p = sub.add_parser("compare")
     p.add_argument("a")
     p.add_argument("b")
@@ -200,7 +204,7 @@ def main() -> None:
     elif args.cmd == "reference":
         result = cmd_reference(args.dataset, args.out, args.log)
     elif args.cmd == "killresume":
-        result = cmd_killresume(args.dataset, args.out, args.kills, args.seed, args.min_s, args.over_s)
+        result = cmd_killresume(args.dataset, args.out, args.kills, args.seed, args.max_delay_s)
     elif args.cmd == "compare":
         result = cmd_compare(args.a, args.b)
     else:

@@ -55,7 +55,10 @@ def _hypothesis_profiles() -> None:
     same inputs) and ``long`` (``TWINSPECT_FUZZ=long``: 5,000 per format, fresh random inputs each run)."""
     import os
 
-    from hypothesis import HealthCheck, settings
+    try:
+        from hypothesis import HealthCheck, settings
+    except ImportError:  # the dev extra brings it; without it only the fuzz tests cannot run
+        return
 
     common = {"deadline": None, "database": None, "print_blob": True,
               "suppress_health_check": [HealthCheck.too_slow, HealthCheck.data_too_large,

@@ -87,7 +87,7 @@ def _bad_cases(v):
         "rgb not an image": ({}, {"rgb": ("rgb.png", b"hello, world"), "depth": depth}, 415, "rgb: not an image"),
         "depth not an image": ({}, {"rgb": rgb, "depth": ("d.png", b"{}" * 40)}, 415, "depth: not an image"),
         "truncated rgb": ({}, {"rgb": ("rgb.png", v["rgb"][:2000]), "depth": depth}, 400,
-                          "rgb: not a readable image"),
+                          "rgb: truncated PNG"),
         "rgb wrong size": ({}, {"rgb": ("rgb.png", small_rgb), "depth": depth}, 422,
                            "rgb: colour image is 120x100 px but the camera is 640x480"),
         "depth wrong size": ({}, {"rgb": rgb, "depth": ("d.png", small_depth)}, 422,

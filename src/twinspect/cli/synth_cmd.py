@@ -15,6 +15,8 @@ def synth(
     preset: str = typer.Option("small", help="small (tests, demo) or paper (the paper's defect mix)."),
     seed: int = typer.Option(0, help="Random seed: the same seed gives a byte-identical dataset."),
     waypoints: int | None = typer.Option(None, min=1, help="Camera waypoints per scene (small: 2, paper: 5)."),
+    scenes: int | None = typer.Option(None, min=1, help="Number of scenes (default: the preset's 10 or 95); more "
+                                                         "repeat the preset's mix, each pass from its own seed."),
     resolution: str = typer.Option("vga", help="vga (640x480) or 2mp (1600x1200)."),
     sensor: str = typer.Option("ensenso", help="Depth sensor profile: ensenso (the paper's camera), kinect_v1, "
                                                 "realsense_d415 or azure_kinect."),
@@ -25,6 +27,7 @@ def synth(
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
     """Generate a synthetic axial-flux-motor inspection dataset (BOP + defects.json)."""
+    from twinspect.io.atomic import prepare_output_dir
     from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset
     from twinspect.synth.sensors import SENSOR_PROFILES, sensor_profile
 
@@ -35,7 +38,9 @@ def synth(
     if sensor not in SENSOR_PROFILES:
         fail(f"--sensor must be one of {', '.join(SENSOR_PROFILES)}, got {sensor!r}")
     profile = sensor_profile(sensor) if depth_sigma_mm is None else sensor_profile(sensor, sigma_mm=depth_sigma_mm)
-    cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution, sensor=profile)
+    cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution, sensor=profile,
+                      n_scenes=scenes)
+    prepare_output_dir(out)
     t0 = time.perf_counter()
     with progress_bar(quiet or json_out) as update:
         info = generate_dataset(out, cfg, workers=workers, progress=update)

@@ -6,7 +6,6 @@ frame (``results/NNNNNN.json``: pose, per-part verdicts, timings), written by ``
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -14,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
+from twinspect.core.errors import DataFormatError
+from twinspect.evaluate.inputs import CATEGORIES, LABELS, check_same_dataset, check_same_frames, read_result
+from twinspect.evaluate.inputs import read_scene_truth as _scene_truth
 from twinspect.evaluate.resolvable import defect_part, defect_size, part_radii_mm, resolvable
 
-__all__ = ["mask_iou", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES", "combine_views"]
-
-CATEGORIES = ("deformation", "crack", "existence", "position", "type", "color")
-LABELS = ("ok", *CATEGORIES, "unknown")
+__all__ = ["mask_iou", "image_ious", "category_mean_iou", "verdict_scores", "evaluate_dataset", "CATEGORIES",
+           "combine_views"]
 
 
 def mask_iou(pred: np.ndarray, gt: np.ndarray) -> float:
@@ -43,14 +43,24 @@ def _masks_by_category(defect_file, tree) -> dict[int, dict[str, np.ndarray]]:
     return out
 
 
-def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
-    """Table 1 protocol: per image and category with ground truth, IoU of the union of predictions of that
-    category with the union of annotations; averaged per category."""
+def image_ious(gt_masks: dict, pred_masks: dict) -> dict[str, list[float]]:
+    """Per category, the IoU of every image with ground truth of that category: the union of its predictions of
+    that category against the union of its annotations (no prediction: IoU 0)."""
     ious: dict[str, list[float]] = defaultdict(list)
     for key, cats in gt_masks.items():
         for cat, gm in cats.items():
             pm = pred_masks.get(key, {}).get(cat)
             ious[cat].append(mask_iou(pm if pm is not None else np.zeros_like(gm), gm))
+    return ious
+
+
+def category_mean_iou(gt_masks: dict, pred_masks: dict) -> dict[str, dict]:
+    """Table 1 protocol: per image and category with ground truth, IoU of the union of predictions of that
+    category with the union of annotations; averaged per category."""
+    return _mean_ious(image_ious(gt_masks, pred_masks))
+
+
+def _mean_ious(ious: dict[str, list[float]]) -> dict[str, dict]:
     return {c: {"mean_iou": float(np.mean(v)), "n_images": len(v)} for c, v in sorted(ious.items())}
 
 
@@ -113,35 +123,27 @@ def _pct(values, q):
 class _Tally:
     """What :func:`evaluate_dataset` collects over the scenes."""
 
-    gt_masks: dict = field(default_factory=dict)
-    pred_masks: dict = field(default_factory=dict)
+    ious: dict = field(default_factory=lambda: defaultdict(list))
     pairs: list = field(default_factory=list)
     clean_frames: list = field(default_factory=list)
     pose_rows: list = field(default_factory=list)
     timings: dict = field(default_factory=lambda: defaultdict(list))
     scene_pairs: list = field(default_factory=list)
     peak_rss: list = field(default_factory=list)
-    # over the defects the frame resolves (twinspect.evaluate.resolvable): pairs and masks without the others
+    missing: list = field(default_factory=list)
+    # over the defects the frame resolves (twinspect.evaluate.resolvable): pairs and IoUs without the others
     resolved_pairs: list = field(default_factory=list)
     below_limit: list = field(default_factory=list)  # (scene, image, category) of defects below the frame's limits
-    resolved_masks_skip: set = field(default_factory=set)  # (scene, image id, category) left out of the IoU
+    resolved_ious: dict = field(default_factory=lambda: defaultdict(list))
     radii: list = field(default_factory=list)  # per part, mm (what a turn moves its rim by)
-
-
-def _scene_truth(scene: Path) -> tuple[dict[int, str], bool]:
-    """Per part index the scene's ground-truth category (from ``scene_info.json``) and whether it is defect-free."""
-    info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
-    truth = {}
-    for d in info.get("defects", []):
-        truth[defect_part(d)] = d["category"]
-        if d["category"] == "type":
-            truth[defect_part({"part": d["swapped_with"]} if "part" in d else {"coil": d["swapped_with"]})] = "type"
-    return truth, bool(info) and not info.get("defects")
 
 
 def _scene_sizes(scene: Path, radii: list[float]) -> dict[int, tuple[str, dict[str, float]]]:
     """Per defective part: its category and true size (:func:`~twinspect.evaluate.resolvable.defect_size`)."""
-    info = json.loads((scene / "scene_info.json").read_text()) if (scene / "scene_info.json").exists() else {}
+    from twinspect.io.jsonio import load_json
+
+    path = scene / "scene_info.json"
+    info = load_json(path, what="scene info file") if path.exists() else {}  # checked by read_scene_truth
     out = {}
     for d in info.get("defects", []):
         p = defect_part(d)
@@ -189,40 +191,74 @@ def _add_view(tally: _Tally, res: dict, labels: dict, defect_free: bool, gt_pose
     return view
 
 
-def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) -> None:
-    from twinspect.annotations import read_defects
-    from twinspect.core.errors import TwinspectError
-    from twinspect.io.bop import read_scene_gt
-
-    gt_file = read_defects(scene / "defects.json", tree)
+def _missing_frames(scene: Path, gt_file, pred_file, predictions: Path, n_parts: int
+                    ) -> tuple[list[int], dict[int, dict]]:
+    """The ground-truth image ids without a prediction (absent from the predicted defects.json, or without a
+    result file), and the checked result of every other image."""
+    gt_path = scene / "defects.json"
     pred_path = predictions / "scenes" / scene.name / "defects.json"
-    if not pred_path.is_file():
-        raise TwinspectError(f"{pred_path}: predictions missing for scene {scene.name}; run twinspect inspect")
-    pred_file = read_defects(pred_path, tree)
-    sid = int(scene.name)
-    for im_id, masks in _masks_by_category(gt_file, tree).items():
-        tally.gt_masks[(sid, im_id)] = masks
-    for im_id, masks in _masks_by_category(pred_file, tree).items():
-        tally.pred_masks[(sid, im_id)] = masks
-    gt_labels = _gt_part_labels(gt_file, tree)
-    scene_gt = read_scene_gt(scene / "scene_gt.json")
-    truth, defect_free = _scene_truth(scene)
-    sizes = _scene_sizes(scene, tally.radii)
-    name_to_index = {p.name: p.index for p in model.parts}
-    views = []
+    if pred_file is None:
+        return [im.id for im in gt_file.images], {}
+    missing = set(check_same_frames(gt_file, pred_file, gt_path, pred_path))
+    results = {}
     for im in gt_file.images:
         res_path = predictions / "scenes" / scene.name / "results" / f"{im.im_id:06d}.json"
+        if im.id in missing:
+            continue
         if not res_path.is_file():
-            raise TwinspectError(f"{res_path}: result missing; run twinspect inspect --dataset")
+            missing.add(im.id)
+            continue
+        res = read_result(res_path, n_parts)
+        for key, want in (("scene_id", im.scene_id), ("im_id", im.im_id)):
+            if key in res and res[key] != want:
+                raise DataFormatError(f"{res_path}: {key}: expected {want} (the ground truth's image {im.id}), got "
+                                      f"{res[key]!r}; predictions and ground truth describe different frames")
+        results[im.id] = res
+    return sorted(missing), results
+
+
+def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts, allow_missing: bool) -> None:
+    from twinspect.annotations import read_defects
+    from twinspect.io.bop import read_scene_gt
+
+    names = [p.name for p in model.parts]
+    gt_file = read_defects(scene / "defects.json", tree, parts=names)
+    pred_path = predictions / "scenes" / scene.name / "defects.json"
+    pred_file = read_defects(pred_path, tree, parts=names) if pred_path.is_file() else None
+    missing, results = _missing_frames(scene, gt_file, pred_file, predictions, len(names))
+    if missing:
+        what = "the whole scene" if pred_file is None else f"images {missing[:10]}"
+        if not allow_missing:
+            raise DataFormatError(f"{predictions / 'scenes' / scene.name}: no prediction for {what} of scene "
+                                  f"{scene.name}; run twinspect inspect --dataset, or pass --allow-missing to score "
+                                  "the rest and report these frames as missing")
+        tally.missing.append({"scene_id": int(scene.name), "image_ids": missing})
+    gt_masks = {k: m for k, m in _masks_by_category(gt_file, tree).items() if k in results}
+    pred_masks = _masks_by_category(pred_file, tree) if pred_file is not None else {}
+    for cat, values in image_ious(gt_masks, pred_masks).items():  # per scene: no masks kept over the dataset
+        tally.ious[cat] += values
+    gt_labels = _gt_part_labels(gt_file, tree)
+    scene_gt = read_scene_gt(scene / "scene_gt.json")
+    truth, defect_free = _scene_truth(scene, len(names))
+    sizes = _scene_sizes(scene, tally.radii)
+    name_to_index = {p.name: p.index for p in model.parts}
+    views: list[dict] = []
+    skip: set[tuple[int, str]] = set()  # (image id, category) of defects below the frame's limits, out of the IoU
+    for im in gt_file.images:
+        if im.id not in results:
+            continue
         labels = {name_to_index.get(k[1], -1) if isinstance(k, tuple) else k: v
                   for k, v in gt_labels.get(im.id, {}).items()}
-        gt_pose = scene_gt[im.im_id][0].pose if im.im_id in scene_gt else None
-        res = json.loads(res_path.read_text())
-        below = _below_limits(res, sizes)
-        if below:
-            cats = {labels.get(p) for p in below}
-            tally.resolved_masks_skip.update((sid, im.id, c) for c in cats if c is not None)
-        views.append(_add_view(tally, res, labels, defect_free, gt_pose, pts, below, (sid, im.im_id)))
+        gt_pose = scene_gt[im.im_id][0].pose if scene_gt.get(im.im_id) else None
+        below = _below_limits(results[im.id], sizes)
+        skip.update((im.id, c) for c in {labels.get(p) for p in below} if c is not None)
+        views.append(_add_view(tally, results[im.id], labels, defect_free, gt_pose, pts, below,
+                               (int(scene.name), im.im_id)))
+    resolved_gt = {k: {c: m for c, m in cats.items() if (k, c) not in skip} for k, cats in gt_masks.items()}
+    for cat, values in image_ious(resolved_gt, pred_masks).items():
+        tally.resolved_ious[cat] += values
+    if not views:
+        return
     combined = combine_views(views)
     for part in range(len(model.parts)):
         tally.scene_pairs.append((truth.get(part, "ok"), combined.get(part, "unknown")))
@@ -230,12 +266,10 @@ def _add_scene(tally: _Tally, scene: Path, predictions: Path, tree, model, pts) 
 
 def _resolvable_report(tally: _Tally) -> dict:
     """The figures over the defects each frame resolves, and how many views of each category fell below."""
-    gt = {k: {c: m for c, m in cats.items() if (*k, c) not in tally.resolved_masks_skip}
-          for k, cats in tally.gt_masks.items()}
     below: dict[str, int] = defaultdict(int)
     for *_, cat in tally.below_limit:
         below[cat] += 1
-    return {"mean_iou": category_mean_iou(gt, tally.pred_masks), "verdicts": verdict_scores(tally.resolved_pairs),
+    return {"mean_iou": _mean_ious(tally.resolved_ious), "verdicts": verdict_scores(tally.resolved_pairs),
             "views_below_limit": dict(sorted(below.items())),
             "note": "defects whose true size (scene_info.json) is below the detection limits that the frame's result "
                     "records for the part are left out (twinspect.evaluate.resolvable)"}
@@ -247,7 +281,7 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
     clean = tally.clean_frames
     return {
         "dataset": str(dataset), "predictions": str(predictions), "n_scenes": n_scenes,
-        "mean_iou": category_mean_iou(tally.gt_masks, tally.pred_masks),
+        "mean_iou": _mean_ious(tally.ious),
         "verdicts": verdict_scores(tally.pairs),
         "scene_verdicts": verdict_scores(tally.scene_pairs),
         "scene_part_accuracy": float(np.mean([g == p for g, p in tally.scene_pairs])) if tally.scene_pairs else None,
@@ -268,25 +302,48 @@ def _report(tally: _Tally, dataset: Path, predictions: Path, n_scenes: int, diam
         "resolvable": _resolvable_report(tally),
         "peak_rss_mb": max(tally.peak_rss) if tally.peak_rss else None,
         "n_frames": len(rows),
+        "missing": {"frames": sum(len(m["image_ids"]) for m in tally.missing), "scenes": tally.missing},
     }
 
 
-def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], progress=None) -> dict:
-    """Compare a prediction folder with a dataset's ground truth; return every number as a dict."""
+def evaluate_dataset(dataset: str | os.PathLike[str], predictions: str | os.PathLike[str], progress=None,
+                     allow_missing: bool = False) -> dict:
+    """Compare a prediction folder with a dataset's ground truth; return every number as a dict.
+
+    Parameters
+    ----------
+    dataset : path
+        The dataset with ground truth (``scenes/NNNNNN/defects.json``, ``scene_gt.json``).
+    predictions : path
+        Output of ``twinspect inspect --dataset``: per scene ``defects.json`` and ``results/NNNNNN.json``.
+    progress : callable, optional
+        ``progress(label, done, total)`` after every scene.
+    allow_missing : bool
+        Score the frames that have predictions and report the others under ``missing`` (never as "no
+        defect"); without it a ground-truth frame without a prediction is an error.
+
+    Raises
+    ------
+    DataFormatError
+        Predictions of another dataset (their run manifest), of other frames, missing ones (without
+        ``allow_missing``), or a malformed result, annotation or scene file (naming it and the field).
+    """
     from twinspect.annotations import CategoryTree
     from twinspect.cad.loaders import load_assembly
-    from twinspect.core.errors import TwinspectError
 
     dataset, predictions = Path(dataset), Path(predictions)
+    if not predictions.is_dir():
+        raise DataFormatError(f"{predictions}: predictions folder not found; run twinspect inspect --dataset")
+    check_same_dataset(dataset, predictions)
     tree = CategoryTree.for_dataset(dataset)
     model = load_assembly(dataset / "models" / "assembly.json")
     pts = model.sample_points(2000, seed=0)
-    scenes = sorted((dataset / "scenes").glob("[0-9]*"))
+    scenes = sorted(p for p in (dataset / "scenes").glob("[0-9]*") if p.is_dir())
     if not scenes:
-        raise TwinspectError(f"{dataset}: no scenes/NNNNNN folders found")
+        raise DataFormatError(f"{dataset}: no scenes/NNNNNN folders found")
     tally = _Tally(radii=part_radii_mm(model))
     for n_scene, scene in enumerate(scenes):
-        _add_scene(tally, scene, predictions, tree, model, pts)
+        _add_scene(tally, scene, predictions, tree, model, pts, allow_missing)
         if progress:
             progress("evaluate", n_scene + 1, len(scenes))
     return _report(tally, dataset, predictions, len(scenes), model.diameter_mm)

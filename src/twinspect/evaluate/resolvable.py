@@ -39,7 +39,8 @@ def defect_size(d: dict[str, Any], radius_mm: float) -> dict[str, float]:
     ``crack``: ``width_mm`` and ``depth_mm``; ``deformation``: ``volume_cm3``; ``position``: ``rim_mm``, the
     offset plus what the turn moves the part's rim by (chord ``2 r sin(angle / 2)``).
     """
-    m = {**d, **(d.get("measured") or {})}
+    measured = d.get("measured")
+    m = {**d, **(measured if isinstance(measured, dict) else {})}
     cat = d.get("category")
     out: dict[str, float] = {}
     if cat == "crack":
@@ -50,10 +51,16 @@ def defect_size(d: dict[str, Any], radius_mm: float) -> dict[str, float]:
         out["volume_cm3"] = abs(float(m["volume_cm3"]))
     elif cat == "position":
         off = m.get("offset_mm", 0.0)
-        off = float(np.hypot(*off)) if isinstance(off, (list, tuple)) else float(off)
-        rot = abs(float(m.get("rotation_deg", 0.0)))
-        out["rim_mm"] = off + 2.0 * radius_mm * math.sin(math.radians(rot) / 2.0)
+        if isinstance(off, (list, tuple)) and all(_is_num(x) for x in off):
+            off = float(np.linalg.norm(np.asarray(off, dtype=float)))
+        rot = m.get("rotation_deg", 0.0)
+        if _is_num(off) and _is_num(rot) and math.isfinite(float(off)) and math.isfinite(float(rot)):
+            out["rim_mm"] = abs(float(off)) + 2.0 * radius_mm * abs(math.sin(math.radians(float(rot)) / 2.0))
     return out
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def resolvable(category: str, size: dict[str, float], limits: dict[str, Any] | None) -> bool:

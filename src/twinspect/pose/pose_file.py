@@ -46,17 +46,20 @@ def parse_poses(data, where: str = "poses", im_id: int | None = None, obj_id: in
         for i, e in enumerate(data):
             if not isinstance(e, dict):
                 raise DataFormatError(f"{where}[{i}]: expected an object with R and t_mm, got {type(e).__name__}")
-            if obj_id is not None and "obj_id" in e and int(e["obj_id"]) != obj_id:
-                continue
+            if obj_id is not None and "obj_id" in e:
+                oid = e["obj_id"]
+                if not isinstance(oid, int) or isinstance(oid, bool):
+                    raise DataFormatError(f"{where}[{i}].obj_id: expected an integer object id, got {oid!r}")
+                if oid != obj_id:
+                    continue
             keys = ("cam_R_m2c", "cam_t_m2c") if "cam_R_m2c" in e else ("R", "t_mm")
             out.append(_pose(e, f"{where}[{i}]", keys))
         return out
     if isinstance(data, dict) and data and all(isinstance(v, list) for v in data.values()):
-        try:
-            ids = sorted(int(k) for k in data)
-        except ValueError:
-            raise DataFormatError(f"{where}: a scene_gt-style file must be keyed by image id, got {list(data)[:3]}"
-                                  ) from None
+        if not all(k.isascii() and k.isdigit() and str(int(k)) == k for k in data):
+            raise DataFormatError(f"{where}: a scene_gt-style file must be keyed by image id (digits, no sign, space "
+                                  f"or leading zero), got {list(data)[:3]}")
+        ids = sorted(int(k) for k in data)
         if im_id is None:
             if len(ids) != 1:
                 raise DataFormatError(f"{where}: holds images {ids[:10]}; say which one (im_id)")

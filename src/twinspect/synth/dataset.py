@@ -1,4 +1,4 @@
-"""Synthetic inspection datasets of the axial-flux motor: scene plans, presets and the BOP + defects writer.
+"""Synthetic inspection datasets of any assembly: presets, scenes and the BOP + defects writer.
 
 Layout::
 
@@ -7,7 +7,9 @@ Layout::
 
 A scene is one physical configuration (one produced anomaly, two for some logical scenes, or none) seen from
 several camera waypoints on a hemisphere; every waypoint's world-to-camera pose is recorded with a hand-eye
-error. Ground-truth masks come from the geometry: the defective and the nominal scene are both ray cast.
+error. Ground-truth masks come from the geometry: the defective and the nominal scene are both ray cast. The
+product is the built-in motor (no model given, or the motor example's ``assembly.json``) or any assembly file
+(:mod:`twinspect.synth.product`); the scene layout is derived from it (:mod:`twinspect.synth.layout`).
 """
 
 from __future__ import annotations
@@ -16,35 +18,28 @@ import copy
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from twinspect.core.pose import Pose
-from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene, look_at
-from twinspect.synth.motor import (
-    WRONG_COLORS,
-    MotorParams,
-    PartGeometry,
-    _arrays,
-    add_blob,
-    coil_pose,
-    crack_depth_mm,
-    cut_crack,
-    motor_parts,
-    write_motor_assembly,
-)
+from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene
+from twinspect.synth.layout import Layout, environment, waypoints
+from twinspect.synth.motor import MotorParams
+from twinspect.synth.plan import PRESETS, build_plan
+from twinspect.synth.product import AssemblyProduct, MotorProduct, product_for
 from twinspect.synth.sensors import SensorConfig
 
 if TYPE_CHECKING:
     from twinspect.annotations.schema import DefectAnnotation
+    from twinspect.synth.parts import SynthPart
 
-__all__ = ["SynthConfig", "plan_scenes", "generate_dataset", "render_scene", "PRESETS", "DATASET_FORMAT"]
+__all__ = ["SynthConfig", "plan_scenes", "generate_dataset", "render_scene", "PRESETS", "DATASET_FORMAT",
+           "simulate_view", "open_product"]
 
 DATASET_FORMAT = "1.0"
 STRUCTURAL = ("deformation", "crack")
 LOGICAL = ("existence", "position", "type", "color")
-PRESETS = ("small", "paper")
 
 
 @dataclass(frozen=True)
@@ -56,9 +51,9 @@ class SynthConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     hand_eye_mm: float = 0.5
     hand_eye_deg: float = 0.1
-    distance_mm: tuple[float, float] | None = None  # camera distances; None = the sensor profile's
+    distance_mm: tuple[float, float] | None = None  # camera distances; None = derived from the sensor and assembly
     elevation_deg: tuple[float, float] = (50.0, 75.0)
-    placement_mm: float = 25.0
+    placement_mm: float = 25.0  # for a 75 mm footprint radius; scaled with the assembly (Layout.scale)
     n_distractors: tuple[int, int] = (2, 4)
 
     @property
@@ -77,151 +72,24 @@ class SynthConfig:
 
 
 def plan_scenes(preset: str, seed: int, n_coils: int = 12) -> list[dict]:
-    """The defect plan of every scene: a list of ``{"scene_id", "defects": [{"category", "coil", ...}]}``.
+    """The motor's defect plan of every scene: ``[{"scene_id", "defects": [{"category", "coil", ..., "part"}]}]``.
 
     ``small``: one scene per defect kind and size (8) plus 2 defect-free. ``paper``: the paper's mix — 48
     structural and 37 logical anomaly scenes (4 of them with two logical defects: 41 logical annotations)
-    plus 10 defect-free scenes.
+    plus 10 defect-free scenes. (Any assembly: :func:`twinspect.synth.plan.build_plan`.)
     """
-    from twinspect.core.errors import TwinspectError
-
-    rng = np.random.default_rng([seed, 7919])
-    kinds: list[list[tuple[str, float | None]]]
-    if preset == "small":
-        kinds = [[("deformation", 1.0)], [("deformation", 4.0)], [("crack", 3.0)], [("crack", 10.0)],
-                 [("existence", None)], [("position", None)], [("type", None)], [("color", None)], [], []]
-    elif preset == "paper":
-        kinds = cast("list[list[tuple[str, float | None]]]",
-                     [[("deformation", 1.0)]] * 12 + [[("deformation", 4.0)]] * 12 + [[("crack", 3.0)]] * 12
-                     + [[("crack", 10.0)]] * 12 + [[("existence", None)]] * 9 + [[("position", None)]] * 8
-                     + [[("type", None)]] * 8 + [[("color", None)]] * 8
-                     + [[("existence", None), ("color", None)], [("position", None), ("type", None)],
-                        [("existence", None), ("position", None)], [("color", None), ("type", None)]]
-                     + [[]] * 10)
-        order = rng.permutation(len(kinds))
-        kinds = [kinds[i] for i in order]
-    else:
-        raise TwinspectError(f"preset must be one of {PRESETS}, got {preset!r}")
-    scenes = []
-    for sid, spec in enumerate(kinds):
-        coils = rng.permutation(n_coils)
-        defects, used = [], 0
-        for cat, size in spec:
-            d = {"category": cat, "coil": int(coils[used])}
-            used += 1
-            if cat == "deformation":
-                d["volume_cm3"] = size
-            elif cat == "crack":
-                d["depth_mm"] = size
-            elif cat == "position":
-                if rng.random() < 0.5:
-                    d["offset_mm"] = [float(rng.choice([-1, 1]) * rng.uniform(3.0, 5.0)),
-                                      float(rng.choice([-1, 1]) * rng.uniform(3.0, 5.0))]
-                    d["rotation_deg"] = 0.0
-                else:
-                    d["offset_mm"] = [0.0, 0.0]
-                    d["rotation_deg"] = float(rng.choice([-1, 1]) * rng.uniform(12.0, 25.0))
-            elif cat == "type":
-                d["swapped_with"] = int(coils[used])
-                used += 1
-            elif cat == "color":
-                d["color_rgb"] = list(WRONG_COLORS[int(rng.integers(len(WRONG_COLORS)))])
-            defects.append(d)
-        scenes.append({"scene_id": sid, "defects": defects})
-    return scenes
+    return build_plan(preset, seed, MotorProduct(MotorParams(n_coils=n_coils)))[0]
 
 
-def _defective_parts(plan: dict, p: MotorParams, rng: np.random.Generator):
-    """Apply a scene's defects to the nominal parts; return (parts, per-defect measured attributes)."""
-    parts = motor_parts(p)
-    measured = []
-    for d in plan["defects"]:
-        i = d["coil"] + 1  # part index (0 = plate)
-        cat = d["category"]
-        m = {}
-        if cat == "deformation":
-            before = parts[i].solid.volume()
-            parts[i] = add_blob(parts[i], p, d["coil"], d["volume_cm3"], rng)
-            m["volume_cm3"] = (parts[i].solid.volume() - before) / 1000.0
-        elif cat == "crack":
-            nominal = parts[i].solid
-            parts[i], cutter = cut_crack(parts[i], p, d["coil"], d["depth_mm"], rng)
-            m["depth_mm"] = crack_depth_mm(nominal, cutter)
-            m["volume_cm3"] = (nominal.volume() - parts[i].solid.volume()) / 1000.0
-        elif cat == "existence":
-            parts[i] = PartGeometry(parts[i].name, parts[i].type, parts[i].color, None, parts[i].meta)
-        elif cat == "position":
-            from twinspect.synth.motor import _coil_solid, _transform
-
-            T = coil_pose(p, d["coil"], offset_mm=d["offset_mm"], rotation_deg=d["rotation_deg"])
-            parts[i] = PartGeometry(parts[i].name, parts[i].type, parts[i].color, _transform(_coil_solid(p), T),
-                                    parts[i].meta)
-            m["offset_mm"] = float(np.hypot(*d["offset_mm"]))
-            m["rotation_deg"] = abs(d["rotation_deg"])
-        elif cat == "type":
-            j = d["swapped_with"] + 1
-            a, b = parts[i], parts[j]  # identical geometry: the swap exchanges type and colour between slots
-            parts[i] = PartGeometry(a.name, b.type, b.color, a.solid, a.meta)
-            parts[j] = PartGeometry(b.name, a.type, a.color, b.solid, b.meta)
-        elif cat == "color":
-            parts[i] = PartGeometry(parts[i].name, parts[i].type, tuple(d["color_rgb"]), parts[i].solid, parts[i].meta)
-        measured.append(m)
-    return parts, measured
-
-
-def _motor_meshes(parts, world_from_motor: Pose) -> list[SceneMesh]:
+def _part_meshes(parts: list[SynthPart], world_from_model: Pose, base: int | None) -> list[SceneMesh]:
     out = []
     for idx, pg in enumerate(parts):
-        if pg.solid is None or pg.solid.is_empty():
+        if not pg.present:
             continue
-        v, f = _arrays(pg.solid)
-        spec = (0.12, 20.0) if idx == 0 else (0.3, 40.0)
-        out.append(SceneMesh(world_from_motor.apply(v), f, Material(tuple(pg.color), *spec), label=idx))
+        spec = (0.12, 20.0) if idx == base else (0.3, 40.0)  # the base matte, the parts glossier
+        out.append(SceneMesh(world_from_model.apply(np.asarray(pg.vertices)), np.asarray(pg.faces),
+                             Material(pg.color, *spec), label=idx))
     return out
-
-
-def _environment(rng: np.random.Generator, cfg: SynthConfig, motor_xy: np.ndarray) -> tuple[list[SceneMesh], list]:
-    import trimesh
-
-    table = trimesh.creation.box(extents=(900, 900, 20))
-    tv = np.asarray(table.vertices) - [0, 0, 10]
-    tcol = cast("tuple[int, int, int]", tuple(int(c) for c in rng.integers([120, 105, 80], [175, 155, 130])))
-    meshes = [SceneMesh(tv, np.asarray(table.faces), Material(tcol, 0.05, 10.0, texture=True))]
-    info = []
-    n = int(rng.integers(cfg.n_distractors[0], cfg.n_distractors[1] + 1))
-    for _ in range(n):
-        r = rng.uniform(125, 210)
-        a = rng.uniform(0, 2 * np.pi)
-        c = motor_xy + r * np.array([np.cos(a), np.sin(a)])
-        if rng.random() < 0.5:
-            ext = rng.uniform(20, 55, 3)
-            m = trimesh.creation.box(extents=ext)
-            height = ext[2]
-            kind = "box"
-        else:
-            height = rng.uniform(20, 70)
-            m = trimesh.creation.cylinder(radius=rng.uniform(10, 25), height=height, sections=32)
-            kind = "cylinder"
-        yaw = rng.uniform(0, 2 * np.pi)
-        Rz = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-        v = np.asarray(m.vertices) @ Rz.T + [c[0], c[1], height / 2]
-        col = cast("tuple[int, int, int]", tuple(int(x) for x in rng.integers(30, 230, 3)))
-        meshes.append(SceneMesh(v, np.asarray(m.faces), Material(col, 0.2, 25.0)))
-        info.append({"kind": kind, "center_mm": [float(c[0]), float(c[1])], "height_mm": float(height)})
-    return meshes, info
-
-
-def _waypoints(rng: np.random.Generator, cfg: SynthConfig, n: int) -> list[Pose]:
-    poses = []
-    az0 = rng.uniform(0, 2 * np.pi)
-    for k in range(n):
-        az = az0 + 2 * np.pi * k / n + rng.uniform(-0.2, 0.2)
-        el = np.deg2rad(rng.uniform(*cfg.elevation_deg))
-        d = rng.uniform(*(cfg.distance_mm or cfg.sensor.distance_mm))
-        eye = d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        target = np.array([rng.uniform(-8, 8), rng.uniform(-8, 8), 8.0])
-        poses.append(look_at(eye, target))
-    return poses
 
 
 def _hand_eye_error(w2c: Pose, rng: np.random.Generator, mm: float, deg: float) -> Pose:
@@ -233,62 +101,87 @@ def _hand_eye_error(w2c: Pose, rng: np.random.Generator, mm: float, deg: float) 
     return err @ w2c
 
 
-def render_scene(root: str | os.PathLike[str], plan: dict, cfg: SynthConfig) -> dict:
+def _placement(rng: np.random.Generator, cfg: SynthConfig, layout: Layout) -> tuple[np.ndarray, Pose]:
+    """The assembly's xy on the table and its model-to-world pose (a random yaw about the table normal)."""
+    yaw = rng.uniform(0, 2 * np.pi)
+    r = cfg.placement_mm * layout.scale
+    xy = rng.uniform(-r, r, 2)
+    on_table = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
+                    np.array([xy[0], xy[1], 0.0]))
+    if np.array_equal(layout.model_to_table.R, np.eye(3)) and not layout.model_to_table.t_mm.any():
+        return xy, on_table
+    return xy, on_table @ layout.model_to_table
+
+
+def _motor_layout(cfg: SynthConfig) -> Layout:
+    return Layout(distance_mm=cfg.distance_mm or cfg.sensor.distance_mm)
+
+
+def render_scene(root: str | os.PathLike[str], plan: dict, cfg: SynthConfig,
+                 product: MotorProduct | AssemblyProduct | None = None, layout: Layout | None = None) -> dict:
     """Build, image and annotate one scene into ``root/scenes/NNNNNN``; return its summary."""
-    from twinspect.annotations import build_annotation, new_defect_file, write_defects
+    from twinspect.annotations import new_defect_file, write_defects
     from twinspect.io.atomic import write_json
     from twinspect.io.bop import GTInstance, SceneCamera, write_scene_camera, write_scene_gt
     from twinspect.io.images import write_depth, write_rgb
 
+    product = product if product is not None else MotorProduct()
+    layout = layout if layout is not None else _motor_layout(cfg)
     root = Path(root)
     sid = plan["scene_id"]
     rng = np.random.default_rng([cfg.seed, sid, 104729])
-    p = MotorParams()
     intr = cfg.intrinsics
-    yaw = rng.uniform(0, 2 * np.pi)
-    xy = rng.uniform(-cfg.placement_mm, cfg.placement_mm, 2)
-    world_from_motor = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
-                            np.array([xy[0], xy[1], 0.0]))
-    env, distractors = _environment(rng, cfg, xy)
-    parts, measured = _defective_parts(plan, p, rng)
-    nominal = motor_parts(p)
-    real = SimScene(env + _motor_meshes(parts, world_from_motor))
-    ideal = SimScene(env + _motor_meshes(nominal, world_from_motor)) if plan["defects"] else real
+    xy, world_from_model = _placement(rng, cfg, layout)
+    env, distractors = environment(rng, layout, cfg.n_distractors, xy)
+    parts, measured = product.apply(plan["defects"], rng)
+    nominal = product.nominal()
+    real = SimScene(env + _part_meshes(parts, world_from_model, product.base))
+    ideal = SimScene(env + _part_meshes(nominal, world_from_model, product.base)) if plan["defects"] else real
     scene_dir = root / "scenes" / f"{sid:06d}"
     cams, gts, images = {}, {}, []
     anns: list[DefectAnnotation] = []
-    for k, w2c in enumerate(_waypoints(rng, cfg, cfg.n_waypoints)):
+    for k, w2c in enumerate(waypoints(rng, layout, cfg.elevation_deg, cfg.n_waypoints)):
         shot = real.shoot(w2c, intr, rng, cfg.sensor)
         write_rgb(scene_dir / "rgb" / f"{k:06d}.png", shot.rgb)
         write_depth(scene_dir / "depth" / f"{k:06d}.png", shot.depth_mm, cfg.sensor.depth_step_mm)
         recorded = _hand_eye_error(w2c, rng, cfg.hand_eye_mm, cfg.hand_eye_deg)
         cams[k] = SceneCamera(intr, cfg.sensor.depth_step_mm, recorded)
-        gts[k] = [GTInstance(1, w2c @ world_from_motor)]
+        gts[k] = [GTInstance(1, w2c @ world_from_model)]
         images.append({"id": k, "file_name": f"rgb/{k:06d}.png", "width": intr.width, "height": intr.height,
                        "scene_id": sid, "im_id": k})
         if plan["defects"]:
-            z_nom, lab_nom = ideal.geometry(w2c, intr)
-            for d, m in zip(plan["defects"], measured, strict=True):
-                mask, attrs, part = _gt_mask(d, m, shot, z_nom, lab_nom, nominal)
-                if mask.sum() < 4:
-                    continue  # not visible from this waypoint
-                anns.append(build_annotation(mask, d["category"], annotation_id=len(anns) + 1, image_id=k,
-                                             part=part, attributes=attrs))
+            anns += _annotations(plan, measured, shot, ideal.geometry(w2c, intr), nominal, k, len(anns))
     write_scene_camera(scene_dir / "scene_camera.json", cams)
     write_scene_gt(scene_dir / "scene_gt.json", gts)
     write_defects(scene_dir / "defects.json", new_defect_file(images, anns))
+    pose_key = "world_from_motor" if isinstance(product, MotorProduct) else "world_from_model"
     info = {"scene_id": sid, "defects": [{**d, "measured": m} for d, m in zip(plan["defects"], measured, strict=True)],
-            "world_from_motor": {"R": world_from_motor.R.reshape(-1).tolist(), "t_mm": world_from_motor.t_mm.tolist()},
+            pose_key: {"R": world_from_model.R.reshape(-1).tolist(), "t_mm": world_from_model.t_mm.tolist()},
             "distractors": distractors}
     write_json(scene_dir / "scene_info.json", info)
     return info
 
 
+def _annotations(plan: dict, measured: list[dict], shot, nominal_maps, nominal, image_id: int, n_before: int
+                 ) -> list[DefectAnnotation]:
+    from twinspect.annotations import build_annotation
+
+    z_nom, lab_nom = nominal_maps
+    out: list[DefectAnnotation] = []
+    for d, m in zip(plan["defects"], measured, strict=True):
+        mask, attrs, part = _gt_mask(d, m, shot, z_nom, lab_nom, nominal)
+        if mask.sum() < 4:
+            continue  # not visible from this waypoint
+        out.append(build_annotation(mask, d["category"], annotation_id=n_before + len(out) + 1, image_id=image_id,
+                                    part=part, attributes=attrs))
+    return out
+
+
 def _gt_mask(d: dict, measured: dict, shot, z_nom, lab_nom, nominal):
-    i = d["coil"] + 1
+    i = d["part"]
     cat = d["category"]
     part = (i, nominal[i].name)
-    attrs = {}
+    attrs: dict[str, Any] = {}
     eps = 0.5
     if cat == "deformation":
         mask = (shot.label == i) & (shot.z_mm < np.where(z_nom > 0, z_nom, np.inf) - eps)
@@ -302,9 +195,17 @@ def _gt_mask(d: dict, measured: dict, shot, z_nom, lab_nom, nominal):
         mask = (lab_nom == i) | (shot.label == i)
         attrs = {"offset_mm": round(measured["offset_mm"], 3), "rotation_deg": round(measured["rotation_deg"], 3)}
     elif cat == "type":
-        j = d["swapped_with"] + 1
-        mask = (lab_nom == i) | (lab_nom == j)
-        attrs = {"swapped_with": nominal[j].name}
+        j = d["swapped_with_part"]
+        mode = d.get("mode", "exchange")
+        if mode == "exchange":  # same geometry in both slots: the nominal footprints
+            mask = (lab_nom == i) | (lab_nom == j)
+            attrs = {"swapped_with": nominal[j].name}
+        elif mode == "trade":
+            mask = (lab_nom == i) | (lab_nom == j) | (shot.label == i) | (shot.label == j)
+            attrs = {"swapped_with": nominal[j].name}
+        else:  # replace: only slot i holds the wrong part
+            mask = (lab_nom == i) | (shot.label == i)
+            attrs = {"replaced_by": nominal[j].name, "replaced_by_type": nominal[j].type}
     else:  # color
         mask = shot.label == i
         attrs = {"expected_color_rgb": list(nominal[i].color), "observed_color_rgb": list(d["color_rgb"])}
@@ -312,32 +213,75 @@ def _gt_mask(d: dict, measured: dict, shot, z_nom, lab_nom, nominal):
 
 
 def _render_one(args):
-    root, plan, cfg = args
-    return render_scene(root, plan, cfg)
+    root, plan, cfg, ref, layout = args
+    return render_scene(root, plan, cfg, product_for(ref), layout)
+
+
+def open_product(model: str | os.PathLike[str] | None) -> MotorProduct | AssemblyProduct:
+    """The product of an assembly file: the motor for None or the motor example, else :class:`AssemblyProduct`."""
+    from twinspect.synth.product import is_motor_example
+
+    if model is None or is_motor_example(model):
+        return MotorProduct()
+    return AssemblyProduct(model)
 
 
 def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int = 1, progress=None,
-                     scene_ids: list[int] | None = None) -> dict:
-    """Write a whole dataset; deterministic for ``cfg.seed`` whatever ``workers``. Returns dataset_info."""
-    from twinspect import __version__
+                     scene_ids: list[int] | None = None, model: str | os.PathLike[str] | None = None) -> dict:
+    """Write a whole dataset; deterministic for ``cfg.seed`` whatever ``workers``. Returns dataset_info.
+
+    ``model``: an ``assembly.json`` (None: the built-in motor). Bad input raises a
+    :class:`~twinspect.core.errors.TwinspectError` before anything is written; what the generator had to work
+    around (a mesh that is not watertight, overlapping parts, a wrong ``symmetry_order``) is listed under
+    ``notes`` in ``dataset_info.json``.
+    """
     from twinspect.io.atomic import write_json
     from twinspect.io.bop import write_camera_json
+    from twinspect.synth.describe import describe
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    product = open_product(model)
     intr = cfg.intrinsics
-    plans = plan_scenes(cfg.preset, cfg.seed)
+    layout, extra = describe(product, cfg, intr)
+    plans, plan_notes = build_plan(cfg.preset, cfg.seed, product)
     if scene_ids is not None:
         plans = [pl for pl in plans if pl["scene_id"] in set(scene_ids)]
-    write_motor_assembly(out / "models")
+    out.mkdir(parents=True, exist_ok=True)
+    product.write_models(out / "models")
+    if isinstance(product, AssemblyProduct):
+        _write_models_info(out / "models")
     write_camera_json(out / "camera.json", intr, cfg.sensor.depth_step_mm)
-    params = asdict(cfg)
-    info = {"format_version": DATASET_FORMAT, "units": {"length": "mm", "depth": "mm (x depth_scale)",
+    info = _base_info(cfg, len(plans))
+    info.update(extra)
+    info["notes"] = extra["notes"] + plan_notes
+    jobs = [(out, pl, cfg, product.ref(), layout) for pl in plans]
+    _run(jobs, workers, progress)
+    write_json(out / "dataset_info.json", copy.deepcopy(info))
+    return info
+
+
+def _base_info(cfg: SynthConfig, n_scenes: int) -> dict:
+    from twinspect import __version__
+
+    return {"format_version": DATASET_FORMAT, "units": {"length": "mm", "depth": "mm (x depth_scale)",
                                                           "angles": "deg", "volume": "cm3"},
-            "generator": {"name": "twinspect.synth", "version": __version__, "parameters": params},
-            "seed": cfg.seed, "preset": cfg.preset, "n_scenes": len(plans), "waypoints": cfg.n_waypoints,
+            "generator": {"name": "twinspect.synth", "version": __version__, "parameters": asdict(cfg)},
+            "seed": cfg.seed, "preset": cfg.preset, "n_scenes": n_scenes, "waypoints": cfg.n_waypoints,
             "model": "models/assembly.json", "obj_id": 1}
-    jobs = [(out, pl, cfg) for pl in plans]
+
+
+def _write_models_info(models_dir: Path) -> None:
+    from twinspect.cad import load_assembly
+    from twinspect.io.bop import write_models_info
+
+    model = load_assembly(models_dir / "assembly.json")
+    lo, hi = (np.asarray(b, np.float64) for b in model.bounds_mm)
+    write_models_info(models_dir / "models_info.json", {1: {
+        "diameter": round(model.diameter_mm, 4), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
+        "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}})
+
+
+def _run(jobs: list, workers: int, progress) -> None:
     done = 0
     if workers > 1:
         import multiprocessing as mp
@@ -354,8 +298,6 @@ def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int
             done += 1
             if progress:
                 progress("scenes", done, len(jobs))
-    write_json(out / "dataset_info.json", copy.deepcopy(info))
-    return info
 
 
 def simulate_view(seed: int, cfg: SynthConfig | None = None, with_object: bool = True, defects: list | None = None):
@@ -375,15 +317,13 @@ def simulate_view(seed: int, cfg: SynthConfig | None = None, with_object: bool =
 
     cfg = cfg or SynthConfig()
     rng = np.random.default_rng([cfg.seed, seed, 15485863])
-    p = MotorParams()
-    yaw = rng.uniform(0, 2 * np.pi)
-    xy = rng.uniform(-cfg.placement_mm, cfg.placement_mm, 2)
-    world_from_motor = Pose(np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]),
-                            np.array([xy[0], xy[1], 0.0]))
-    env, _ = _environment(rng, cfg, xy)
-    parts = _defective_parts({"defects": defects or []}, p, rng)[0] if with_object else []
-    scene = SimScene(env + (_motor_meshes(parts, world_from_motor) if with_object else []))
-    w2c = _waypoints(rng, cfg, 1)[0]
+    layout = _motor_layout(cfg)
+    product = MotorProduct()
+    xy, world_from_motor = _placement(rng, cfg, layout)
+    env, _ = environment(rng, layout, cfg.n_distractors, xy)
+    parts = product.apply(defects or [], rng)[0] if with_object else []
+    scene = SimScene(env + (_part_meshes(parts, world_from_motor, 0) if with_object else []))
+    w2c = waypoints(rng, layout, cfg.elevation_deg, 1)[0]
     shot = scene.shoot(w2c, cfg.intrinsics, rng, cfg.sensor)
     frame = RGBDFrame(shot.rgb, shot.depth_mm, cfg.intrinsics)
     return frame, (w2c @ world_from_motor if with_object else None), shot.label, w2c

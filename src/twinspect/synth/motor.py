@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from manifold3d import Manifold
 
 __all__ = ["MotorParams", "COIL_COLORS", "WRONG_COLORS", "PartGeometry", "motor_parts", "assemble",
-           "write_motor_assembly", "add_blob", "cut_crack", "crack_depth_mm"]
+           "write_motor_assembly", "add_blob", "cut_crack", "crack_depth_mm", "motor_defective_parts"]
 
 # 12 coil albedos, far apart in CIELAB (sRGB 0-255)
 COIL_COLORS = (
@@ -220,3 +220,44 @@ def crack_depth_mm(coil_solid, cutter) -> float:
         return 0.0
     lo, hi = np.asarray(removed.bounding_box()[:3]), np.asarray(removed.bounding_box()[3:])
     return float(hi[2] - lo[2])
+
+
+def motor_defective_parts(plan: dict, p: MotorParams, rng: np.random.Generator):
+    """Apply a scene's defects (``plan["defects"]``, motor keys) to the nominal motor; return (parts, measured).
+
+    The motor's own defects: a blob on a coil's top (:func:`add_blob`), a crack across its winding band
+    (:func:`cut_crack`), a coil moved in its slot (radial / tangential offset or a turn), a type swap that
+    exchanges type and colour between two slots of identical coils, a repaint from :data:`WRONG_COLORS`.
+    """
+    parts = motor_parts(p)
+    measured = []
+    for d in plan["defects"]:
+        i = d["coil"] + 1  # part index (0 = plate)
+        cat = d["category"]
+        m = {}
+        if cat == "deformation":
+            before = parts[i].solid.volume()
+            parts[i] = add_blob(parts[i], p, d["coil"], d["volume_cm3"], rng)
+            m["volume_cm3"] = (parts[i].solid.volume() - before) / 1000.0
+        elif cat == "crack":
+            nominal = parts[i].solid
+            parts[i], cutter = cut_crack(parts[i], p, d["coil"], d["depth_mm"], rng)
+            m["depth_mm"] = crack_depth_mm(nominal, cutter)
+            m["volume_cm3"] = (nominal.volume() - parts[i].solid.volume()) / 1000.0
+        elif cat == "existence":
+            parts[i] = PartGeometry(parts[i].name, parts[i].type, parts[i].color, None, parts[i].meta)
+        elif cat == "position":
+            T = coil_pose(p, d["coil"], offset_mm=d["offset_mm"], rotation_deg=d["rotation_deg"])
+            parts[i] = PartGeometry(parts[i].name, parts[i].type, parts[i].color, _transform(_coil_solid(p), T),
+                                    parts[i].meta)
+            m["offset_mm"] = float(np.hypot(*d["offset_mm"]))
+            m["rotation_deg"] = abs(d["rotation_deg"])
+        elif cat == "type":
+            j = d["swapped_with"] + 1
+            a, b = parts[i], parts[j]  # identical geometry: the swap exchanges type and colour between slots
+            parts[i] = PartGeometry(a.name, b.type, b.color, a.solid, a.meta)
+            parts[j] = PartGeometry(b.name, a.type, a.color, b.solid, b.meta)
+        elif cat == "color":
+            parts[i] = PartGeometry(parts[i].name, parts[i].type, tuple(d["color_rgb"]), parts[i].solid, parts[i].meta)
+        measured.append(m)
+    return parts, measured

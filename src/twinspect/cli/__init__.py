@@ -23,6 +23,7 @@ def _register() -> None:
     app.add_typer(bench.app, name="bench", help="Benchmarks (JSON on stdout with --json).")
     app.command("demo")(demo.demo)
     app.command("synth")(synth_cmd.synth)
+    app.command("example")(synth_cmd.example)
     app.command("inspect")(inspect_cmd.inspect)
     app.command("evaluate")(inspect_cmd.evaluate)
     app.command("calibrate")(calibrate_cmd.calibrate)

@@ -16,7 +16,7 @@ def demo(
     bench_frames: int = typer.Option(10, min=1, help="Poses per resolution for the render-engine chart."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Make the small synthetic motor dataset, inspect it, evaluate it and write an HTML report."""
+    """Write the motor example, make its small synthetic dataset, inspect it, evaluate it and write an HTML report."""
     from twinspect.bench.render import bench_render, plot_render_bench
     from twinspect.cad import load_assembly
     from twinspect.evaluate.defects import evaluate_dataset
@@ -25,13 +25,15 @@ def demo(
     from twinspect.io.atomic import write_json
     from twinspect.report import build_report
     from twinspect.synth import SynthConfig, generate_dataset
+    from twinspect.synth.examples import write_example
 
     out = Path(out)
     t0 = time.perf_counter()
     ds, pred, rep = out / "dataset", out / "predictions", out / "report"
     with progress_bar(quiet) as update:
         if not (ds / "dataset_info.json").is_file():
-            generate_dataset(ds, SynthConfig(preset="small", seed=seed), progress=update)
+            assembly = write_example("motor", out / "motor")
+            generate_dataset(ds, SynthConfig(preset="small", seed=seed), progress=update, model=assembly)
         with Inspector(load_assembly(ds / "models" / "assembly.json")) as ins:
             inspect_dataset(ds, pred, ins, images=True, progress=update)
         evaluation = evaluate_dataset(ds, pred, progress=update)

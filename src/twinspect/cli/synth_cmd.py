@@ -1,4 +1,4 @@
-"""``twinspect synth``"""
+"""``twinspect synth`` and ``twinspect example``"""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from twinspect.cli.common import console, fail, print_json, progress_bar
 
 def synth(
     out: Path = typer.Option(..., help="Output dataset folder."),
+    model: Path | None = typer.Option(None, help="assembly.json of the product (default: the built-in motor; "
+                                                 "see 'twinspect example')."),
     preset: str = typer.Option("small", help="small (tests, demo) or paper (the paper's defect mix)."),
     seed: int = typer.Option(0, help="Random seed: the same seed gives a byte-identical dataset."),
     waypoints: int | None = typer.Option(None, min=1, help="Camera waypoints per scene (small: 2, paper: 5)."),
@@ -24,7 +26,7 @@ def synth(
     json_out: bool = typer.Option(False, "--json"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Generate a synthetic axial-flux-motor inspection dataset (BOP + defects.json)."""
+    """Generate a synthetic inspection dataset of an assembly (BOP + defects.json), defects derived from it."""
     from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset
     from twinspect.synth.sensors import SENSOR_PROFILES, sensor_profile
 
@@ -34,15 +36,41 @@ def synth(
         fail(f"--resolution must be vga or 2mp, got {resolution!r}")
     if sensor not in SENSOR_PROFILES:
         fail(f"--sensor must be one of {', '.join(SENSOR_PROFILES)}, got {sensor!r}")
+    if model is not None and not model.is_file():
+        fail(f"--model {model}: file not found (expected an assembly.json; 'twinspect example' writes some)")
     profile = sensor_profile(sensor) if depth_sigma_mm is None else sensor_profile(sensor, sigma_mm=depth_sigma_mm)
     cfg = SynthConfig(preset=preset, seed=seed, waypoints=waypoints, resolution=resolution, sensor=profile)
     t0 = time.perf_counter()
     with progress_bar(quiet or json_out) as update:
-        info = generate_dataset(out, cfg, workers=workers, progress=update)
-    summary = {"out": str(out), "scenes": info["n_scenes"], "waypoints": info["waypoints"],
-               "frames": info["n_scenes"] * info["waypoints"], "seconds": round(time.perf_counter() - t0, 1)}
+        info = generate_dataset(out, cfg, workers=workers, progress=update, model=model)
+    summary = {"out": str(out), "model": info["assembly"]["source"], "scenes": info["n_scenes"],
+               "waypoints": info["waypoints"], "frames": info["n_scenes"] * info["waypoints"],
+               "defect_kinds": sorted(k for k, v in info["defect_kinds"].items() if v["applies"]),
+               "notes": info["notes"], "seconds": round(time.perf_counter() - t0, 1)}
     if json_out:
         print_json(summary)
     elif not quiet:
         console.print(f"wrote {summary['frames']} frames of {summary['scenes']} scenes to [bold]{out}[/] "
                       f"in {summary['seconds']} s")
+        for note in info["notes"]:
+            console.print(f"[yellow]note:[/] {note}", highlight=False)
+
+
+def example(
+    name: str = typer.Argument(..., help="motor, lmo-tray or mechanical."),
+    out: Path = typer.Option(..., help="Output folder: assembly.json and meshes/."),
+    lmo: Path = typer.Option(Path("../shared/data/lmo"), help="lmo-tray: the LM-O folder (models/obj_0000NN.ply), "
+                                                              "referenced, not copied."),
+    json_out: bool = typer.Option(False, "--json"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Write an example assembly (assembly.json + meshes) for 'twinspect synth --model' and 'inspect --model'."""
+    from twinspect.synth.examples import EXAMPLES, write_example
+
+    if name not in EXAMPLES:
+        fail(f"example must be one of {', '.join(EXAMPLES)}, got {name!r}")
+    path = write_example(name, out, lmo=lmo)
+    if json_out:
+        print_json({"example": name, "assembly": str(path)})
+    elif not quiet:
+        console.print(f"wrote [bold]{path}[/]")

@@ -26,7 +26,7 @@ if TYPE_CHECKING:
     from twinspect.synth.parts import SynthPart
 
 __all__ = ["frame_matrix", "blob_tolerance_mm", "add_blob", "cut_groove", "interference_mm3", "turn_about",
-           "shift_by", "move_part", "placement_into", "BLOB_RADIUS_FACTOR"]
+           "shift_by", "move_part", "placement_into", "fit_mm3", "BLOB_RADIUS_FACTOR"]
 
 BLOB_RADIUS_FACTOR = 0.75
 LIFTS_MM = (0.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # half-diagonal of the largest blob footprint per cube-root of its volume
@@ -98,6 +98,11 @@ def cut_groove(part: SynthPart, point: np.ndarray, normal: np.ndarray, depth_mm:
     return new, {"depth_mm": depth, "volume_cm3": (part.solid.volume() - solid.volume()) / 1000.0}
 
 
+def fit_mm3(volume_mm3: float) -> float:
+    """Interference a moved or swapped part may have with the rest and still count as fitting (mm^3)."""
+    return max(20.0, 0.005 * volume_mm3)
+
+
 def interference_mm3(solid: Manifold | None, others: list[SynthPart]) -> float:
     """Volume (mm^3) that ``solid`` shares with the solids of ``others`` (0 where a solid is unknown)."""
     if solid is None or solid.is_empty():
@@ -165,11 +170,11 @@ def move_part(parts: list[SynthPart], i: int, d: dict, up: np.ndarray, lo_mm: fl
 
     When the asked move collides, the other direction, shorter moves down to ``lo_mm`` / ``lo_deg``, moves along
     the table's axes (a bearing slides along its shaft), then a lift along ``up`` are tried; the first that adds
-    at most 2 % of the part's volume (20 mm^3 at least) of interference is kept, else the one that adds least."""
+    at most 0.5 % of the part's volume (20 mm^3 at least) of interference is kept, else the one that adds least."""
     part = parts[i]
     others = [p for k, p in enumerate(parts) if k != i and p.present]
     base = interference_mm3(part.solid, others)
-    allowed = base + max(20.0, 0.02 * (part.solid.volume() if part.solid is not None else 0.0))
+    allowed = base + fit_mm3(part.solid.volume() if part.solid is not None else 0.0)
     best: tuple[float, SynthPart, dict] | None = None
     for how, T, m, a in _candidates(part, d, up, lo_mm, lo_deg):
         moved = part.transformed(T, moved=how)
@@ -208,7 +213,7 @@ def placement_into(src: SynthPart, dst: SynthPart, up: np.ndarray, others: list[
             extra = interference_mm3(src.transformed(TT).solid, others)
             if best is None or extra < best[0] - 1e-6:
                 best = (extra, TT)
-            if extra <= 0.01 * vol:
+            if extra <= fit_mm3(vol):
                 break
     assert best is not None
     return best[1], best[0]

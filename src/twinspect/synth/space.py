@@ -8,7 +8,8 @@
 * type needs two targets of different types that a fitter could mistake for each other (every extent within a
   factor 2) and that look different: identical geometry with colours at least dE 25 apart exchange type and
   colour; different geometry trades places when each fits the other's place (interference with the rest at most
-  10 % of its volume), else one is replaced by the other's mesh if that fits;
+  0.5 % of its volume, lifted onto what is there when too big), else one is replaced by the other's mesh if that
+  fits;
 * deformation of v cm^3 needs a visible face flat enough for the blob's footprint; a crack of depth d needs a
   visible face where a groove of 10-24 mm lies on the part and the part is at least d + 1.5 mm thick under it;
   both need a watertight mesh (booleans).
@@ -21,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from twinspect.synth.defects import BLOB_RADIUS_FACTOR, blob_tolerance_mm, placement_into
+from twinspect.synth.defects import BLOB_RADIUS_FACTOR, blob_tolerance_mm, fit_mm3, placement_into
 from twinspect.synth.surface import PartRays, fits, symmetry_error_mm, visible_samples
 
 if TYPE_CHECKING:
@@ -191,7 +192,7 @@ def _type_pairs(space: DefectSpace, parts: list[SynthPart]) -> None:
                     space.placements[(src, dst)] = T
                     solid = parts[src].solid
                     vol = solid.volume() if solid is not None else 0.0
-                    space.placement_fits[(src, dst)] = extra <= 0.1 * vol + 50.0
+                    space.placement_fits[(src, dst)] = extra <= fit_mm3(vol)
                 fit[(src, dst)] = space.placement_fits[(src, dst)]
             if fit[(j, i)] and fit[(i, j)]:
                 space.pairs.setdefault(i, {})[j] = "trade"

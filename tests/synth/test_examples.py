@@ -107,6 +107,7 @@ def test_lmo_tray_example_generates_and_validates(tmp_path):
     spec = json.loads(model.read_text())
     assert len(spec["parts"]) == 9 and all(".." in p["mesh"] or p["mesh"].startswith("/")
                                            for p in spec["parts"][1:])  # referenced, not copied
-    info = generate_dataset(tmp_path / "ds", SynthConfig(preset="small", seed=4, waypoints=1), model=model)
+    info = generate_dataset(tmp_path / "ds", SynthConfig(preset="small", seed=4, waypoints=1), model=model,
+                            scene_ids=list(range(8)))  # the 8 defect scenes
     _check_dataset(tmp_path / "ds", info, 9)
     assert info["assembly"]["base_part"] == 0 and info["notes"] == []

@@ -1,4 +1,5 @@
-"""Synthetic data: a parametric axial-flux motor, geometric defects, a simulated RGB-D camera, test scenes."""
+"""Synthetic data: datasets of any assembly (derived defects, layout), the motor and other examples, a simulated
+RGB-D camera, test scenes."""
 
 from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene, look_at
 from twinspect.synth.dataset import PRESETS, SynthConfig, generate_dataset, plan_scenes, render_scene

@@ -27,7 +27,7 @@ from twinspect.synth.camera import TWO_MP, VGA, Material, SceneMesh, SimScene
 from twinspect.synth.layout import Layout, environment, waypoints
 from twinspect.synth.motor import MotorParams
 from twinspect.synth.plan import PRESETS, build_plan
-from twinspect.synth.product import AssemblyProduct, MotorProduct, product_for
+from twinspect.synth.product import AssemblyProduct, MotorProduct, product_for, remember
 from twinspect.synth.sensors import SensorConfig
 
 if TYPE_CHECKING:
@@ -254,6 +254,7 @@ def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int
     info = _base_info(cfg, len(plans))
     info.update(extra)
     info["notes"] = extra["notes"] + plan_notes
+    remember(product)
     jobs = [(out, pl, cfg, product.ref(), layout) for pl in plans]
     _run(jobs, workers, progress)
     write_json(out / "dataset_info.json", copy.deepcopy(info))

@@ -25,7 +25,7 @@ from twinspect.synth.space import kind_key
 if TYPE_CHECKING:
     from twinspect.synth.space import DefectSpace
 
-__all__ = ["MotorProduct", "AssemblyProduct", "product_for", "is_motor_example"]
+__all__ = ["MotorProduct", "AssemblyProduct", "product_for", "remember", "is_motor_example"]
 
 
 def _from_motor(pg: Any) -> SynthPart:
@@ -223,6 +223,12 @@ def is_motor_example(path: str | os.PathLike[str]) -> bool:
 
 
 _CACHE: dict[tuple, Any] = {}
+
+
+def remember(product: MotorProduct | AssemblyProduct) -> None:
+    """Let :func:`product_for` hand out ``product`` in this process (no second load of its meshes)."""
+    _CACHE.clear()
+    _CACHE[product.ref()[:2]] = product
 
 
 def product_for(ref: tuple) -> MotorProduct | AssemblyProduct:

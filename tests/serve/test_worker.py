@@ -32,7 +32,7 @@ def test_failing_pipeline_answers_unknown(station_data):
 def test_bad_images_are_4xx(station_data):
     v = station_data["views"][0]
     out = run_job(_Failing(), PARTS, INTR, _job(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10, v["depth"]))
-    assert out.status == 400 and out.record is None and "rgb: not a readable image" in out.message
+    assert out.status == 400 and out.record is None and "rgb: corrupt PNG: expected the IHDR chunk first" in out.message
     small = encode_png(np.zeros((100, 120), np.uint16))
     out = run_job(_Failing(), PARTS, INTR, _job(v["rgb"], small))
     assert out.status == 422 and "depth: depth image is 120x100 px but the camera is 640x480" in out.message

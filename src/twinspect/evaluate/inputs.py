@@ -85,6 +85,26 @@ def read_result(path: Path, n_parts: int) -> dict[str, Any]:
     return res
 
 
+def _part_index(path: Path, where: str, d: dict, n_parts: int, coil_key: str, part_key: str) -> int:
+    """A ``scene_info.json`` defect's part index: ``part_key`` (0..n-1) and/or ``coil_key`` (the motor's coil
+    number, part = coil + 1); each present one checked, and they must agree."""
+    if coil_key not in d and part_key not in d:
+        raise _bad(path, f"{where}.{part_key}", f"a part index 0..{n_parts - 1}", None)
+    index = None
+    if coil_key in d:
+        if not _index(d[coil_key], n_parts - 1):
+            raise _bad(path, f"{where}.{coil_key}", f"a coil number 0..{n_parts - 2}", d[coil_key])
+        index = d[coil_key] + 1
+    if part_key in d:
+        if not _index(d[part_key], n_parts):
+            raise _bad(path, f"{where}.{part_key}", f"a part index 0..{n_parts - 1}", d[part_key])
+        if index is not None and d[part_key] != index:
+            raise _bad(path, f"{where}.{part_key}", f"{index} ({coil_key} {index - 1} + 1)", d[part_key])
+        index = d[part_key]
+    assert index is not None
+    return int(index)
+
+
 def read_scene_truth(scene: Path, n_parts: int) -> tuple[dict[int, str], bool]:
     """Per part index the scene's ground-truth category (``scene_info.json`` of ``twinspect synth``) and whether
     the scene is defect-free; ``({}, False)`` when the scene has no such file."""
@@ -105,15 +125,9 @@ def read_scene_truth(scene: Path, n_parts: int) -> tuple[dict[int, str], bool]:
             raise _bad(path, f"defects[{i}]", "an object {category, part} (or {category, coil})", d)
         if d.get("category") not in CATEGORIES:
             raise _bad(path, f"defects[{i}].category", f"one of {', '.join(CATEGORIES)}", d.get("category"))
-        key, offset = ("part", 0) if "part" in d else ("coil", 1)  # the motor's files number coils, part 0 the plate
-        what = f"a part index 0..{n_parts - 1}" if key == "part" else f"a coil number 0..{n_parts - 2}"
-        if not _index(d.get(key), n_parts - offset):
-            raise _bad(path, f"defects[{i}].{key}", what, d.get(key))
-        truth[d[key] + offset] = d["category"]
+        truth[_part_index(path, f"defects[{i}]", d, n_parts, "coil", "part")] = d["category"]
         if d["category"] == "type":
-            if not _index(d.get("swapped_with"), n_parts - offset):
-                raise _bad(path, f"defects[{i}].swapped_with", what, d.get("swapped_with"))
-            truth[d["swapped_with"] + offset] = "type"
+            truth[_part_index(path, f"defects[{i}]", d, n_parts, "swapped_with", "swapped_with_part")] = "type"
     return truth, bool(info) and not defects
 
 

@@ -49,6 +49,8 @@ def _check_png(path: Path | str, data: bytes) -> None:
         length = int.from_bytes(view[pos:pos + 4], "big")
         kind = bytes(view[pos + 4:pos + 8])
         end = pos + 12 + length
+        if pos == 8 and (kind != b"IHDR" or length < 8):
+            raise DataFormatError(f"{path}: corrupt PNG: expected the IHDR chunk first, got {kind!r}")
         if end > n:
             raise DataFormatError(f"{path}: truncated PNG: chunk {kind.decode('latin-1')!r} at byte {pos} needs "
                                   f"{length} bytes, the file ends {n - pos - 8} bytes into it; expected a complete "
@@ -57,8 +59,6 @@ def _check_png(path: Path | str, data: bytes) -> None:
             raise DataFormatError(f"{path}: corrupt PNG: chunk {kind.decode('latin-1')!r} at byte {pos} fails its "
                                   "CRC check")
         if pos == 8:
-            if kind != b"IHDR" or length < 8:
-                raise DataFormatError(f"{path}: corrupt PNG: expected the IHDR chunk first, got {kind!r}")
             _check_size(path, int.from_bytes(view[16:20], "big"), int.from_bytes(view[20:24], "big"))
         if kind == b"IEND":
             return

@@ -8,6 +8,8 @@ type, an odd number, a missing key, deeper nesting) and their bytes cut short or
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -57,12 +59,19 @@ PARTS = ["plate", *[f"coil_{i:02d}" for i in range(12)]]
 RESULT = {
     "pose": {"R": I3, "t_mm": [0, 0, 450]}, "pose_status": "ok", "pose_source": "global", "reason": "",
     "verdicts": [{"part_index": i, "part_name": n, "part_type": "t", "verdict": v, "score": 0.9, "evidence": {}}
-                 for i, (n, v) in enumerate(zip(PARTS, ["ok", "crack", "unknown"] + ["ok"] * 10, strict=True))],
+                 for i, (n, v) in enumerate(zip(PARTS, ["ok", "crack", "unknown"] + ["ok"] * 10, strict=True))]
+                + [{"part_index": 3, "part_name": "coil_02", "part_type": "t", "verdict": "ok", "score": 0.5,
+                    "evidence": {"limits": {"crack_width_mm": 4.1, "crack_depth_mm": 1.0, "offset_mm": 2.0}}}],
     "timings_ms": {"total": 101.5, "icp": 20.0}, "peak_rss_mb": 612.3, "scene_id": 4, "im_id": 0,
 }
 SCENE_INFO = {"scene_id": 4, "defects": [{"category": "type", "coil": 1, "swapped_with": 5, "measured": {}},
                                          {"category": "crack", "coil": 3, "depth_mm": 3.0}],
               "world_from_motor": {"R": I3, "t_mm": [0, 0, 0]}}
+SCENE_INFO_PARTS = {"scene_id": 2, "defects": [  # any assembly: part indices (synth --model)
+    {"category": "type", "part": 2, "swapped_with_part": 6, "mode": "trade", "measured": {}},
+    {"category": "position", "part": 4, "offset_mm": [3.0, -1.0, 0.0], "rotation_deg": 0.0,
+     "measured": {"offset_mm": 3.2, "rotation_deg": 0.1}},
+    {"category": "crack", "part": 3, "depth_mm": 3.0, "measured": {"width_mm": 2.0, "depth_mm": 2.9}}]}
 
 
 def _defects_seed() -> dict:
@@ -135,9 +144,22 @@ def test_scene_files(fuzz_dir, content):
     _survives(read_models_info, fuzz_dir / "scene.json")
 
 
-@given(content=documents(RESULT) | documents(SCENE_INFO))
+def _resolvable_split(scene, result_path) -> None:
+    """What evaluate does with both files once they are read: true sizes against the result's limits."""
+    from twinspect.evaluate.defects import _below_limits, _scene_sizes
+
+    read_scene_truth(scene, len(PARTS))
+    sizes = _scene_sizes(scene, [10.0] * len(PARTS))
+    _below_limits(read_result(result_path, len(PARTS)), sizes)
+
+
+@given(content=documents(RESULT) | documents(SCENE_INFO) | documents(SCENE_INFO_PARTS))
 def test_result_and_scene_info_files(fuzz_dir, content):
     (fuzz_dir / "result.json").write_bytes(content)
     _survives(read_result, fuzz_dir / "result.json", len(PARTS))
     (fuzz_dir / "scene" / "scene_info.json").write_bytes(content)
     _survives(read_scene_truth, fuzz_dir / "scene", len(PARTS))
+    (fuzz_dir / "valid_result.json").write_text(json.dumps(RESULT))
+    _survives(_resolvable_split, fuzz_dir / "scene", fuzz_dir / "valid_result.json")
+    (fuzz_dir / "scene" / "scene_info.json").write_text(json.dumps(SCENE_INFO_PARTS))
+    _survives(_resolvable_split, fuzz_dir / "scene", fuzz_dir / "result.json")

@@ -72,3 +72,21 @@ def test_bad_input(motor, motor_renderer, motor_scene, cube):
         estimate_initial_pose(sc.frame, motor, motor_renderer, (-50, -50, -10, -10))
     with pytest.raises(ConfigError, match="unknown pose generator"):
         InitialPoseConfig(methods=("ppf",))
+
+
+def test_search_on_a_lighter_copy(motor, motor_scene):
+    """A dense model (64x the triangles) searched on its decimated copy lands where the model itself does."""
+    from tests.cad.test_simplify import dense
+    from twinspect.cad.simplify import simplified
+
+    sc = motor_scene(11, noise=0.3, distractors=1)
+    det = PlaneDetector(motor).detect(sc.frame)
+    hi = dense(motor)
+    light = simplified(hi, 3000)
+    pts = motor.sample_points(2000, seed=0)
+    with create_renderer(hi) as r_hi, create_renderer(light) as r_light:
+        res = estimate_initial_pose(sc.frame, hi, r_hi, det[0], PLANE_ONLY, search=(light, r_light))
+        assert not res.failed, res.reason
+        assert add(res.pose, sc.pose_gt, pts) < 1.0 and res.refine is not None
+        with pytest.raises(RegistrationError, match="search"):
+            estimate_initial_pose(sc.frame, hi, r_hi, det[0], PLANE_ONLY, search=(light, r_hi))

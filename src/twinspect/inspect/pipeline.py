@@ -177,6 +177,7 @@ class Inspector:
         self.station = station
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
         self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
+        self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
         if detector is not None:
             self.detector: Detector = detector
         elif self.config.detector == "plane":
@@ -186,6 +187,9 @@ class Inspector:
 
     def close(self) -> None:
         self.renderer.close()
+        if self._search is not None and self._search[1] is not self.renderer:
+            self._search[1].close()
+        self._search = None
         for r in self._swap_renderers.values():
             r.close()
         self._swap_renderers.clear()
@@ -210,6 +214,21 @@ class Inspector:
         grown = grow_box(box, int(0.3 * max(box[2] - box[0], box[3] - box[1])), shape)
         return measure_sensor(frame, box_mask(grown, shape))
 
+    def search_model(self) -> tuple[TwinModel, Renderer]:
+        """The model the from-scratch pose search runs on, with its renderer: a copy decimated to about
+        ``config.initial.search_max_faces`` triangles when the model has more, else the model itself."""
+        if self._search is None:
+            limit = self.config.initial.search_max_faces
+            if limit and self.model.n_faces > limit:
+                from twinspect.cad.simplify import simplified
+                from twinspect.render import create_renderer
+
+                light = simplified(self.model, limit)
+                self._search = (light, create_renderer(light, self.config.renderer))
+            else:
+                self._search = (self.model, self.renderer)
+        return self._search
+
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
         from twinspect.pose import estimate_initial_pose
 
@@ -220,7 +239,8 @@ class Inspector:
             return _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
         t0 = time.perf_counter()
         sensor = self.measure_sensor(frame, dets[0].bbox_xyxy)
-        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor)
+        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor,
+                                     search=self.search_model())
         timings["initial_pose"] = (time.perf_counter() - t0) * 1000
         if init.failed or init.pose is None:
             return _Outcome(None, dets[0], init.refine, f"initial pose failed: {init.reason}", sensor,

@@ -99,6 +99,10 @@ class InitialPoseConfig:
         Weight of CIELAB L* in the colour distance (shading changes lightness more than hue).
     seed : int
         Seeds RANSAC (Open3D's global RNG); results are deterministic for the plane prior.
+    search_max_faces : int
+        A model with more triangles is searched on a copy decimated to about this many
+        (:func:`twinspect.cad.simplify.simplified`; the callers that hold renderers, such as the ``Inspector``, make
+        it); the final refinement runs on the model itself. 0: always search on the model.
     """
 
     methods: tuple[str, ...] = GENERATORS
@@ -121,6 +125,7 @@ class InitialPoseConfig:
     yaw_scan_step_deg: float = 2.0
     lightness_weight: float = 0.3
     seed: int = 0
+    search_max_faces: int = 20_000
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in GENERATORS]
@@ -133,6 +138,7 @@ class InitialPoseConfig:
         check_fractions(self, "global_if_score_below", "min_score", "ransac_confidence", "colour_ambiguity_ratio")
         check_ints(self, "keep_best", "ransac_iterations", minimum=1)
         check_ints(self, "ring_px", "seed")
+        check_ints(self, "search_max_faces", minimum=0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -415,6 +421,7 @@ def estimate_initial_pose(
     box: Box | Detection | None = None,
     config: InitialPoseConfig = InitialPoseConfig(),
     sensor: SensorModel | None = None,
+    search: tuple[TwinModel, Renderer] | None = None,
 ) -> InitialPoseResult:
     """Estimate the model-to-camera pose from scratch (zero-shot: CAD model + depth + colour, no training).
 
@@ -431,6 +438,9 @@ def estimate_initial_pose(
     config : InitialPoseConfig
     sensor : SensorModel, optional
         The frame's depth sensor; measured around the box when None.
+    search : (TwinModel, Renderer), optional
+        A lighter copy of ``model`` (the same parts, fewer triangles: ``search_max_faces``) and its renderer: the
+        hypotheses are generated, refined and ranked on it, and only the final refinement runs on ``model``.
 
     Returns
     -------
@@ -446,6 +456,9 @@ def estimate_initial_pose(
     check_frame(frame, "estimate_initial_pose")
     if getattr(renderer, "model", model) is not model:
         raise RegistrationError("the renderer was created for another model than the one given")
+    light, light_renderer = search if search is not None else (model, renderer)
+    if getattr(light_renderer, "model", light) is not light or len(light.parts) != len(model.parts):
+        raise RegistrationError("search: expected a copy of the model with the same parts and its own renderer")
     shape = frame.intrinsics.shape
     if isinstance(box, Detection):
         box = box.bbox_xyxy
@@ -459,18 +472,18 @@ def estimate_initial_pose(
     scene = _prepare_scene(frame, model, box, config, sensor)
     if isinstance(scene, str):
         return fail(scene)
-    cands, n_hyp = _generate(scene, model, renderer, config)
+    cands, n_hyp = _generate(scene, light, light_renderer, config)
     if not cands:
         return fail("no hypothesis could be refined", n_hyp)
-    refined = _refine_best(scene, model, renderer, cands, config)
+    refined = _refine_best(scene, light, light_renderer, cands, config)
     if not refined:
         return fail("no candidate survived the full refinement", n_hyp, cands)
     best = refined[0]
     if config.yaw_scan_step_deg > 0:
-        best = _yaw_scan(scene, model, renderer, best, config)  # scoring only: not counted as hypotheses
+        best = _yaw_scan(scene, light, light_renderer, best, config)  # scoring only: not counted as hypotheses
     ranked = [best] + refined[1:]
     if config.resolve_symmetry and model.symmetry_order > 1:
-        best, ranked, ratio = _pick_coloured_twin(scene, model, renderer, best, config)
+        best, ranked, ratio = _pick_coloured_twin(scene, light, light_renderer, best, config)
         n_hyp += int(model.symmetry_order)
         if ratio > config.colour_ambiguity_ratio:
             res = fail(f"ambiguous: the frame's colours cannot tell the {model.symmetry_order} symmetric poses apart "

@@ -53,7 +53,7 @@ class CompareConfig:
         and the twin may disagree with a real part by up to a few times it before that is taken for a bad fit).
     max_spread_noise_ratio : float
         How many times the sensor's noise the residual spread may reach for the automatic threshold (see above;
-        the pose check uses the same allowance, :class:`~twinspect.pose.refine.ICPConfig`).
+        the pose check uses the same allowance, :class:`~twinspect.pose.settings.ICPConfig`).
     delta_e_threshold : float, optional
         ΔE that counts as a colour deviation; ``None`` = from the noise, clipped to
         ``[delta_e_floor, delta_e_ceiling]``.

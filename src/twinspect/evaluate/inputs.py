@@ -76,6 +76,12 @@ def read_result(path: Path, n_parts: int) -> dict[str, Any]:
             raise _bad(path, f"verdicts[{i}].verdict", f"one of {', '.join(LABELS)}", v.get("verdict"))
         if "score" in v and not (_number(v["score"]) and math.isfinite(v["score"])):
             raise _bad(path, f"verdicts[{i}].score", "a finite number", v["score"])
+        evidence = v.get("evidence")
+        if evidence is not None and not isinstance(evidence, dict):
+            raise _bad(path, f"verdicts[{i}].evidence", "an object", evidence)
+        limits = (evidence or {}).get("limits")
+        if limits is not None and not isinstance(limits, dict):
+            raise _bad(path, f"verdicts[{i}].evidence.limits", "an object of detection limits", limits)
     timings = res.get("timings_ms", {})
     if not isinstance(timings, dict) or not all(_number(t) for t in timings.values()):
         raise _bad(path, "timings_ms", "an object of numbers (ms per stage)", timings)

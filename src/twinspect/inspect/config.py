@@ -10,9 +10,8 @@ from twinspect.compare.shading import ColorSpace
 from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError
 from twinspect.detect.plane import PlaneDetectorConfig
-from twinspect.pose.initial import InitialPoseConfig
 from twinspect.pose.local import LocalFitConfig
-from twinspect.pose.refine import ICPConfig
+from twinspect.pose.settings import ICPConfig, InitialPoseConfig
 
 __all__ = ["InspectConfig", "PaperMethodConfig", "SwapConfig", "VerdictConfig"]
 

@@ -1,7 +1,7 @@
 """The ICP solver: correspondences, residuals, the Gauss-Newton step and the per-scale loops (numpy and Open3D).
 
 Pure functions on arrays; :func:`~twinspect.pose.refine.refine_pose` orchestrates them over the scales of an
-:class:`~twinspect.pose.refine.ICPConfig`. ``src`` is a pair of (n, 3) arrays (model-frame points and unit
+:class:`~twinspect.pose.settings.ICPConfig`. ``src`` is a pair of (n, 3) arrays (model-frame points and unit
 normals of the twin's visible surface, :func:`~twinspect.pose.cloud.visible_source`); ``R, t`` the current
 model-to-camera rotation (3, 3) and translation (3,) in mm.
 """
@@ -17,7 +17,7 @@ from twinspect.core.pose import Pose
 from twinspect.pose.cloud import ICPTarget
 
 if TYPE_CHECKING:
-    from twinspect.pose.refine import ICPConfig
+    from twinspect.pose.settings import ICPConfig
 
 __all__ = [
     "ICPScale",

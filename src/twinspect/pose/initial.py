@@ -24,8 +24,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from twinspect.cad.model import TwinModel
-from twinspect.core.config import check_fractions, check_ints, check_non_negative, check_positive
-from twinspect.core.errors import ConfigError, RegistrationError
+from twinspect.core.errors import RegistrationError
 from twinspect.core.frame import RGBDFrame, check_frame
 from twinspect.core.geometry import Plane, backproject_pixels, box_mask, check_box, fit_plane
 from twinspect.core.pose import Pose
@@ -33,8 +32,9 @@ from twinspect.core.typed import Box
 from twinspect.detect.base import Detection
 from twinspect.pose.cloud import ICPTarget, prepare_target
 from twinspect.pose.placement import align_z, fit_support_plane, slide_to_observation
-from twinspect.pose.refine import ICPConfig, ICPScale, RefineResult, safe_refine
+from twinspect.pose.refine import ICPConfig, RefineResult, safe_refine
 from twinspect.pose.scores import colour_distance, depth_score, rot_z
+from twinspect.pose.settings import GENERATORS, InitialPoseConfig
 from twinspect.render.base import Renderer
 from twinspect.sensor.measure import measure_sensor
 from twinspect.sensor.model import SensorModel
@@ -52,94 +52,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-GENERATORS = ("plane", "global")
-
-_SHORT_ICP = ICPConfig(scales=(ICPScale(4.0, 20.0, 8), ICPScale(2.0, 6.0, 4, projective=True)), max_source_points=1200)
-
-
-@dataclass(frozen=True)
-class InitialPoseConfig:
-    """Settings of :func:`estimate_initial_pose` (lengths in mm).
-
-    Attributes
-    ----------
-    methods : tuple of {"plane", "global"}
-        Hypothesis generators, run in this order.
-    global_if_score_below : float
-        ``global`` runs only when no earlier candidate scored this well (1.0 = always run it).
-    yaw_step_deg : float
-        Yaw grid of the plane prior; over one symmetry period (360 / symmetry_order), at least 3 yaws.
-    ring_px : int
-        Minimum width of the ring outside the box where the table is fitted (grown to 30 % of the box size).
-    plane_distance_mm, above_mm : float
-        RANSAC threshold of the table; object points are those more than ``above_mm`` above it.
-    keep_best : int
-        Candidates fully refined after the short ICP.
-    short_icp, final_icp : ICPConfig
-        ICP for every hypothesis / for the best few.
-    score_tolerance_mm : float
-        Depth agreement of render-and-compare.
-    min_score : float
-        Below this render-and-compare score the result is ``failed``.
-    fpfh_voxel_mm, fpfh_radius_mm, ransac_iterations, ransac_confidence
-        FPFH + RANSAC settings (probe: 3 mm voxel, 15 mm radius, 200k iterations).
-    resolve_symmetry : bool
-        Choose among the ``symmetry_order`` rotations about the model z axis by colour.
-    colour_ambiguity_ratio : float
-        When the chosen rotation's colour distance is more than this fraction of the runner-up's, the colours do
-        not choose (synthetic motor: 0.31-0.54 with colour, 0.99-1.0 on a white or grey image): the result is
-        ``ambiguous`` rather than a guess.
-    yaw_scan_step_deg : float
-        After the refinement, the best pose's yaw about the model z axis is scanned over one symmetry period
-        (360 / symmetry_order, at most 60 deg) in this step by render-and-compare alone, and the best yaw refined:
-        ICP on a nearly symmetric part can settle half a period off (e.g. coils between their slots), where its
-        robust kernel ignores the parts that disagree. 0 disables the scan.
-    lightness_weight : float
-        Weight of CIELAB L* in the colour distance (shading changes lightness more than hue).
-    seed : int
-        Seeds RANSAC (Open3D's global RNG); results are deterministic for the plane prior.
-    search_max_faces : int
-        A model with more triangles is searched on a copy decimated to about this many
-        (:func:`twinspect.cad.simplify.simplified`; the callers that hold renderers, such as the ``Inspector``, make
-        it); the final refinement runs on the model itself. 0: always search on the model.
-    """
-
-    methods: tuple[str, ...] = GENERATORS
-    global_if_score_below: float = 0.6
-    yaw_step_deg: float = 10.0
-    ring_px: int = 20
-    plane_distance_mm: float = 4.0
-    above_mm: float = 5.0
-    keep_best: int = 3
-    short_icp: ICPConfig = _SHORT_ICP
-    final_icp: ICPConfig = ICPConfig()
-    score_tolerance_mm: float = 5.0
-    min_score: float = 0.3
-    fpfh_voxel_mm: float = 3.0
-    fpfh_radius_mm: float = 15.0
-    ransac_iterations: int = 200_000
-    ransac_confidence: float = 0.999
-    resolve_symmetry: bool = True
-    colour_ambiguity_ratio: float = 0.9
-    yaw_scan_step_deg: float = 2.0
-    lightness_weight: float = 0.3
-    seed: int = 0
-    search_max_faces: int = 20_000
-
-    def __post_init__(self) -> None:
-        bad = [m for m in self.methods if m not in GENERATORS]
-        if bad or not self.methods:
-            raise ConfigError(f"InitialPoseConfig.methods: unknown pose generator(s) {bad}; expected some of "
-                              f"{GENERATORS}")
-        check_positive(self, "yaw_step_deg", "plane_distance_mm", "score_tolerance_mm", "fpfh_voxel_mm",
-                       "fpfh_radius_mm")
-        check_non_negative(self, "above_mm", "yaw_scan_step_deg", "lightness_weight")
-        check_fractions(self, "global_if_score_below", "min_score", "ransac_confidence", "colour_ambiguity_ratio")
-        check_ints(self, "keep_best", "ransac_iterations", minimum=1)
-        check_ints(self, "ring_px", "seed")
-        check_ints(self, "search_max_faces", minimum=0)
-
 
 @dataclass(frozen=True, eq=False)
 class PoseCandidate:
@@ -414,6 +326,22 @@ def _refine_best(scene: _Scene, model: TwinModel, renderer: Renderer, cands: lis
     return sorted(refined, key=lambda c: -c.score)
 
 
+def _check_inputs(frame: RGBDFrame, model: TwinModel, renderer: Renderer, box: Box | Detection | None,
+                  search: tuple[TwinModel, Renderer] | None) -> tuple[Box, tuple[TwinModel, Renderer]]:
+    """The box (whole image when None) and the model and renderer the search runs on, checked."""
+    check_frame(frame, "estimate_initial_pose")
+    if getattr(renderer, "model", model) is not model:
+        raise RegistrationError("the renderer was created for another model than the one given")
+    light, light_renderer = search if search is not None else (model, renderer)
+    if getattr(light_renderer, "model", light) is not light or len(light.parts) != len(model.parts):
+        raise RegistrationError("search: expected a copy of the model with the same parts and its own renderer")
+    shape = frame.intrinsics.shape
+    if isinstance(box, Detection):
+        box = box.bbox_xyxy
+    box = (0, 0, shape[1], shape[0]) if box is None else check_box(box, shape, "box", RegistrationError)
+    return box, (light, light_renderer)
+
+
 def estimate_initial_pose(
     frame: RGBDFrame,
     model: TwinModel,
@@ -453,16 +381,7 @@ def estimate_initial_pose(
         Depth all zero, NaN/inf, or of another size than the intrinsics.
     """
     t0 = time.perf_counter()
-    check_frame(frame, "estimate_initial_pose")
-    if getattr(renderer, "model", model) is not model:
-        raise RegistrationError("the renderer was created for another model than the one given")
-    light, light_renderer = search if search is not None else (model, renderer)
-    if getattr(light_renderer, "model", light) is not light or len(light.parts) != len(model.parts):
-        raise RegistrationError("search: expected a copy of the model with the same parts and its own renderer")
-    shape = frame.intrinsics.shape
-    if isinstance(box, Detection):
-        box = box.bbox_xyxy
-    box = (0, 0, shape[1], shape[0]) if box is None else check_box(box, shape, "box", RegistrationError)
+    box, (light, light_renderer) = _check_inputs(frame, model, renderer, box, search)
 
     def fail(reason: str, n: int = 0, cands=()) -> InitialPoseResult:
         log.info("initial pose failed: %s", reason)

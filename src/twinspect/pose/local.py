@@ -21,7 +21,7 @@ from twinspect.core.geometry import grow_box
 from twinspect.core.pose import Pose
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
 from twinspect.pose.icp import ICPScale, Source, correspond, fit_stats, icp_numpy, residuals
-from twinspect.pose.refine import ICPConfig
+from twinspect.pose.settings import ICPConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 

@@ -21,7 +21,7 @@ from twinspect.pose.scores import colour_distance, render_check, rot_z
 from twinspect.render.base import Renderer, render_depth
 
 if TYPE_CHECKING:
-    from twinspect.pose.refine import ICPConfig
+    from twinspect.pose.settings import ICPConfig
 
 __all__ = ["on_support_plane", "recentre", "yaw_rescue", "yaw_moved_deg", "better_coloured_twin"]
 

@@ -1,5 +1,5 @@
 """Property: any file content given as an input (assembly, camera, pose, defects.json, categories, BOP scene
-files, models_info, result and scene-info files) gives a result or a TwinspectError, never another exception.
+files, models_info, result and scene-info files, station files) gives a result or a TwinspectError, never another exception.
 
 The ``ci`` profile (default) tries a few hundred derandomised inputs per format; ``TWINSPECT_FUZZ=long`` 5,000
 fresh ones (see ``tests/conftest.py``). Inputs are mostly valid documents a few edits away (a field of another
@@ -72,6 +72,13 @@ SCENE_INFO_PARTS = {"scene_id": 2, "defects": [  # any assembly: part indices (s
     {"category": "position", "part": 4, "offset_mm": [3.0, -1.0, 0.0], "rotation_deg": 0.0,
      "measured": {"offset_mm": 3.2, "rotation_deg": 0.1}},
     {"category": "crack", "part": 3, "depth_mm": 3.0, "measured": {"width_mm": 2.0, "depth_mm": 2.9}}]}
+
+
+STATION = {"format_version": "1.0", "model": "motor", "frames": 3, "created": "2026-12-15T10:00:00+00:00",
+           "sensor": {"noise_mm": 0.2, "noise_exponent": 2.0, "step_mm": 0.1, "step_exponent": 1.0, "ref_mm": 450.0,
+                      "dropout_fraction": 0.01, "bleed_px": 2, "range_mm": [400.0, 500.0], "source": "station"},
+           "parts": {"plate": {"depth_bias_mm": -0.1, "depth_spread_mm": 0.3, "delta_e_own": 4.2, "frames": 3},
+                     "coil_00": {"depth_bias_mm": 0.05, "depth_spread_mm": 0.25, "delta_e_own": None, "frames": 2}}}
 
 
 def _defects_seed() -> dict:
@@ -163,3 +170,11 @@ def test_result_and_scene_info_files(fuzz_dir, content):
     _survives(_resolvable_split, fuzz_dir / "scene", fuzz_dir / "valid_result.json")
     (fuzz_dir / "scene" / "scene_info.json").write_text(json.dumps(SCENE_INFO_PARTS))
     _survives(_resolvable_split, fuzz_dir / "scene", fuzz_dir / "result.json")
+
+
+@given(content=documents(STATION))
+def test_station_file(fuzz_dir, content):
+    from twinspect.inspect.station import read_station
+
+    (fuzz_dir / "station.json").write_bytes(content)
+    _survives(read_station, fuzz_dir / "station.json")

@@ -10,9 +10,10 @@ TRAIN_STAMP := $(VENV)/.installed-train
 $(STAMP): pyproject.toml scripts/setup.sh
 	VENV=$(VENV) bash scripts/setup.sh
 
-# the tests also train a tiny YOLO detector: torch + ultralytics (the `train` extra, several GB, local wheels)
+# the tests also train a tiny YOLO detector: torch + ultralytics (the `train` extra, several GB, local wheels),
+# and run scenes on a simulated Ray cluster (the `distributed` extra)
 $(TRAIN_STAMP): $(STAMP)
-	VENV=$(VENV) EXTRAS=dev,pyrender,train bash scripts/setup.sh
+	VENV=$(VENV) EXTRAS=dev,pyrender,distributed,train bash scripts/setup.sh
 	touch $(TRAIN_STAMP)
 
 setup: $(STAMP)

@@ -1,5 +1,6 @@
 """Property: any file content given as an input (assembly, camera, pose, defects.json, categories, BOP scene
-files, models_info, result and scene-info files, station files) gives a result or a TwinspectError, never another exception.
+files, models_info, result and scene-info files, station files) gives a result or a TwinspectError, never another
+exception.
 
 The ``ci`` profile (default) tries a few hundred derandomised inputs per format; ``TWINSPECT_FUZZ=long`` 5,000
 fresh ones (see ``tests/conftest.py``). Inputs are mostly valid documents a few edits away (a field of another

@@ -65,6 +65,11 @@ def inspect(
     images: bool = typer.Option(True, help="Write heatmaps and overlays (dataset mode)."),
     resume: bool = typer.Option(True, help="Skip the scenes the run manifest records as finished from the same "
                                            "inputs under the same settings, with intact files (dataset mode)."),
+    executor: str = typer.Option("local", help="Dataset mode: local (scenes one after the other) or ray (scenes on "
+                                               "Ray workers: the distributed extra)."),
+    workers: int = typer.Option(1, min=1, help="Dataset mode with --executor ray: worker processes (CPUs)."),
+    ray_address: str | None = typer.Option(None, help="Ray cluster address for --executor ray (default: "
+                                                      "RAY_ADDRESS, else a local Ray instance for the run)."),
     ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
                                                      "(repeatable; adds to the assembly's ignore_regions)."),
     json_out: bool = typer.Option(False, "--json"),
@@ -73,7 +78,7 @@ def inspect(
     """Inspect one RGB-D frame (--rgb/--depth/--camera/--model) or a whole dataset (--dataset)."""
     if dataset is not None:
         _inspect_dataset(dataset, out, model, mesh_unit, detector, renderer, images, resume, ignore_box, json_out,
-                         quiet, method, station)
+                         quiet, method, station, executor, workers, ray_address)
         return
     missing = [n for n, v in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth))
                if v is None]
@@ -116,17 +121,22 @@ def inspect(
 
 def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: str | None, detector: str,
                      renderer: str, images: bool, resume: bool, ignore_box: list[str] | None, json_out: bool,
-                     quiet: bool, method: str = "twinspect", station: Path | None = None) -> None:
+                     quiet: bool, method: str = "twinspect", station: Path | None = None, executor: str = "local",
+                     workers: int = 1, ray_address: str | None = None) -> None:
+    from twinspect.distributed import EXECUTORS
     from twinspect.inspect.dataset import inspect_dataset
     from twinspect.io.atomic import prepare_output_dir
 
     if not dataset.is_dir():
         fail(f"--dataset {dataset}: no such folder")
+    if executor not in EXECUTORS:
+        fail(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     prepare_output_dir(out)
     ins = build_inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
                           _ignore_boxes(ignore_box), method, station)
     with progress_bar(quiet or json_out) as update:
-        info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update)
+        info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update, executor=executor,
+                               workers=workers, address=ray_address)
     if json_out:
         print_json(info)
     elif not quiet:

@@ -25,6 +25,10 @@ def synth(
     depth_sigma_mm: float | None = typer.Option(None, min=0.0, help="Depth noise sigma at the profile's "
                                                                     "reference range (default: the profile's)."),
     workers: int = typer.Option(1, min=1, help="Worker processes."),
+    executor: str = typer.Option("local", help="local (worker processes here) or ray (Ray workers: the "
+                                               "distributed extra)."),
+    ray_address: str | None = typer.Option(None, help="Ray cluster address for --executor ray (default: "
+                                                      "RAY_ADDRESS, else a local Ray instance for the run)."),
     json_out: bool = typer.Option(False, "--json"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -37,6 +41,8 @@ def synth(
         fail(f"--preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     if resolution not in ("vga", "2mp"):
         fail(f"--resolution must be vga or 2mp, got {resolution!r}")
+    if executor not in ("local", "ray"):
+        fail(f"--executor must be local or ray, got {executor!r}")
     if sensor not in SENSOR_PROFILES:
         fail(f"--sensor must be one of {', '.join(SENSOR_PROFILES)}, got {sensor!r}")
     if model is not None and not model.is_file():
@@ -47,7 +53,8 @@ def synth(
     prepare_output_dir(out)
     t0 = time.perf_counter()
     with progress_bar(quiet or json_out) as update:
-        info = generate_dataset(out, cfg, workers=workers, progress=update, model=model)
+        info = generate_dataset(out, cfg, workers=workers, progress=update, model=model, executor=executor,
+                                address=ray_address)
     summary = {"out": str(out), "model": info["assembly"]["source"], "scenes": info["n_scenes"],
                "waypoints": info["waypoints"], "frames": info["n_scenes"] * info["waypoints"],
                "defect_kinds": sorted(k for k, v in info["defect_kinds"].items() if v["applies"]),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -110,9 +111,38 @@ def _inspect_scene(scene_dir: Path, out_scene: Path, inspector: Inspector, base,
     return written
 
 
+def _scene_job(ins: Inspector, job: tuple) -> list[Path]:
+    """One scene on a worker (local or a Ray actor holding ``ins``)."""
+    scene_dir, out_scene, base, tree, pts, images, multiview = job
+    return _inspect_scene(scene_dir, out_scene, ins, base, tree, pts, images, multiview)
+
+
+def _rebuild(model: TwinModel, config: Any, station: Any) -> Inspector:
+    return Inspector(model, config, station=station)
+
+
+def _run_scenes(todo: list[tuple[Path, str]], out: Path, inspector: Inspector, args: tuple, executor: str,
+                workers: int, address: str | None, stop) -> Iterator[tuple[tuple[Path, str], list[Path]]]:
+    """``((scene_dir, inputs), files)`` of every scene of ``todo`` as it is finished; none started once ``stop()``."""
+    jobs = [((d, inputs), (d, out / "scenes" / d.name, *args)) for d, inputs in todo]
+    if executor == "local":
+        for key, job in jobs:
+            if stop():
+                return
+            yield key, _scene_job(inspector, job)
+        return
+    from functools import partial
+
+    from twinspect.distributed import run_unordered
+
+    make = partial(_rebuild, inspector.model, inspector.config, inspector.station)
+    yield from run_unordered(jobs, _scene_job, workers, make, address, stop)
+
+
 def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str], inspector: Inspector,
                     images: bool = True, resume: bool = True, multiview: bool = True, progress=None,
-                    scenes: list[int] | None = None) -> dict:
+                    scenes: list[int] | None = None, executor: str = "local", workers: int = 1,
+                    address: str | None = None) -> dict:
     """Inspect all scenes; write ``out/scenes/NNNNNN/{defects.json, results/, images/}`` and ``out/manifest.json``.
 
     Parameters
@@ -132,6 +162,10 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
         ``progress(label, done, total)`` after every scene.
     scenes : list of int, optional
         Only these scene ids.
+    executor : {"local", "ray"}
+        ``local``: the scenes one after the other with ``inspector``; ``ray``: on ``workers`` Ray actors, each
+        with an ``Inspector`` of the same model, configuration and station (:mod:`twinspect.distributed`), at
+        ``address`` (a cluster) or on a local Ray instance started for the run. The outputs are the same.
 
     Returns
     -------
@@ -147,11 +181,13 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
         When ``out`` cannot be written or holds the output of another dataset.
     """
     from twinspect.annotations import CategoryTree
+    from twinspect.distributed import check_executor
     from twinspect.inspect.stopping import RunInterrupted, stop_requests
     from twinspect.io.atomic import prepare_output_dir, remove_stale_temp_files, write_json
     from twinspect.io.bop import read_camera_json
     from twinspect.io.manifest import RunManifest, dataset_identity, folder_digest
 
+    check_executor(executor, workers)
     dataset, out = Path(dataset), Path(out)
     base, _ = read_camera_json(dataset / "camera.json")
     all_dirs = sorted(p for p in (dataset / "scenes").glob("[0-9]*") if p.is_dir())
@@ -164,24 +200,29 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     manifest = RunManifest.open(out, identity, run_settings(inspector, images, multiview), resume=resume)
     removed = remove_stale_temp_files(out)
     pts = inspector.model.sample_points(2000, seed=0)
-    done = skipped = frames = 0
+    todo, skipped = [], 0
+    for scene_dir in scene_dirs:
+        inputs = folder_digest(scene_dir, SCENE_INPUT_FILES, ("rgb", "depth"))
+        if resume and manifest.is_done(scene_dir.name, inputs):
+            skipped += 1
+        else:
+            todo.append((scene_dir, inputs))
+    if progress and skipped:
+        progress("inspect", skipped, len(scene_dirs))
+    done = frames = 0
     with stop_requests() as stop:
-        for n, scene_dir in enumerate(scene_dirs):
-            if stop:
-                raise RunInterrupted(f"stopped by {stop.signal} after {n} of {len(scene_dirs)} scenes "
-                                     f"({done} inspected now); every finished scene is saved in {out}, run the "
-                                     "same command again to resume")
-            inputs = folder_digest(scene_dir, SCENE_INPUT_FILES, ("rgb", "depth"))
-            if resume and manifest.is_done(scene_dir.name, inputs):
-                skipped += 1
-            else:
-                files = _inspect_scene(scene_dir, out / "scenes" / scene_dir.name, inspector, base, tree, pts,
-                                       images, multiview)
-                manifest.record(scene_dir.name, inputs, files)
-                done += 1
-                frames += sum(1 for f in files if f.parent.name == "results")
+        args = (base, tree, pts, images, multiview)
+        for (scene_dir, inputs), files in _run_scenes(todo, out, inspector, args, executor, workers, address,
+                                                      lambda: bool(stop)):
+            manifest.record(scene_dir.name, inputs, files)
+            done += 1
+            frames += sum(1 for f in files if f.parent.name == "results")
             if progress:
-                progress("inspect", n + 1, len(scene_dirs))
+                progress("inspect", skipped + done, len(scene_dirs))
+        if stop and done < len(todo):
+            raise RunInterrupted(f"stopped by {stop.signal} after {skipped + done} of {len(scene_dirs)} scenes "
+                                 f"({done} inspected now); every finished scene is saved in {out}, run the same "
+                                 "command again to resume")
     manifest.save()
     write_json(out / "inspect_info.json", {"dataset": str(dataset), "dataset_sha256": identity["sha256"],
                                            "scenes": len(manifest.units), "manifest": "manifest.json"})

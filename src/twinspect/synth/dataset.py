@@ -229,15 +229,21 @@ def open_product(model: str | os.PathLike[str] | None) -> MotorProduct | Assembl
 
 
 def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int = 1, progress=None,
-                     scene_ids: list[int] | None = None, model: str | os.PathLike[str] | None = None) -> dict:
+                     scene_ids: list[int] | None = None, model: str | os.PathLike[str] | None = None,
+                     executor: str = "local", address: str | None = None) -> dict:
     """Write a whole dataset; deterministic for ``cfg.seed`` (and ``cfg.n_scenes``) whatever ``workers``.
     Returns dataset_info.
 
     ``model``: an ``assembly.json`` (None: the built-in motor). Bad input raises a
     :class:`~twinspect.core.errors.TwinspectError` before anything is written; what the generator had to work
     around (a mesh that is not watertight, overlapping parts, a wrong ``symmetry_order``) is listed under
-    ``notes`` in ``dataset_info.json``.
+    ``notes`` in ``dataset_info.json``. ``executor`` ``ray`` renders the scenes on ``workers`` Ray workers (at
+    ``address``, or a local Ray instance for the run; :mod:`twinspect.distributed`), ``local`` in ``workers``
+    processes here: the same files either way.
     """
+    from twinspect.distributed import check_executor
+
+    check_executor(executor, workers)
     from twinspect.io.atomic import write_json
     from twinspect.io.bop import write_camera_json
     from twinspect.synth.describe import describe
@@ -259,7 +265,7 @@ def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int
     info["notes"] = extra["notes"] + plan_notes
     remember(product)
     jobs = [(out, pl, cfg, product.ref(), layout) for pl in plans]
-    _run(jobs, workers, progress)
+    _run(jobs, workers, progress, executor, address)
     write_json(out / "dataset_info.json", copy.deepcopy(info))
     return info
 
@@ -285,9 +291,20 @@ def _write_models_info(models_dir: Path) -> None:
         "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}})
 
 
-def _run(jobs: list, workers: int, progress) -> None:
+def _render_job(_state: None, job: tuple) -> None:
+    _render_one(job)
+
+
+def _run(jobs: list, workers: int, progress, executor: str = "local", address: str | None = None) -> None:
     done = 0
-    if workers > 1:
+    if executor == "ray":
+        from twinspect.distributed import run_unordered
+
+        for _ in run_unordered(list(enumerate(jobs)), _render_job, workers, None, address):
+            done += 1
+            if progress:
+                progress("scenes", done, len(jobs))
+    elif workers > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 

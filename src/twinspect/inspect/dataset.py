@@ -121,6 +121,18 @@ def _rebuild(model: TwinModel, config: Any, station: Any) -> Inspector:
     return Inspector(model, config, station=station)
 
 
+def _still_to_do(scene_dirs: list[Path], manifest: Any, resume: bool) -> list[tuple[Path, str]]:
+    """``(scene_dir, input digest)`` of the scenes the manifest does not record as finished (all without resume)."""
+    from twinspect.io.manifest import folder_digest
+
+    todo = []
+    for scene_dir in scene_dirs:
+        inputs = folder_digest(scene_dir, SCENE_INPUT_FILES, ("rgb", "depth"))
+        if not (resume and manifest.is_done(scene_dir.name, inputs)):
+            todo.append((scene_dir, inputs))
+    return todo
+
+
 def _run_scenes(todo: list[tuple[Path, str]], out: Path, inspector: Inspector, args: tuple, executor: str,
                 workers: int, address: str | None, stop) -> Iterator[tuple[tuple[Path, str], list[Path]]]:
     """``((scene_dir, inputs), files)`` of every scene of ``todo`` as it is finished; none started once ``stop()``."""
@@ -162,10 +174,9 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
         ``progress(label, done, total)`` after every scene.
     scenes : list of int, optional
         Only these scene ids.
-    executor : {"local", "ray"}
-        ``local``: the scenes one after the other with ``inspector``; ``ray``: on ``workers`` Ray actors, each
-        with an ``Inspector`` of the same model, configuration and station (:mod:`twinspect.distributed`), at
-        ``address`` (a cluster) or on a local Ray instance started for the run. The outputs are the same.
+    executor, workers, address
+        ``local``: scene after scene with ``inspector``; ``ray``: on ``workers`` Ray actors with Inspectors like it
+        (:mod:`twinspect.distributed`), at the cluster ``address`` or on a local Ray. The outputs are the same.
 
     Returns
     -------
@@ -185,7 +196,7 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     from twinspect.inspect.stopping import RunInterrupted, stop_requests
     from twinspect.io.atomic import prepare_output_dir, remove_stale_temp_files, write_json
     from twinspect.io.bop import read_camera_json
-    from twinspect.io.manifest import RunManifest, dataset_identity, folder_digest
+    from twinspect.io.manifest import RunManifest, dataset_identity
 
     check_executor(executor, workers)
     dataset, out = Path(dataset), Path(out)
@@ -200,16 +211,8 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     manifest = RunManifest.open(out, identity, run_settings(inspector, images, multiview), resume=resume)
     removed = remove_stale_temp_files(out)
     pts = inspector.model.sample_points(2000, seed=0)
-    todo, skipped = [], 0
-    for scene_dir in scene_dirs:
-        inputs = folder_digest(scene_dir, SCENE_INPUT_FILES, ("rgb", "depth"))
-        if resume and manifest.is_done(scene_dir.name, inputs):
-            skipped += 1
-        else:
-            todo.append((scene_dir, inputs))
-    if progress and skipped:
-        progress("inspect", skipped, len(scene_dirs))
-    done = frames = 0
+    todo = _still_to_do(scene_dirs, manifest, resume)
+    skipped, done, frames = len(scene_dirs) - len(todo), 0, 0
     with stop_requests() as stop:
         args = (base, tree, pts, images, multiview)
         for (scene_dir, inputs), files in _run_scenes(todo, out, inspector, args, executor, workers, address,

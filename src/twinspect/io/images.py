@@ -85,12 +85,23 @@ def _captured_stderr() -> Iterator[list[bytes]]:
             got.append(sink.read())
 
 
-def _decode(data: bytes, flags: int, where: Path | str) -> np.ndarray:
-    """Decode encoded image bytes (``flags`` as for ``cv2.imread``); ``where`` names them in errors."""
+def _decode(data: bytes, flags: int, where: Path | str, capture: bool = True) -> np.ndarray:
+    """Decode encoded image bytes (``flags`` as for ``cv2.imread``); ``where`` names them in errors.
+
+    ``capture=False`` decodes a PNG without redirecting stderr (which is process-wide and so serialises decoders
+    running in threads): its chunk structure and CRCs are checked first, so libpng has nothing left to complain
+    about but a corrupt stream, which fails the decode. Other formats are always captured.
+    """
     if not data:
         raise DataFormatError(f"{where}: image file is empty")
-    if data.startswith(_PNG_SIGNATURE):
+    png = data.startswith(_PNG_SIGNATURE)
+    if png:
         _check_png(where, data)
+    if png and not capture:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        if img is None:
+            raise DataFormatError(f"{where}: not a readable image ({len(data)} bytes that OpenCV cannot decode)")
+        return img
     img = None
     with _captured_stderr() as captured:
         try:
@@ -157,7 +168,7 @@ def read_rgb(path: str | os.PathLike[str], intrinsics: CameraIntrinsics | None =
 
 def decode_rgb(data: bytes, intrinsics: CameraIntrinsics | None = None, where: str = "rgb") -> np.ndarray:
     """:func:`read_rgb` of an encoded image in memory (PNG, JPEG, TIFF bytes); ``where`` names it in errors."""
-    return _as_rgb(_decode(data, cv2.IMREAD_UNCHANGED, where), where, intrinsics)
+    return _as_rgb(_decode(data, cv2.IMREAD_UNCHANGED, where, capture=False), where, intrinsics)
 
 
 def encode_png(image: np.ndarray, compression: int = 1) -> bytes:
@@ -235,7 +246,7 @@ def decode_depth(
 ) -> np.ndarray:
     """:func:`read_depth` of an encoded depth image in memory (16-bit PNG bytes); ``where`` names it in errors."""
     _check_scale(depth_scale, where)
-    raw = _decode(data, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH, where)
+    raw = _decode(data, cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH, where, capture=False)
     return _as_depth_mm(raw, depth_scale, where, intrinsics)
 
 

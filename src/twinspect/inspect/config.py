@@ -162,13 +162,22 @@ class SwapConfig:
         Share of the place's pixels whose depth the other part's shape must explain.
     min_gain : float
         ... by at least this much more than the part's own shape.
+    max_size_ratio : float
+        Only parts a fitter could mistake for the one in the place are tried: each of their sorted extents
+        within this factor of the part's (a base plate never stands where a bracket goes; without this, the
+        plate's shape put in a missing bracket's place "explains" the plate surface the gap reveals). 0 tries
+        every part.
     """
 
     min_agreement: float = 0.7
     min_gain: float = 0.2
+    max_size_ratio: float = 2.0
 
     def __post_init__(self) -> None:
         check_fractions(self, "min_agreement", "min_gain")
+        check_non_negative(self, "max_size_ratio")
+        if 0 < self.max_size_ratio < 1:
+            raise ConfigError(f"SwapConfig.max_size_ratio must be 0 (off) or >= 1, got {self.max_size_ratio}")
 
 
 @dataclass(frozen=True)

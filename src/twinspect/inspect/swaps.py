@@ -3,8 +3,9 @@
 The verdict rules see a part of the wrong type in a part's place as missing, moved or deformed material when the
 two shapes differ (two parts of the same shape are told apart by colour, :func:`~twinspect.inspect.logical.
 judge_colors`). For every part judged so, each other part type is tried in its place
-(:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered); when one explains the depth there clearly
-better than the part itself, the verdict becomes ``type`` with the partner named.
+(:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered) when a fitter could mistake it for the part (every
+sorted extent within ``SwapConfig.max_size_ratio``); when one explains the depth there clearly better than the
+part itself, the verdict becomes ``type`` with the partner named.
 """
 
 from __future__ import annotations
@@ -38,6 +39,17 @@ def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
     T = np.linalg.inv(model.parts[part].frame_matrix)
     local = v @ T[:3, :3].T + T[:3, 3]
     return len(faces), tuple(np.round(np.concatenate([local.min(0), local.max(0)]), 1).tolist())
+
+
+def _comparable(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...]], ratio: float) -> bool:
+    """Whether two shapes (:func:`_shape_key`) have every sorted extent within ``ratio`` of each other."""
+    if ratio <= 0:
+        return True
+    if not a[1] or not b[1]:
+        return False
+    ea = np.sort(np.subtract(a[1][3:], a[1][:3]))
+    eb = np.sort(np.subtract(b[1][3:], b[1][:3]))
+    return bool(np.all(np.maximum(ea, eb) <= ratio * np.maximum(np.minimum(ea, eb), 1e-6)))
 
 
 def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float
@@ -83,8 +95,8 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
         best: tuple[float, float, int] | None = None
         for q in range(len(model.parts)):
             if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
-                    or model.parts[q].frame is None):
-                continue  # the same shape in its place changes nothing the depth can see (colour tells those)
+                    or model.parts[q].frame is None or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
+                continue  # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
             if renderers is None:
                 with create_renderer(model.with_part_geometry(p, q), backend) as r:
                     rv = r.render(pose, frame.intrinsics)

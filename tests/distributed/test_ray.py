@@ -110,3 +110,16 @@ def test_bad_executor_settings():
         check_executor("dask", 2)
     with pytest.raises(ConfigError, match="workers must be an integer >= 1"):
         check_executor("ray", 0)
+
+
+@pytest.mark.slow
+def test_a_bad_scene_on_a_worker_is_the_same_error_as_here(tiny, cluster):
+    import shutil
+
+    from twinspect.core import DataFormatError
+
+    ds = tiny / "ds_bad"
+    shutil.copytree(tiny / "ds", ds)
+    (ds / "scenes" / "000004" / "depth" / "000001.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"broken" * 10)
+    with pytest.raises(DataFormatError, match="000001.png"):
+        _inspect(ds, tiny / "bad_out", "ray")

@@ -86,25 +86,33 @@ def run_unordered(items: Sequence[tuple[Any, Any]], work: Callable[[Any, Any], A
     with ray_session(workers, address) as ray:
         actor_cls = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_Worker)
         actors = [actor_cls.remote(make) for _ in range(max(1, min(workers, len(items))))]
-        pending = list(items)[::-1]
-        running: dict[Any, Any] = {}
-        for actor in actors:
-            if pending:
-                key, item = pending.pop()
-                running[actor.run.remote(work, key, item)] = actor
-        while running:
-            done, _ = ray.wait(list(running), num_returns=1)
-            actor = running.pop(done[0])
-            try:
-                result = ray.get(done[0])
-            except ray.exceptions.RayTaskError as exc:  # the item's own error (bad data), not a lost worker
-                cause = getattr(exc, "cause", None)
-                if isinstance(cause, Exception):
-                    raise cause from None
-                raise
-            if pending and not stop():
-                key, item = pending.pop()
-                running[actor.run.remote(work, key, item)] = actor
-            yield result
-        for actor in actors:
-            ray.kill(actor, no_restart=True)
+        try:
+            yield from _drive(ray, actors, list(items), work, stop)
+        finally:  # also when the caller stops early or an item failed: no actor outlives the run on a cluster
+            for actor in actors:
+                ray.kill(actor, no_restart=True)
+
+
+def _drive(ray: Any, actors: list[Any], items: list[tuple[Any, Any]], work: Callable[[Any, Any], Any],
+           stop: Callable[[], bool]) -> Iterator[tuple[Any, Any]]:
+    """Keep every actor busy with the next item; yield the results as they come."""
+    pending = items[::-1]
+    running: dict[Any, Any] = {}
+    for actor in actors:
+        if pending:
+            key, item = pending.pop()
+            running[actor.run.remote(work, key, item)] = actor
+    while running:
+        done, _ = ray.wait(list(running), num_returns=1)
+        actor = running.pop(done[0])
+        try:
+            result = ray.get(done[0])
+        except ray.exceptions.RayTaskError as exc:  # the item's own error (bad data), not a lost worker
+            cause = getattr(exc, "cause", None)
+            if isinstance(cause, Exception):
+                raise cause from None
+            raise
+        if pending and not stop():
+            key, item = pending.pop()
+            running[actor.run.remote(work, key, item)] = actor
+        yield result

@@ -170,10 +170,8 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
         intact files. Without it every selected scene is redone.
     multiview : bool
         Carry the pose from view to view through the recorded camera poses.
-    progress : callable, optional
-        ``progress(label, done, total)`` after every scene.
-    scenes : list of int, optional
-        Only these scene ids.
+    progress, scenes : callable, list of int, optional
+        ``progress(label, done, total)`` after every scene; only these scene ids.
     executor, workers, address
         ``local``: scene after scene with ``inspector``; ``ray``: on ``workers`` Ray actors with Inspectors like it
         (:mod:`twinspect.distributed`), at the cluster ``address`` or on a local Ray. The outputs are the same.
@@ -182,7 +180,7 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     -------
     dict
         ``dataset``, ``scenes`` (selected), ``inspected``, ``skipped``, ``frames_inspected`` and
-        ``removed_temp_files`` (left by a killed run, removed at the start).
+        ``removed_temp_files`` (a killed run's, removed at the start; with Ray a dead worker's, at the end).
 
     Raises
     ------
@@ -227,6 +225,8 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
                                  f"({done} inspected now); every finished scene is saved in {out}, run the same "
                                  "command again to resume")
     manifest.save()
+    if executor != "local":  # a worker killed mid-write (then restarted and its scene redone) left its temp file
+        removed += remove_stale_temp_files(out)
     write_json(out / "inspect_info.json", {"dataset": str(dataset), "dataset_sha256": identity["sha256"],
                                            "scenes": len(manifest.units), "manifest": "manifest.json"})
     return {"dataset": str(dataset), "scenes": len(scene_dirs), "inspected": done, "skipped": skipped,

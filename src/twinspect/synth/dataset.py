@@ -266,6 +266,10 @@ def generate_dataset(out: str | os.PathLike[str], cfg: SynthConfig, workers: int
     remember(product)
     jobs = [(out, pl, cfg, product.ref(), layout) for pl in plans]
     _run(jobs, workers, progress, executor, address)
+    if executor == "ray":  # a worker killed mid-write (its scene then redone) left its temp file
+        from twinspect.io.atomic import remove_stale_temp_files
+
+        remove_stale_temp_files(out)
     write_json(out / "dataset_info.json", copy.deepcopy(info))
     return info
 

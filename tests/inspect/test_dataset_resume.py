@@ -101,13 +101,19 @@ def test_sigint_stops_between_scenes(work, inspector):
         if done == 1:
             os.kill(os.getpid(), signal.SIGINT)
 
-    with pytest.raises(RunInterrupted, match=r"stopped by SIGINT after 1 of 2 scenes .*run the same command again"
-                       ) as info:
-        inspect_dataset(ds, out, inspector, images=False, progress=progress)
+    before = signal.getsignal(signal.SIGINT)
+    if before in (signal.SIG_IGN, None):  # run in the background by a shell: make Ctrl-C the usual one here
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(RunInterrupted, match=r"stopped by SIGINT after 1 of 2 scenes .*run the same command "
+                           "again") as info:
+            inspect_dataset(ds, out, inspector, images=False, progress=progress)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers given back
+    finally:
+        signal.signal(signal.SIGINT, before if before is not None else signal.SIG_DFL)
     assert info.value.exit_code == 130
     assert _units(out) == ["000004"] and not list(out.rglob("*.tmp"))
     assert not (out / "scenes" / "000008").exists()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers given back
     assert inspect_dataset(ds, out, inspector, images=False)["inspected"] == 1
 
 

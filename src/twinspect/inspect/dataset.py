@@ -167,7 +167,7 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
         Also write each frame's camera image, twin render, heatmaps and overlay.
     resume : bool
         Skip the scenes the manifest records as finished from the same inputs under the same settings, with
-        intact files. Without it every selected scene is redone.
+        intact files. Without it every selected scene is redone. Stale temp files are removed either way.
     multiview : bool
         Carry the pose from view to view through the recorded camera poses.
     progress, scenes : callable, list of int, optional
@@ -179,8 +179,7 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     Returns
     -------
     dict
-        ``dataset``, ``scenes`` (selected), ``inspected``, ``skipped``, ``frames_inspected`` and
-        ``removed_temp_files`` (a killed run's, removed at the start; with Ray a dead worker's, at the end).
+        ``dataset``, ``scenes``, ``inspected``, ``skipped``, ``frames_inspected``, ``removed_temp_files``.
 
     Raises
     ------
@@ -211,6 +210,8 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
     pts = inspector.model.sample_points(2000, seed=0)
     todo = _still_to_do(scene_dirs, manifest, resume)
     skipped, done, frames = len(scene_dirs) - len(todo), 0, 0
+    if progress and skipped:  # the bar starts where the manifest left off
+        progress("inspect", skipped, len(scene_dirs))
     with stop_requests() as stop:
         args = (base, tree, pts, images, multiview)
         for (scene_dir, inputs), files in _run_scenes(todo, out, inspector, args, executor, workers, address,
@@ -221,9 +222,8 @@ def inspect_dataset(dataset: str | os.PathLike[str], out: str | os.PathLike[str]
             if progress:
                 progress("inspect", skipped + done, len(scene_dirs))
         if stop and done < len(todo):
-            raise RunInterrupted(f"stopped by {stop.signal} after {skipped + done} of {len(scene_dirs)} scenes "
-                                 f"({done} inspected now); every finished scene is saved in {out}, run the same "
-                                 "command again to resume")
+            raise RunInterrupted(f"stopped by {stop.signal} after {skipped + done} of {len(scene_dirs)} scenes ({done} "
+                                 f"inspected now); every finished scene is saved in {out}, run the same command again")
     manifest.save()
     if executor != "local":  # a worker killed mid-write (then restarted and its scene redone) left its temp file
         removed += remove_stale_temp_files(out)

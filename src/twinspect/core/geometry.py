@@ -15,6 +15,7 @@ from twinspect.core.errors import FrameError, TwinspectError
 from twinspect.core.typed import Box, Mask, Shape2
 
 __all__ = [
+    "comparable_extents",
     "Plane",
     "fit_plane",
     "point_map",
@@ -25,6 +26,15 @@ __all__ = [
     "box_mask",
     "grow_box",
 ]
+
+
+def comparable_extents(a: np.ndarray, b: np.ndarray, ratio: float) -> bool:
+    """Whether two shapes could be taken for each other by size: each of their sorted extents (mm, any order in)
+    within ``ratio`` of the other's. A ratio <= 0 accepts any pair."""
+    if ratio <= 0:
+        return True
+    ea, eb = np.sort(np.asarray(a, np.float64)), np.sort(np.asarray(b, np.float64))
+    return bool(np.all(np.maximum(ea, eb) <= ratio * np.maximum(np.minimum(ea, eb), 1e-6)))
 
 
 def check_box(box: object, shape: Shape2, where: str = "box", error: type[TwinspectError] = FrameError) -> Box:

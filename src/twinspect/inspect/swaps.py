@@ -19,6 +19,7 @@ import numpy as np
 from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.geometry import comparable_extents
 from twinspect.core.pose import Pose
 from twinspect.inspect.config import SwapConfig
 from twinspect.inspect.verdicts import PartVerdict
@@ -47,9 +48,7 @@ def _comparable(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...
         return True
     if not a[1] or not b[1]:
         return False
-    ea = np.sort(np.subtract(a[1][3:], a[1][:3]))
-    eb = np.sort(np.subtract(b[1][3:], b[1][:3]))
-    return bool(np.all(np.maximum(ea, eb) <= ratio * np.maximum(np.minimum(ea, eb), 1e-6)))
+    return comparable_extents(np.subtract(a[1][3:], a[1][:3]), np.subtract(b[1][3:], b[1][:3]), ratio)
 
 
 def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float

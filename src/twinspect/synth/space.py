@@ -169,9 +169,10 @@ def _position(space: DefectSpace, parts: list[SynthPart], candidates: list[int])
 
 def _comparable(a: SynthPart, b: SynthPart) -> bool:
     """Whether a fitter could take one part for the other: every (sorted) extent within a factor 2."""
-    ea = np.sort(np.ptp(np.asarray(a.vertices), axis=0))
-    eb = np.sort(np.ptp(np.asarray(b.vertices), axis=0))
-    return bool(np.all(np.maximum(ea, eb) <= SIZE_RATIO * np.maximum(np.minimum(ea, eb), 1e-6)))
+    from twinspect.core.geometry import comparable_extents
+
+    return comparable_extents(np.ptp(np.asarray(a.vertices), axis=0), np.ptp(np.asarray(b.vertices), axis=0),
+                              SIZE_RATIO)
 
 
 def _type_pairs(space: DefectSpace, parts: list[SynthPart]) -> None:

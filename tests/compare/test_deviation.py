@@ -152,3 +152,13 @@ def test_opencv_lab_scale_is_float_zero_to_one():
     # the reason for the [0, 1] scaling: uint8 Lab would put L in 0..255
     white = np.ones((1, 1, 3), np.float32)
     assert cv2.cvtColor(white, cv2.COLOR_RGB2Lab)[0, 0, 0] == pytest.approx(100.0, abs=0.05)
+
+
+def test_srgb_table_equals_the_formula():
+    from twinspect.compare.deviation import _srgb_to_linear, srgb_to_linear
+
+    x = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    ref = _srgb_to_linear(x.astype(np.float32) / 255.0)
+    out = srgb_to_linear(x)
+    assert out.dtype == np.float32 and np.array_equal(out, ref)
+    assert np.array_equal(srgb_to_linear(x.astype(np.float32) / 255.0), ref)

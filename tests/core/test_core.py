@@ -65,3 +65,21 @@ def test_frame_checks(small_camera):
         RGBDFrame(np.zeros((40, 64, 3), np.uint8), np.ones((40, 64), np.float32), small_camera)
     with pytest.raises(FrameError, match="float32 in mm"):
         RGBDFrame(rgb, np.ones((48, 64), np.uint16), small_camera)
+
+
+def test_fit_plane_finds_the_table_under_clutter():
+    from twinspect.core import fit_plane
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-300, 300, (9000, 2))
+    n_true = np.array([0.1, -0.2, -1.0]) / np.linalg.norm([0.1, -0.2, -1.0])
+    z = (700.0 + n_true[0] * xy[:, 0] + n_true[1] * xy[:, 1]) / -n_true[2]  # n . p = -700 on the plane
+    pts = np.c_[xy, z + rng.normal(0, 0.4, len(z))]
+    pts[:3000, 2] -= rng.uniform(5, 120, 3000)  # objects standing on it, nearer to the camera
+    plane = fit_plane(pts, 2.0, 300, 6000, seed=1)
+    assert plane is not None and abs(abs(plane.normal @ n_true) - 1) < 1e-4
+    assert plane.normal[2] < 0 and plane.d_mm == pytest.approx(700.0 / 1.0, rel=2e-3)
+    assert 0.6 < plane.inlier_fraction < 0.72
+    again = fit_plane(pts, 2.0, 300, 6000, seed=1)
+    assert np.array_equal(again.normal, plane.normal)  # seeded
+    assert fit_plane(np.zeros((5, 3))) is None

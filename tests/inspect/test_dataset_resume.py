@@ -128,9 +128,9 @@ def test_signal_during_a_scene_finishes_it_first(work, inspector):
         def __getattr__(self, name):
             return getattr(self.ins, name)
 
-        def inspect_views(self, frames, w2c):
-            os.kill(os.getpid(), signal.SIGTERM)  # mid-scene, as matplotlib might be drawing
-            return self.ins.inspect_views(frames, w2c)
+        def iter_views(self, frames, w2c):
+            os.kill(os.getpid(), signal.SIGTERM)  # mid-scene, while its images are being written
+            yield from self.ins.iter_views(frames, w2c)
 
     with pytest.raises(RunInterrupted, match="stopped by SIGTERM after 1 of 2"):
         inspect_dataset(ds, out, Interrupting(inspector), images=True)

@@ -30,6 +30,7 @@ from twinspect.compare.regions import (
 from twinspect.core.config import check_choice, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError, FrameError
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.stats import median
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 
@@ -308,7 +309,7 @@ def _depth_bounds(render: Render, cfg: CompareConfig, sensor: SensorModel | None
     twin = render.mask
     if sensor is None or not twin.any():
         return cfg.depth_floor_mm, cfg.depth_ceiling_mm, 0.0
-    noise = sensor.noise_at(float(np.median(render.depth_mm[twin])))
+    noise = sensor.noise_at(float(median(render.depth_mm[twin])))
     return (max(cfg.depth_floor_mm, cfg.noise_k * noise),
             max(cfg.depth_ceiling_mm, cfg.noise_k * cfg.max_spread_noise_ratio * noise),
             cfg.max_spread_noise_ratio * noise)
@@ -324,7 +325,7 @@ def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig,
     v = v[np.isfinite(v)]
     if len(v) < 50:
         return cfg.pose_tolerance_mm
-    spread = _MAD_TO_SIGMA * float(np.median(np.abs(v - np.median(v))))
+    spread = _MAD_TO_SIGMA * float(median(np.abs(v - median(v))))
     return max(cfg.pose_tolerance_mm, min(spread, spread_cap_mm))
 
 
@@ -346,7 +347,7 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
         thr = float(cfg.depth_threshold_mm)
     else:
         thr = robust_threshold(dd.signed_mm, usable & (judged >= 0), cfg.noise_k, floor, ceiling)
-    z_twin = float(np.median(render.depth_mm[twin])) if twin.any() else 1.0
+    z_twin = float(median(render.depth_mm[twin])) if twin.any() else 1.0
     focal = math.sqrt(k.fx * k.fy)
     base_px = math.ceil(cfg.pose_tolerance_mm * focal / z_twin) if cfg.pose_tolerance_mm > 0 else 0
     pose_tol = _pose_tolerance_mm(dd.signed_mm, usable & (judged >= 0), cfg, spread_cap)
@@ -393,7 +394,7 @@ def _bleed_band(dist: np.ndarray, farther: np.ndarray, usable: np.ndarray, part_
             continue
         bands.append(silhouette_bleed_band_px(dist, farther, mine, max_px))
     if len(bands) >= 3:
-        return int(np.median(bands))
+        return int(median(bands))
     return silhouette_bleed_band_px(dist, farther, usable, max_px)
 
 

@@ -11,12 +11,14 @@ Conventions
 
 from __future__ import annotations
 
+import functools
 from typing import Literal, NamedTuple
 
 import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import ConfigError, FrameError
+from twinspect.core.stats import median
 
 __all__ = [
     "DepthDeviation",
@@ -112,8 +114,20 @@ def depth_deviation(render_depth_mm: np.ndarray, frame_depth_mm: np.ndarray) -> 
 def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:
     """sRGB (uint8, or float in [0, 1]) to linear RGB float32 in [0, 1] (IEC 61966-2-1)."""
     x = np.asarray(rgb)
-    x = x.astype(np.float32) / 255.0 if x.dtype == np.uint8 else np.clip(x.astype(np.float32), 0.0, 1.0)
+    if x.dtype == np.uint8:  # a table of the 256 values (the same float32 arithmetic, once)
+        return _SRGB_U8_TO_LINEAR()[x]
+    return _srgb_to_linear(np.clip(x.astype(np.float32), 0.0, 1.0))
+
+
+def _srgb_to_linear(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+@functools.cache
+def _SRGB_U8_TO_LINEAR() -> np.ndarray:  # noqa: N802 (a constant, made on first use)
+    table = _srgb_to_linear(np.arange(256, dtype=np.uint8).astype(np.float32) / 255.0)
+    table.setflags(write=False)
+    return table
 
 
 def linear_to_srgb(linear: np.ndarray) -> np.ndarray:
@@ -191,7 +205,7 @@ def fit_channel_gain(
     for c in range(3):
         use = (rl[:, c] > _MIN_LINEAR_FOR_GAIN) & (f8[:, c] < _SATURATED_U8)
         if np.count_nonzero(use) >= min_pixels:
-            gain[c] = float(np.median(fl[use, c] / rl[use, c]))
+            gain[c] = float(median(fl[use, c] / rl[use, c]))
     return gain
 
 

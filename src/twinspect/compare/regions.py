@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from twinspect.core.errors import ConfigError, FrameError
+from twinspect.core.stats import median
 
 __all__ = [
     "RegionKind",
@@ -101,8 +102,8 @@ def robust_threshold(
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float(floor)
-    med = float(np.median(v))
-    mad = float(np.median(np.abs(v - med)))
+    med = float(median(v))
+    mad = float(median(np.abs(v - med)))
     return float(np.clip(abs(med) + k * _MAD_TO_SIGMA * mad, floor, ceiling))
 
 
@@ -388,7 +389,7 @@ def silhouette_bleed_band_px(distance_px: np.ndarray, farther_raw: np.ndarray, u
     counts = np.bincount(ring, minlength=2 * max_px + 1)[1:]
     far = np.bincount(ring[farther_raw[sel]], minlength=2 * max_px + 1)[1:]
     shares = (far / np.maximum(counts, 1)).tolist()
-    ref = float(np.median(shares[max_px:]))
+    ref = float(median(shares[max_px:]))
     thr = max(min_fraction, 3.0 * ref, ref + 0.05)
     band = [d for d in range(1, max_px + 1) if counts[d - 1] >= min_ring_px and shares[d - 1] > thr]
     return max(band, default=0)

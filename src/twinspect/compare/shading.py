@@ -28,6 +28,7 @@ import numpy as np
 from twinspect.compare.deviation import delta_e, linear_to_srgb, rgb_to_lab, srgb_to_linear
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import ConfigError, FrameError
+from twinspect.core.stats import median, median_columns
 
 __all__ = [
     "ColorSpace",
@@ -115,7 +116,7 @@ def cofacing_mask(normals: np.ndarray, mask: np.ndarray, tolerance_deg: float) -
     sel = sel[np.all(np.isfinite(sel), axis=1)]
     if sel.size == 0:
         return np.zeros(m.shape, bool), np.full(3, np.nan)
-    dom = np.median(sel, axis=0)
+    dom = median_columns(sel)
     dom /= max(float(np.linalg.norm(dom)), 1e-12)
     with np.errstate(invalid="ignore"):
         cos = n @ dom.astype(np.float32)
@@ -197,8 +198,8 @@ def measure_part_colors(
         if hi - lo < min_pixels:
             continue
         fp = fv[lo:hi]
-        observed[p] = np.median(_to_space(fp, space), axis=0)
-        albedo[p] = np.median(_to_space(rv[lo:hi], space), axis=0)
+        observed[p] = median_columns(_to_space(fp, space))
+        albedo[p] = median_columns(_to_space(rv[lo:hi], space))
         saturated[p] = np.mean(fp >= SATURATED_U8, axis=0) >= 0.5
     return PartColors(observed, albedo, saturated, pixels, space)
 
@@ -338,7 +339,7 @@ def fit_shading(
         pred = gain * (alb + hl)
         r = np.where(sat, np.maximum(0.0, 1.0 - pred), np.nan_to_num(obs) - pred)
         rq = np.sqrt(np.mean(r * r, axis=1))
-        scale = max(1.4826 * float(np.median(rq[have])), residual_floor)
+        scale = max(1.4826 * float(median(rq[have])), residual_floor)
         u = rq / (outlier_k * scale)
         w = w0 * np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
         if not w.any():

@@ -5,7 +5,6 @@ Pixel centres sit at integer coordinates (OpenCV), as in :meth:`CameraIntrinsics
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,7 +114,11 @@ def fit_plane(
     min_inlier_fraction: float = 0.2,
     seed: int = 0,
 ) -> Plane | None:
-    """RANSAC plane (Open3D ``segment_plane``, seeded) refined by least squares on its inliers.
+    """RANSAC plane (seeded) refined by least squares on its inliers.
+
+    The hypotheses are scored in vectorised batches with numpy rather than by Open3D's ``segment_plane``: the
+    per-frame path then never imports Open3D (its import alone holds some 70 MB: the library and its web
+    visualiser's dash/plotly), and the refinement below makes the answer the inliers' least-squares plane.
 
     Parameters
     ----------
@@ -123,31 +126,31 @@ def fit_plane(
         Camera-space points, mm.
     distance_mm : float
         RANSAC inlier threshold.
+    iterations : int
+        RANSAC hypotheses (three points each).
     max_points : int
         Points are subsampled (evenly, deterministically) to at most this many before RANSAC.
     min_inlier_fraction : float
         Below this fraction of inliers no plane is returned.
+    seed : int
+        Seed of the hypotheses' samples.
 
     Returns
     -------
     Plane or None
         None when there are fewer than 3 points or too few inliers.
     """
-    import open3d as o3d
-
     p = np.asarray(points_mm, np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or len(p) < 10:
         return None
     if len(p) > max_points:
         p = p[np.linspace(0, len(p) - 1, max_points).astype(np.int64)]
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    o3d.utility.random.seed(int(seed))
-    model, inliers = pc.segment_plane(float(distance_mm), 3, int(iterations))
-    if len(inliers) < max(3, min_inlier_fraction * len(p)):
+    found = _ransac_plane(p, float(distance_mm), int(iterations), np.random.default_rng(int(seed)))
+    if found is None:
         return None
-    n = np.asarray(model[:3], np.float64)
-    d = float(model[3]) / float(np.linalg.norm(n))
-    n = n / np.linalg.norm(n)
+    n, d, n_inliers = found
+    if n_inliers < max(3, min_inlier_fraction * len(p)):
+        return None
     # least squares on the inliers (SVD of the centred points), then re-collect inliers once
     for _ in range(2):
         inl = p[np.abs(p @ n + d) < distance_mm]
@@ -164,6 +167,44 @@ def fit_plane(
     in_mask = dist < distance_mm
     n_in = int(np.count_nonzero(in_mask))
     return Plane(n, d, n_in, n_in / len(p), float(np.sqrt(np.mean(dist[in_mask] ** 2))) if n_in else 0.0)
+
+
+def _inlier_counts(p: np.ndarray, normals: np.ndarray, offsets: np.ndarray, distance_mm: float) -> np.ndarray:
+    """(k,) points of ``p`` (n, 3) within ``distance_mm`` of each of the k planes, in batches of 64 planes."""
+    pt = np.ascontiguousarray(p.T)
+    counts = np.empty(len(normals), np.int64)
+    for i in range(0, len(normals), 64):
+        nb, ob = normals[i:i + 64], offsets[i:i + 64, None]
+        # three broadcast products, not a (64 x 3) @ (3 x n) BLAS call (slower at an inner size of 3)
+        d = nb[:, 0:1] * pt[0] + nb[:, 1:2] * pt[1] + nb[:, 2:3] * pt[2] + ob
+        counts[i:i + 64] = np.count_nonzero(np.abs(d) < distance_mm, axis=1)
+    return counts
+
+
+def _ransac_plane(p: np.ndarray, distance_mm: float, iterations: int, rng: np.random.Generator, keep: int = 16,
+                  preview: int = 600) -> tuple[np.ndarray, float, int] | None:
+    """The (unit normal, offset, inliers) of the three-point hypothesis with the most points within
+    ``distance_mm`` (the first such on a tie); None when every sample was degenerate.
+
+    Preemptive scoring: every hypothesis is counted on an even ``preview`` of the points, the ``keep`` best on
+    all of them.
+    """
+    idx = rng.integers(0, len(p), size=(max(iterations, 1), 3))
+    a = p[idx[:, 0]]
+    normals = np.cross(p[idx[:, 1]] - a, p[idx[:, 2]] - a)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-9
+    if not ok.any():
+        return None
+    normals = normals[ok] / length[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, a[ok])
+    if len(normals) > keep and len(p) > preview:
+        few = p[np.linspace(0, len(p) - 1, preview).astype(np.int64)]
+        top = np.argsort(-_inlier_counts(few, normals, offsets, distance_mm), kind="stable")[:keep]
+        normals, offsets = normals[top], offsets[top]
+    counts = _inlier_counts(p, normals, offsets, distance_mm)
+    best = int(np.argmax(counts))
+    return normals[best], float(offsets[best]), int(counts[best])
 
 
 def backproject_pixels(
@@ -264,29 +305,35 @@ def _plane_normals(zs: np.ndarray, full: np.ndarray, intrinsics: CameraIntrinsic
     from central differences ``s`` pixels apart of its full-resolution coordinate planes."""
     x0, y0 = origin
     h, w = zs.shape
-    # full-resolution coordinate planes (contiguous, padded by the difference step); samples read their
-    # neighbours s pixels away
+    # full-resolution depth padded by the difference step; samples read their neighbours s pixels away. The x
+    # and y coordinates are formed only at the samples read (the same products as full planes, on st^2 fewer
+    # pixels when strided)
     zp = np.zeros((h + 2 * s, w + 2 * s), np.float32)
     zp[s:s + h, s:s + w] = zs
     ur = (np.arange(x0 - s, x0 + w + s, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
     vr = (np.arange(y0 - s, y0 + h + s, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
-    planes = (zp * ur[None, :], zp * vr[:, None], zp)
     fv_ = np.zeros((h + 2 * s, w + 2 * s), bool)
     fv_[s:s + h, s:s + w] = full
 
     def at(dy: int, dx: int, arr: np.ndarray) -> np.ndarray:
         return arr[s + dy:s + dy + h:st, s + dx:s + dx + w:st]
 
-    du = [at(0, s, a) - at(0, -s, a) for a in planes]  # central differences along u and v (baseline 2 s)
-    dv = [at(s, 0, a) - at(-s, 0, a) for a in planes]
+    def xyz(dy: int, dx: int) -> list[np.ndarray]:
+        """The x, y, z coordinates of the samples' neighbours (dy, dx) pixels away."""
+        z = at(dy, dx, zp)
+        return [z * ur[s + dx:s + dx + w:st][None, :], z * vr[s + dy:s + dy + h:st][:, None], z]
+
+    c = xyz(0, 0)
+    right, left, down, up = xyz(0, s), xyz(0, -s), xyz(s, 0), xyz(-s, 0)
+    du = [a - b for a, b in zip(right, left, strict=True)]  # central differences along u and v (baseline 2 s)
+    dv = [a - b for a, b in zip(down, up, strict=True)]
     n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
     norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     inner = at(0, 0, fv_) & at(0, s, fv_) & at(0, -s, fv_) & at(s, 0, fv_) & at(-s, 0, fv_) & sampled
     jump = max_jump_mm * 2 * s
     inner &= (np.abs(du[2]) < jump) & (np.abs(dv[2]) < jump) & (norm > 1e-9)
     if max_bend_deg is not None:
-        inner &= _straight(planes, at, s, max_bend_deg)
-    c = [at(0, 0, a) for a in planes]
+        inner &= _straight(c, ((right, left), (down, up)), max_bend_deg)
     towards = n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0  # orient towards the camera (the origin)
     scale = np.where(inner, np.where(towards, -1.0, 1.0) / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
     normals = np.stack([n[k] * scale for k in range(3)], axis=-1).astype(np.float32)
@@ -313,18 +360,17 @@ def _box_smoothed(z: np.ndarray, smooth: int, max_jump_mm: float) -> tuple[np.nd
 
 
 def _straight(
-    planes: tuple[np.ndarray, np.ndarray, np.ndarray],
-    at: Callable[[int, int, np.ndarray], np.ndarray],
-    s: int,
+    c: list[np.ndarray],
+    pairs: tuple[tuple[list[np.ndarray], list[np.ndarray]], ...],
     max_bend_deg: float,
 ) -> np.ndarray:
-    """Samples where the surface bends by at most ``max_bend_deg`` between backward and forward differences."""
+    """Samples (coordinates ``c``) where the surface bends by at most ``max_bend_deg`` between the backward and
+    forward differences, for each (forward neighbour, backward neighbour) pair of coordinate lists."""
     cos_min = np.float32(np.cos(np.deg2rad(max_bend_deg)))
-    ok = np.ones(at(0, 0, planes[0]).shape, bool)
-    for dy, dx in ((0, s), (s, 0)):
-        c = [at(0, 0, a) for a in planes]
-        f = [at(dy, dx, a) - ci for a, ci in zip(planes, c, strict=True)]
-        b = [ci - at(-dy, -dx, a) for a, ci in zip(planes, c, strict=True)]
+    ok = np.ones(c[0].shape, bool)
+    for fwd, bwd in pairs:
+        f = [a - ci for a, ci in zip(fwd, c, strict=True)]
+        b = [ci - a for a, ci in zip(bwd, c, strict=True)]
         fb = f[0] * b[0] + f[1] * b[1] + f[2] * b[2]
         ff = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
         bb = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]

@@ -238,6 +238,10 @@ class InspectConfig:
         Refine an external / carried pose with ICP (else take it as given).
     paper : PaperMethodConfig
         The fixed thresholds of ``method="paper"``.
+    window : bool
+        Refine, compare and judge in the part's window only (:mod:`~twinspect.inspect.window`: the frame cropped
+        to the twin's projection with room for every stage's reach; the same answers on fewer pixels). False
+        works on the whole frame.
     """
 
     method: str = "twinspect"
@@ -252,6 +256,7 @@ class InspectConfig:
     swaps: SwapConfig = field(default_factory=SwapConfig)
     refine_external: bool = True
     paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
+    window: bool = True
 
     def __post_init__(self) -> None:
         for name, kind in (("detect", PlaneDetectorConfig), ("initial", InitialPoseConfig), ("icp", ICPConfig),

@@ -93,11 +93,11 @@ def _inspect_scene(scene_dir: Path, out_scene: Path, inspector: Inspector, base,
         depth = read_depth(image_path(scene_dir, "depth", k), cams[k].depth_scale, cams[k].intrinsics)
         frames.append(RGBDFrame(rgb, depth, cams[k].intrinsics))
     w2c = [cams[k].world_to_camera if multiview else None for k in ids]
-    results = inspector.inspect_views(frames, w2c)
     written: list[Path] = []
     image_entries: list[dict[str, Any]] = []
     anns: list[DefectAnnotation] = []
-    for k, frame, res in zip(ids, frames, results, strict=True):
+    # one result at a time: its full-frame maps are written and dropped before the next view is inspected
+    for k, frame, res in zip(ids, frames, inspector.iter_views(frames, w2c), strict=True):
         extra = {"scene_id": int(scene_dir.name), "im_id": k, "ground_truth": gt_labels.get(k, [])}
         if res.pose is not None and k in gt and gt[k]:
             extra["add_mm"] = float(add(res.pose, gt[k][0].pose, pts))
@@ -107,6 +107,7 @@ def _inspect_scene(scene_dir: Path, out_scene: Path, inspector: Inspector, base,
         anns += verdicts_to_annotations(res.verdicts, image_id=k, start_id=len(anns) + 1, model=inspector.model)
         if images:
             written += write_frame_images(res, frame, out_scene / "images", f"{k:06d}", masks=False)
+        del res
     written.append(write_defects(out_scene / "defects.json", new_defect_file(image_entries, anns, tree)))
     return written
 

@@ -15,6 +15,7 @@ import numpy as np
 from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.stats import median
 from twinspect.inspect.config import VerdictConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import DetectionLimits, SensorModel, detection_limits
@@ -89,6 +90,7 @@ class JudgeState:
         pid = render.part_id
         depth = render.depth_mm
         boxes = ndimage.find_objects(pid.astype(np.int32) + 1, max_label=self.n)  # [p]: part p
+        z_part: list[float] = []  # median twin depth of each part, mm (NaN when out of view)
         for p in range(self.n):
             box = boxes[p] if p < len(boxes) else None
             exp = np.zeros(self.shape, bool)
@@ -96,11 +98,13 @@ class JudgeState:
             if box is None:
                 self.bbox.append((0, 0, 0, 0))
                 self.px_per_mm.append(0.0)
+                z_part.append(float("nan"))
             else:
                 exp[box] = pid[box] == p
                 jud[box] = cmp.judged_part_id[box] == p
                 self.bbox.append((box[0].start, box[0].stop, box[1].start, box[1].stop))
-                self.px_per_mm.append(self.focal_px / float(np.median(depth[box][exp[box]])))
+                z_part.append(float(median(depth[box][exp[box]])))
+                self.px_per_mm.append(self.focal_px / z_part[-1])
             self.expected.append(exp)
             self.judged.append(jud)
         self.evidence = self._part_evidence()
@@ -112,7 +116,7 @@ class JudgeState:
             if not exp.any():
                 self.limits.append(None)
                 continue
-            lim = detection_limits(self.sensor, float(np.median(depth[exp])), self.focal_px, cmp.depth_threshold_mm)
+            lim = detection_limits(self.sensor, z_part[p], self.focal_px, cmp.depth_threshold_mm)
             self.limits.append(lim)
             self.evidence[p]["limits"] = lim.to_dict()
 
@@ -177,7 +181,7 @@ class JudgeState:
         if not ring.any():
             return float("nan")
         depth = self.render.depth_mm[win]
-        return float(np.median(depth[ring]) - np.median(depth[exp]))
+        return float(median(depth[ring]) - median(depth[exp]))
 
     def width_mm(self, mask: np.ndarray, p: int) -> float:
         """Width of ``mask`` (the diameter of its largest inscribed disk, ``2 r - 1`` px), mm at part ``p``."""

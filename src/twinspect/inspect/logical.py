@@ -19,6 +19,7 @@ from twinspect.compare.shading import (
     surface_normals,
 )
 from twinspect.core.errors import ModelError
+from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, dilate, ramp
 from twinspect.render.base import Render
 
@@ -227,7 +228,7 @@ def _colour_tolerance(base: float, factor: float, own: list[float]) -> float:
     scanned textures: with three or more parts measured)."""
     if factor <= 0 or len(own) < 3:
         return base
-    return max(base, factor * float(np.median(own)))
+    return max(base, factor * float(median(own)))
 
 
 def judge_colors(st: JudgeState) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -21,6 +21,7 @@ from twinspect.cad.model import TwinModel
 from twinspect.core.errors import FrameError, RegistrationError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
+from twinspect.core.stats import median
 from twinspect.inspect.config import InspectConfig
 from twinspect.inspect.verdicts import PartVerdict, judge_parts
 from twinspect.render.base import Render
@@ -270,6 +271,35 @@ class Inspector:
             reason = f"refinement failed: {refine.reason}"
         return pose, refine, reason, sensor
 
+    def _window(self, frame: RGBDFrame, pose: Pose, reach: float = 0.0) -> Box | None:
+        """The part's window at ``pose`` (None: the whole frame), with room for the position rule's and the local
+        fits' search."""
+        from twinspect.inspect.window import part_window
+
+        if not self.config.window:
+            return None
+        search = [self.config.verdicts.position_search_mm]
+        search += [self.config.local.search_factor * p.tolerance.position_mm for p in self.model.parts
+                  if p.tolerance is not None]
+        return part_window(self.model, pose, frame.intrinsics, max(search), reach)
+
+    def _judge_in_window(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None,
+                         timings: dict[str, float]) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
+        """:meth:`_judge` on the part's window of ``frame``, the results pasted back into the full frame."""
+        from twinspect.inspect.window import crop_frame, uncrop_comparison, uncrop_render, uncrop_verdicts
+
+        win = None if pose is None else self._window(frame, pose)
+        if win is None:
+            return self._judge(frame, pose, sensor, timings)
+        render, comparison, verdicts = self._judge(crop_frame(frame, win), pose, sensor, timings)
+        t0 = time.perf_counter()
+        shape = frame.intrinsics.shape
+        out = (None if render is None else uncrop_render(render, win, shape),
+               None if comparison is None else uncrop_comparison(comparison, win, shape),
+               uncrop_verdicts(verdicts, win, shape))
+        timings["compare_and_judge"] = timings.get("compare_and_judge", 0.0) + (time.perf_counter() - t0) * 1000
+        return out
+
     def _judge(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None, timings: dict[str, float]
                ) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
         """Render the twin at ``pose``, compare it with the frame and judge every part."""
@@ -332,7 +362,7 @@ class Inspector:
         twin = render.mask
         floor = self.config.compare.depth_floor_mm
         if sensor is not None and twin.any():
-            floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(np.median(render.depth_mm[twin]))))
+            floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(median(render.depth_mm[twin]))))
         thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
         return Render(render.rgb, depth, render.part_id), thresholds
 
@@ -392,14 +422,18 @@ class Inspector:
         if not frame.valid.any():
             out = _Outcome(None, None, None, "the frame has no valid depth", None)
         elif initial_pose is not None:
-            pose, refine, reason, measured = self._given_pose(frame, initial_pose, timings)
+            from twinspect.inspect.window import POSE_REACH, crop_frame
+
+            win = self._window(frame, initial_pose, POSE_REACH)
+            pose, refine, reason, measured = self._given_pose(frame if win is None else crop_frame(frame, win),
+                                                              initial_pose, timings)
             out = _Outcome(pose, None, refine, reason, measured, "ok" if pose is not None else "failed")
             if pose is None and pose_source == "carried":
                 log.info("carried pose did not refine (%s); estimating from scratch", reason)
                 out, source = self._from_scratch(frame, timings), "global"
         else:
             out = self._from_scratch(frame, timings)
-        render, comparison, verdicts = self._judge(frame, out.pose, out.sensor, timings)
+        render, comparison, verdicts = self._judge_in_window(frame, out.pose, out.sensor, timings)
         if out.status == "ambiguous":
             verdicts = [replace(v, evidence=MappingProxyType({**v.evidence, "reason": out.reason})) for v in verdicts]
         sensor: SensorModel | None = out.sensor
@@ -415,10 +449,16 @@ class Inspector:
 
         The first view whose pose succeeds fixes the object in the world frame (``inv(w2c) @ m2c``); every
         later view starts from that pose carried through its recorded ``world_to_camera`` and refines it.
+        :meth:`iter_views` gives the same results one at a time (a caller that writes and drops each holds one
+        result's full-frame maps at a time, not the scene's).
         """
+        return list(self.iter_views(frames, world_to_camera, initial_pose))
+
+    def iter_views(self, frames: list[RGBDFrame], world_to_camera: list[Pose | None],
+                   initial_pose: Pose | None = None) -> Iterator[InspectionResult]:
+        """:meth:`inspect_views`, each view's result yielded as soon as it is inspected."""
         if len(frames) != len(world_to_camera):
             raise RegistrationError(f"{len(frames)} frames but {len(world_to_camera)} camera poses")
-        results = []
         model_to_world = None
         for k, (frame, w2c) in enumerate(zip(frames, world_to_camera, strict=True)):
             if model_to_world is not None and w2c is not None:
@@ -429,5 +469,5 @@ class Inspector:
                 res = self.inspect(frame)
             if res.pose is not None and w2c is not None and model_to_world is None:
                 model_to_world = w2c.inverse() @ res.pose
-            results.append(res)
-        return results
+            yield res
+            del res  # not held while the next view is inspected

@@ -21,6 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from twinspect.core.errors import DataFormatError, TwinspectError
+from twinspect.core.stats import median
 from twinspect.sensor.model import SensorModel
 
 __all__ = ["PartStats", "Station", "read_station", "write_station", "learn_station"]
@@ -127,12 +128,12 @@ def write_station(station: Station, path: str | os.PathLike[str]) -> Path:
 
 def _median_sensor(sensors: list[SensorModel]) -> SensorModel:
     def med(name: str) -> float:
-        return float(np.median([getattr(s, name) for s in sensors]))
+        return float(median([getattr(s, name) for s in sensors]))
 
     lo = float(np.min([s.range_mm[0] for s in sensors]))
     hi = float(np.max([s.range_mm[1] for s in sensors]))
     return SensorModel(med("noise_mm"), med("noise_exponent"), med("step_mm"), med("step_exponent"), med("ref_mm"),
-                       med("dropout_fraction"), int(np.median([s.bleed_px for s in sensors])), (lo, hi), "station")
+                       med("dropout_fraction"), int(median([s.bleed_px for s in sensors])), (lo, hi), "station")
 
 
 def learn_station(results: Sequence[Any], model_name: str, part_names: Sequence[str]) -> Station:
@@ -163,15 +164,15 @@ def learn_station(results: Sequence[Any], model_name: str, part_names: Sequence[
             v = signed[m]
             v = v[np.isfinite(v)]
             if len(v) >= 30:
-                med = float(np.median(v))
+                med = float(median(v))
                 biases.setdefault(p, []).append(med)
-                spreads.setdefault(p, []).append(_MAD_TO_SIGMA * float(np.median(np.abs(v - med))))
+                spreads.setdefault(p, []).append(_MAD_TO_SIGMA * float(median(np.abs(v - med))))
             de = r.verdicts[p].evidence.get("delta_e_own")
             if de is not None and np.isfinite(de):
                 colours.setdefault(p, []).append(float(de))
     parts = {}
     for p, b in biases.items():
         de = colours.get(p)
-        parts[part_names[p]] = PartStats(float(np.median(b)), float(np.median(spreads[p])),
-                                         None if not de else float(np.median(de)), len(b))
+        parts[part_names[p]] = PartStats(float(median(b)), float(median(spreads[p])),
+                                         None if not de else float(median(de)), len(b))
     return Station(_median_sensor([r.sensor for r in good]), parts, model_name, len(good))

@@ -10,6 +10,7 @@ import numpy as np
 
 from twinspect.compare.deviation import deviation_volume_mm3
 from twinspect.compare.regions import DefectRegion
+from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, dilate, ramp
 
 __all__ = ["judge_deformations", "judge_cracks", "grow"]
@@ -111,7 +112,7 @@ def _owners_across_band(st: JudgeState, regions: list[DefectRegion]) -> list[int
         parts = {owners[i] for i in idx}
         if len(parts) < 2:
             continue
-        front = min(parts, key=lambda q: float(np.median(depth[np.logical_or.reduce(
+        front = min(parts, key=lambda q: float(median(depth[np.logical_or.reduce(
             [regions[i].mask for i in idx if owners[i] == q]) & (depth > 0)])))
         for i in idx:
             owners[i] = front

@@ -12,6 +12,7 @@ from twinspect.core.errors import RegistrationError
 from twinspect.core.frame import RGBDFrame, check_frame
 from twinspect.core.geometry import check_box, depth_normals
 from twinspect.core.pose import Pose
+from twinspect.core.stats import median
 
 __all__ = ["ICPTarget", "prepare_target", "visible_source", "stride_for"]
 
@@ -119,7 +120,7 @@ def prepare_target(
     box = check_box(box, intr.shape, "target box", RegistrationError)
     x0, y0, x1, y1 = box
     crop = depth[y0:y1, x0:x1]
-    z_med = float(np.median(crop[crop > 0])) if np.any(crop > 0) else 0.0
+    z_med = float(median(crop[crop > 0])) if np.any(crop > 0) else 0.0
     # a step between adjacent pixels larger than a surface at 80 deg incidence would make is a discontinuity
     jump_mm = max(3.0, z_med / intr.fx * np.tan(np.deg2rad(80.0)))
     pts, nrm, ok = depth_normals(depth, intr, box, stride=1, step=2, smooth=smooth_px,

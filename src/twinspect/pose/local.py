@@ -19,6 +19,7 @@ from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.geometry import grow_box
 from twinspect.core.pose import Pose
+from twinspect.core.stats import median
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
 from twinspect.pose.icp import ICPScale, Source, correspond, fit_stats, icp_numpy, residuals
 from twinspect.pose.settings import ICPConfig
@@ -117,7 +118,7 @@ def _residual_spread(src: Source, R: np.ndarray, t: np.ndarray, target: ICPTarge
     if len(pp) < 6:
         return math.inf
     r, _ = residuals(pp, ns, q, nt, cfg.plane)
-    return 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    return 1.4826 * float(median(np.abs(r - median(r))))
 
 
 def refit_part(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
@@ -139,7 +140,7 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     if len(ys) < config.min_points:
         return None
     depth_p = np.where(mine, render.depth_mm, np.float32(0))
-    z = float(np.median(depth_p[mine]))
+    z = float(median(depth_p[mine]))
     search_mm = config.search_factor * tol.position_mm
     search_deg = config.search_factor * tol.rotation_deg
     box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)

@@ -23,6 +23,7 @@ from twinspect.core.errors import RegistrationError, RenderError, TwinspectError
 from twinspect.core.frame import RGBDFrame, check_frame
 from twinspect.core.geometry import box_mask, check_box, grow_box
 from twinspect.core.pose import Pose
+from twinspect.core.stats import median
 from twinspect.core.typed import Box, DepthMM
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
 from twinspect.pose.icp import ICPScale, Source, fit_stats, icp_numpy, icp_open3d, moved_mm
@@ -238,7 +239,7 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
     zr = d0[d0 > 0]
     z_mm = float(initial_pose.t_mm[2])
     if not float(zr.min()) <= z_mm <= float(zr.max()):
-        z_mm = float(np.median(zr))
+        z_mm = float(median(zr))
     R, t = initial_pose.R.copy(), initial_pose.t_mm.copy()
     render, render_pose = d0, initial_pose
     icp = icp_numpy if config.solver == "numpy" else icp_open3d
@@ -369,7 +370,7 @@ def refine_pose(
     d0, target = _prepare(frame, model, renderer, initial_pose, box, config, target)
     if sensor is None:
         sensor = measure_sensor(frame, box_mask(target.box, frame.intrinsics.shape))
-    z0 = float(np.median(d0[d0 > 0]))
+    z0 = float(median(d0[d0 > 0]))
     config = for_sensor(config, sensor, z0)
     fit = _run_scales(frame, model, renderer, initial_pose, d0, target, config, sensor.noise_at(z0))
     follow_up = _rescue(frame, model, renderer, fit, target, config, sensor)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.stats import median
 
 __all__ = ["depth_score", "colour_distance", "render_check", "depth_check", "DepthCheck", "rot_z"]
 
@@ -151,8 +152,8 @@ def depth_check(frame: RGBDFrame, render_depth: np.ndarray, base_tolerance_mm: f
     if n == 0:
         return DepthCheck(0.0, 0.0, 0, base_tolerance_mm, 0.0, n_occ / max(n_rendered, 1))
     diff = frame.depth_mm[m] - render_depth[m]
-    med = float(np.median(diff))
-    spread = _MAD_TO_SIGMA * float(np.median(np.abs(diff - med)))
+    med = float(median(diff))
+    spread = _MAD_TO_SIGMA * float(median(np.abs(diff - med)))
     used = min(spread, max_spread_noise_ratio * noise_mm)
     tol = max(float(base_tolerance_mm), spread_factor * used)
     support, violation = float(np.mean(np.abs(diff) < tol)), float(np.mean(diff > tol))

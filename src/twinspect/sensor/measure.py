@@ -13,7 +13,9 @@ import math
 
 import numpy as np
 
+from twinspect.core.errors import FrameError
 from twinspect.core.frame import RGBDFrame, check_frame
+from twinspect.core.stats import median
 from twinspect.core.typed import Mask
 from twinspect.sensor.model import SensorModel
 
@@ -37,22 +39,34 @@ def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(cs), np.concatenate(ds)
 
 
-def _band(sorted_values: np.ndarray, centres: np.ndarray, d2_all: np.ndarray, z_lo: float, z_hi: float,
-          gate_mm: float | None) -> tuple[float, float, int]:
+def _band(sorted_values: np.ndarray, d2: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None
+          ) -> tuple[float, float, int]:
+    """(noise, step, samples) of one range band: ``sorted_values`` are all valid depths (sorted), ``d2`` the
+    second differences whose centre depth lies in ``[z_lo, z_hi)``."""
     a, b = np.searchsorted(sorted_values, [z_lo, z_hi])
     vals = sorted_values[a:b]
     vals = vals[np.r_[True, vals[1:] != vals[:-1]]] if len(vals) else vals  # the distinct values
-    step = float(np.median(np.diff(vals))) if len(vals) >= 5 else math.nan
-    d2 = d2_all[(centres >= z_lo) & (centres < z_hi)]
+    step = float(median(np.diff(vals))) if len(vals) >= 5 else math.nan
+    mag = np.abs(d2)
     if gate_mm is None:  # edges and creases out: far beyond a first robust estimate (or the quantisation step)
-        rough = _MAD_TO_SIGMA * float(np.median(np.abs(d2))) if len(d2) else 0.0
+        rough = _MAD_TO_SIGMA * float(median(mag)) if len(mag) else 0.0
         gate_mm = max(10.0 * (step if math.isfinite(step) else 0.0), 8.0 * rough, 1e-3)
-    d2 = d2[np.abs(d2) < gate_mm]
-    if len(d2) < _MIN_SAMPLES:
-        return math.nan, step, int(len(d2))
-    mag = np.sort(np.abs(d2))[: max(int(_TRIM * len(d2)), 1)].astype(np.float64)
-    noise = float(np.sqrt(np.mean(mag * mag)) / _TRIMMED_RMS_90 / math.sqrt(6.0))
-    return noise, step, int(len(d2))
+    mag = mag[mag < gate_mm]
+    if len(mag) < _MIN_SAMPLES:
+        return math.nan, step, int(len(mag))
+    k = max(int(_TRIM * len(mag)), 1)
+    low = (np.partition(mag, k - 1)[:k] if k < len(mag) else mag).astype(np.float64)  # the lower 90 %
+    noise = float(np.sqrt(np.mean(low * low)) / _TRIMMED_RMS_90 / math.sqrt(6.0))
+    return noise, step, int(len(mag))
+
+
+def _band_split(centres: np.ndarray, d2: np.ndarray, edges: np.ndarray) -> list[np.ndarray]:
+    """``d2`` split by the band ``[edges[i], edges[i + 1])`` its centre depth falls in."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        with np.errstate(invalid="ignore"):
+            out.append(d2[(centres >= float(lo)) & (centres < float(hi))])
+    return out
 
 
 def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None = None
@@ -63,7 +77,9 @@ def band_figures(depth_mm: np.ndarray, z_lo: float, z_hi: float, gate_mm: float 
     """
     z = np.asarray(depth_mm, np.float32)
     centres, d2 = _second_differences(z)
-    return _band(np.sort(z[z > 0]), centres, d2, z_lo, z_hi, gate_mm)
+    with np.errstate(invalid="ignore"):
+        d2 = d2[(centres >= z_lo) & (centres < z_hi)]
+    return _band(np.sort(z[z > 0]), d2, z_lo, z_hi, gate_mm)
 
 
 def _power_law(z: np.ndarray, v: np.ndarray, w: np.ndarray, ref: float, default_exp: float,
@@ -109,23 +125,29 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
     """
     depth = check_frame(frame, "measure_sensor")
     region = np.ones(depth.shape, bool) if mask is None else np.asarray(mask, bool)
-    z = np.where(region, depth, np.float32(0))
+    if region.shape != depth.shape:
+        raise FrameError(f"measure_sensor: the mask is {region.shape} but the depth is {depth.shape}")
+    ys, xs = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
+    if len(ys) == 0:
+        return SensorModel(noise_mm=0.0, ref_mm=1000.0, dropout_fraction=1.0, range_mm=(1000.0, 1000.0))
+    win = (slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))  # everything below works on the mask's box
+    region = region[win]
+    z = np.where(region, depth[win], np.float32(0))
     valid = z[z > 0]
-    dropout = 1.0 - len(valid) / max(int(region.sum()), 1)
+    dropout = 1.0 - len(valid) / max(int(np.count_nonzero(region)), 1)
     if len(valid) < _MIN_SAMPLES:
-        ref = float(np.median(valid)) if len(valid) else 1000.0
+        ref = float(median(valid)) if len(valid) else 1000.0
         return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
     valid_sorted = np.sort(valid)
     edges = np.unique(np.quantile(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
-    ys, xs = np.flatnonzero(region.any(1)), np.flatnonzero(region.any(0))
-    centres, d2 = _second_differences(z[ys[0]:ys[-1] + 1, xs[0]:xs[-1] + 1])  # one pass for all bands
+    centres, d2 = _second_differences(z)  # one pass for all bands
     rows = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        noise, step, n = _band(valid_sorted, centres, d2, float(lo), float(hi), None)
+    for lo, hi, d2_band in zip(edges[:-1], edges[1:], _band_split(centres, d2, edges), strict=True):
+        noise, step, n = _band(valid_sorted, d2_band, float(lo), float(hi), None)
         rows.append((0.5 * (lo + hi), noise, step, n))
     zc = np.array([r[0] for r in rows], np.float64)
     w = np.array([r[3] for r in rows], np.float64)
-    ref = float(np.median(valid))
+    ref = float(median(valid))
     noise, p_noise = _power_law(zc, np.array([r[1] for r in rows]), w, ref, 2.0)
     step, p_step = _power_law(zc, np.array([r[2] for r in rows]), w, ref, 0.0)
     return SensorModel(noise_mm=0.0 if not math.isfinite(noise) else noise, noise_exponent=p_noise,

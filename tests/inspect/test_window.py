@@ -1,0 +1,95 @@
+"""The part's window: refining, comparing and judging a crop around the twin gives the full frame's answers."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from twinspect.core.camera import CameraIntrinsics
+from twinspect.inspect import InspectConfig, Inspector
+from twinspect.inspect.window import crop_frame, crop_intrinsics, part_window
+from twinspect.synth.dataset import SynthConfig, simulate_view
+from twinspect.synth.motor import assemble, motor_parts
+
+CASES = [
+    [],
+    [{"category": "existence", "coil": 3}],
+    [{"category": "position", "coil": 5, "offset_mm": [6.0, 0.0], "rotation_deg": 0.0}],
+    [{"category": "color", "coil": 8, "color_rgb": [40, 160, 60]}],
+    [{"category": "crack", "coil": 1, "depth_mm": 10.0}],
+    [{"category": "deformation", "coil": 10, "volume_cm3": 4.0}],
+]
+
+
+@pytest.fixture(scope="module")
+def motor():
+    return assemble(motor_parts())
+
+
+@pytest.fixture(scope="module")
+def inspectors(motor):
+    with Inspector(motor) as win, Inspector(motor, InspectConfig(window=False)) as full:
+        yield win, full
+
+
+def _same_array(a, b, name):
+    assert a.shape == b.shape and a.dtype == b.dtype, name
+    assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), name
+
+
+@pytest.mark.parametrize("defects", CASES, ids=["ok", "existence", "position", "color", "crack", "deformation"])
+def test_window_gives_the_full_frame_answer(motor, inspectors, defects):
+    frame, pose, _, _ = simulate_view(17, SynthConfig(), defects=defects)
+    win, full = inspectors
+    a, b = win.inspect(frame, pose, pose_source="carried"), full.inspect(frame, pose, pose_source="carried")
+    assert part_window(motor, pose, frame.intrinsics) is not None  # the crop is really taken
+    assert np.allclose(a.pose.matrix, b.pose.matrix, atol=1e-9)
+    assert [v.verdict for v in a.verdicts] == [v.verdict for v in b.verdicts]
+    assert any(v.is_defect for v in b.verdicts) == bool(defects)  # the cases do exercise the verdicts
+    for va, vb in zip(a.verdicts, b.verdicts, strict=True):
+        assert va.score == pytest.approx(vb.score, abs=1e-12)
+        _same_array(va.mask, vb.mask, f"{va.part_name} mask")
+    for name in ("rgb", "depth_mm", "part_id"):
+        _same_array(getattr(a.render, name), getattr(b.render, name), name)
+    ca, cb = a.comparison, b.comparison
+    for f in dataclasses.fields(ca):
+        x, y = getattr(ca, f.name), getattr(cb, f.name)
+        if isinstance(x, np.ndarray) and x.ndim == 2:
+            twin = b.render.mask  # the maps are judged over the twin: equal there (and the fills are the full
+            _same_array(x[twin], y[twin], f.name)  # frame's own values elsewhere)
+    assert ca.depth_threshold_mm == cb.depth_threshold_mm and ca.delta_e_threshold == cb.delta_e_threshold
+    _same_array(ca.depth.abs_mm, cb.depth.abs_mm, "abs_mm")
+    assert [(r.kind, r.area_px, r.bbox) for r in ca.regions] == [(r.kind, r.area_px, r.bbox) for r in cb.regions]
+    assert a.sensor == b.sensor
+
+
+def test_crop_camera_sees_the_same_pixels():
+    K = CameraIntrinsics(600.0, 610.0, 320.5, 240.25, 640, 480)
+    box = (100, 50, 400, 300)
+    sub = crop_intrinsics(K, box)
+    pts = np.array([[10.0, -20.0, 500.0], [-80.0, 40.0, 700.0]])
+    assert np.allclose(sub.project(pts), K.project(pts) - [100, 50])
+    assert sub.shape == (250, 300)
+
+
+def test_window_is_skipped_when_it_would_cover_the_frame(motor):
+    frame, pose, _, _ = simulate_view(17, SynthConfig(), defects=[])
+    near = pose  # the same pose seen through a 4x longer lens: the twin fills the frame
+    K = frame.intrinsics
+    tele = CameraIntrinsics(4 * K.fx, 4 * K.fy, K.cx, K.cy, K.width, K.height)
+    assert part_window(motor, near, tele) is None
+    box = part_window(motor, pose, K)
+    cropped = crop_frame(frame, box)
+    assert cropped.rgb.flags.c_contiguous and cropped.depth_mm.shape == (box[3] - box[1], box[2] - box[0])
+
+
+def test_iter_views_matches_inspect_views(motor, inspectors):
+    win, _ = inspectors
+    frame, pose, _, _ = simulate_view(5, SynthConfig(), defects=[])
+    eye = type(pose)(np.eye(3), np.zeros(3))
+    listed = win.inspect_views([frame, frame], [eye, eye], initial_pose=pose)
+    streamed = list(win.iter_views([frame, frame], [eye, eye], initial_pose=pose))
+    assert [r.pose_source for r in streamed] == ["external", "carried"]
+    for r, s in zip(listed, streamed, strict=True):
+        assert [v.verdict for v in r.verdicts] == [v.verdict for v in s.verdicts]
+        assert np.allclose(r.pose.matrix, s.pose.matrix)

@@ -18,13 +18,30 @@ def rot_z(deg: float) -> np.ndarray:
     return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
 
 
+def _rendered_window(render_depth: np.ndarray, pad: int = 0) -> tuple[slice, slice] | None:
+    """Slices of the rendered pixels' bounding box grown by ``pad`` (clipped), or None when nothing is rendered:
+    the scores below count inside it, which is where every rendered pixel lies."""
+    rows = np.flatnonzero(render_depth.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(render_depth[rows[0]:rows[-1] + 1].any(axis=0))
+    h, w = render_depth.shape
+    return (slice(max(int(rows[0]) - pad, 0), min(int(rows[-1]) + 1 + pad, h)),
+            slice(max(int(cols[0]) - pad, 0), min(int(cols[-1]) + 1 + pad, w)))
+
+
 def depth_score(frame: RGBDFrame, render_depth: np.ndarray, object_mask: np.ndarray, tolerance_mm: float) -> float:
     """Render-and-compare score in [0, 1]: rendered pixels whose frame depth agrees within ``tolerance_mm``, over
     the union of rendered pixels (with valid depth) and observed object pixels (``object_mask``)."""
-    valid = frame.depth_mm > 0
-    rendered = (render_depth > 0) & valid
-    agree = rendered & (np.abs(frame.depth_mm - render_depth) < tolerance_mm)
-    union = np.count_nonzero(rendered | object_mask)
+    n_object = int(np.count_nonzero(object_mask))
+    win = _rendered_window(render_depth)
+    if win is None:
+        return 0.0
+    fd, rd = frame.depth_mm[win], render_depth[win]
+    rendered = (rd > 0) & (fd > 0)
+    agree = rendered & (np.abs(fd - rd) < tolerance_mm)
+    # |rendered U object| = |rendered| + |object| - |rendered & object| (all of rendered lies in the window)
+    union = int(np.count_nonzero(rendered)) + n_object - int(np.count_nonzero(rendered & object_mask[win]))
     return float(np.count_nonzero(agree) / union) if union else 0.0
 
 
@@ -67,17 +84,22 @@ def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float
     than the render by more than the tolerance (the model would fill space the sensor sees through). The rendered
     mask is eroded by ``erode_px`` first.
     """
-    m = render_depth > 0
+    # inside the rendered box grown past the erosion: the same pixels as the whole image (zeros around)
+    win = _rendered_window(render_depth, max(int(erode_px), 0) + 1)
+    if win is None:
+        return 0.0, 0.0, 0
+    rd, fd = render_depth[win], frame.depth_mm[win]
+    m = rd > 0
     if erode_px > 0:
         import cv2
 
         k = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
         m = cv2.erode(m.astype(np.uint8), k) > 0
-    m &= frame.depth_mm > 0
+    m &= fd > 0
     n = int(np.count_nonzero(m))
     if n == 0:
         return 0.0, 0.0, 0
-    diff = frame.depth_mm[m] - render_depth[m]
+    diff = fd[m] - rd[m]
     return float(np.mean(np.abs(diff) < tolerance_mm)), float(np.mean(diff > tolerance_mm)), n
 
 

@@ -35,7 +35,7 @@ from twinspect.pose.placement import align_z, fit_support_plane, slide_to_observ
 from twinspect.pose.refine import ICPConfig, RefineResult, safe_refine
 from twinspect.pose.scores import colour_distance, depth_score, rot_z
 from twinspect.pose.settings import GENERATORS, InitialPoseConfig
-from twinspect.render.base import Renderer
+from twinspect.render.base import Renderer, render_depth
 from twinspect.sensor.measure import measure_sensor
 from twinspect.sensor.model import SensorModel
 
@@ -216,9 +216,8 @@ def _refine_and_score(scene: _Scene, model: TwinModel, renderer: Renderer, pose:
     if res is None:
         return None
     est = res.estimate
-    r = renderer.render(est, scene.frame.intrinsics)
-    return PoseCandidate(est, depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm),
-                         method)
+    depth = render_depth(renderer, est, scene.frame.intrinsics)  # the score needs no colour or part map
+    return PoseCandidate(est, depth_score(scene.frame, depth, scene.object_mask, config.score_tolerance_mm), method)
 
 
 def _centre_on_observation(scene: _Scene, model: TwinModel, renderer: Renderer, pose: Pose, config: InitialPoseConfig,
@@ -239,8 +238,8 @@ def _yaw_scan(scene: _Scene, model: TwinModel, renderer: Renderer, best: PoseCan
     scored = []
     for d in steps:
         pose = Pose(best.pose.R @ rot_z(float(d)), best.pose.t_mm)
-        r = renderer.render(pose, scene.frame.intrinsics)
-        scored.append((depth_score(scene.frame, r.depth_mm, scene.object_mask, config.score_tolerance_mm), float(d)))
+        depth = render_depth(renderer, pose, scene.frame.intrinsics)
+        scored.append((depth_score(scene.frame, depth, scene.object_mask, config.score_tolerance_mm), float(d)))
     top, d_best = max(scored)
     if abs(d_best) < config.yaw_scan_step_deg / 2 or top <= best.score:
         return best

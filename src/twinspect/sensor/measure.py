@@ -31,11 +31,11 @@ _MAD_TO_SIGMA = 1.4826
 def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The centre depths and second differences along rows and columns where all three pixels are valid."""
     cs, ds = [], []
-    for a in (z, np.ascontiguousarray(z.T)):
-        c, left, right = a[:, 1:-1], a[:, :-2], a[:, 2:]
-        ok = (c > 0) & (left > 0) & (right > 0)
+    valid = z > 0
+    for c, a, b, ok in ((z[:, 1:-1], z[:, :-2], z[:, 2:], valid[:, 1:-1] & valid[:, :-2] & valid[:, 2:]),
+                        (z[1:-1], z[:-2], z[2:], valid[1:-1] & valid[:-2] & valid[2:])):
         cs.append(c[ok])
-        ds.append((left - 2.0 * c + right)[ok])
+        ds.append((a - 2.0 * c + b)[ok])
     return np.concatenate(cs), np.concatenate(ds)
 
 
@@ -58,6 +58,15 @@ def _band(sorted_values: np.ndarray, d2: np.ndarray, z_lo: float, z_hi: float, g
     low = (np.partition(mag, k - 1)[:k] if k < len(mag) else mag).astype(np.float64)  # the lower 90 %
     noise = float(np.sqrt(np.mean(low * low)) / _TRIMMED_RMS_90 / math.sqrt(6.0))
     return noise, step, int(len(mag))
+
+
+def _sorted_quantiles(sorted_values: np.ndarray, qs: np.ndarray) -> np.ndarray:
+    """``numpy.quantile(sorted_values, qs)`` (linear method) of an already sorted array, value for value: each
+    from the two order statistics around it (no partition of the whole array per call)."""
+    n = len(sorted_values)
+    v = np.asarray(qs, np.float64) * (n - 1)
+    lo = np.floor(v).astype(np.int64)
+    return np.array([np.quantile(sorted_values[[a, min(a + 1, n - 1)]], g) for a, g in zip(lo, v - lo, strict=True)])
 
 
 def _band_split(centres: np.ndarray, d2: np.ndarray, edges: np.ndarray) -> list[np.ndarray]:
@@ -139,7 +148,7 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
         ref = float(median(valid)) if len(valid) else 1000.0
         return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
     valid_sorted = np.sort(valid)
-    edges = np.unique(np.quantile(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
+    edges = np.unique(_sorted_quantiles(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
     centres, d2 = _second_differences(z)  # one pass for all bands
     rows = []
     for lo, hi, d2_band in zip(edges[:-1], edges[1:], _band_split(centres, d2, edges), strict=True):

@@ -7,7 +7,7 @@ import pytest
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.inspect import InspectConfig, Inspector
-from twinspect.inspect.window import crop_frame, crop_intrinsics, part_window
+from twinspect.inspect.window import crop_frame, crop_intrinsics, decimate_frame, part_window, search_stride
 from twinspect.synth.dataset import SynthConfig, simulate_view
 from twinspect.synth.motor import assemble, motor_parts
 
@@ -93,3 +93,25 @@ def test_iter_views_matches_inspect_views(motor, inspectors):
     for r, s in zip(listed, streamed, strict=True):
         assert [v.verdict for v in r.verdicts] == [v.verdict for v in s.verdicts]
         assert np.allclose(r.pose.matrix, s.pose.matrix)
+
+
+def test_pose_search_on_a_decimated_frame(motor):
+    """A frame above ``search_max_pixels`` is searched on every second pixel, then refined at full resolution:
+    the same verdicts and the same pose (to the ICP's convergence) as the search at full resolution."""
+    frame, gt, _, _ = simulate_view(23, SynthConfig(), defects=[{"category": "existence", "coil": 6}])
+    small = decimate_frame(frame, 2)
+    k, s = frame.intrinsics, small.intrinsics
+    assert s.shape == (240, 320) and (s.fx, s.cx) == (k.fx / 2, k.cx / 2)
+    assert small.depth_mm[10, 20] == frame.depth_mm[20, 40]  # pixel (i, j) is the frame's (2i, 2j)
+    assert search_stride(k, 100_000) == 2 and search_stride(k, 0) == 1 and search_stride(k, 10**6) == 1
+    with Inspector(motor, InspectConfig(search_max_pixels=100_000)) as ins:
+        coarse = ins.inspect(frame)
+    with Inspector(motor) as ins:
+        fine = ins.inspect(frame)
+    assert coarse.pose_status == "ok" and fine.pose_status == "ok"
+    assert np.abs(coarse.pose.t_mm - fine.pose.t_mm).max() < 0.05
+    assert np.abs(coarse.pose.t_mm - gt.t_mm).max() < 1.0
+    assert [v.verdict for v in coarse.verdicts] == [v.verdict for v in fine.verdicts]
+    assert coarse.verdicts[7].verdict == "existence"  # coil 6 is part 7
+    x0, y0, x1, y1 = coarse.detection.bbox_xyxy  # reported in the full frame's pixels
+    assert x1 <= k.width and y1 <= k.height and coarse.refine is not None and not coarse.refine.failed

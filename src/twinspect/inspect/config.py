@@ -238,6 +238,10 @@ class InspectConfig:
         Refine an external / carried pose with ICP (else take it as given).
     paper : PaperMethodConfig
         The fixed thresholds of ``method="paper"``.
+    search_max_pixels : int
+        Detection and the from-scratch initial pose run on the frame decimated by the smallest integer stride that
+        leaves at most this many pixels (a 2 MP frame: every second pixel); the refinement, the comparison and
+        the verdicts then run at full resolution. 0 = always at full resolution. VGA is below it.
     window : bool
         Refine, compare and judge in the part's window only (:mod:`~twinspect.inspect.window`: the frame cropped
         to the twin's projection with room for every stage's reach; the same answers on fewer pixels). False
@@ -256,6 +260,7 @@ class InspectConfig:
     swaps: SwapConfig = field(default_factory=SwapConfig)
     refine_external: bool = True
     paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
+    search_max_pixels: int = 500_000
     window: bool = True
 
     def __post_init__(self) -> None:
@@ -266,6 +271,9 @@ class InspectConfig:
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
+        check_ints(self, "search_max_pixels")
+        if not isinstance(self.window, bool):
+            raise ConfigError(f"InspectConfig.window must be true or false, got {self.window!r}")
         if not isinstance(self.detector, str):
             raise ConfigError(f"InspectConfig.detector must be a spec string ('plane', 'onnx:PATH'), got "
                               f"{self.detector!r}")

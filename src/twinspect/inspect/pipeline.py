@@ -137,6 +137,16 @@ def _jsonable(x):
     return x
 
 
+def _full_resolution(det: Detection, stride: int, shape: tuple[int, int]) -> Detection:
+    """A detection on the frame decimated by ``stride``, in the full frame's pixels (its mask dropped)."""
+    from twinspect.detect.base import Detection
+
+    h, w = shape
+    x0, y0, x1, y1 = det.bbox_xyxy
+    box = (x0 * stride, y0 * stride, min(x1 * stride, w), min(y1 * stride, h))
+    return Detection(box, det.score, None, det.label)
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -231,22 +241,40 @@ class Inspector:
         return self._search
 
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
+        from twinspect.inspect.window import decimate_frame, search_stride
         from twinspect.pose import estimate_initial_pose
 
+        stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
+        small = decimate_frame(frame, stride)  # the frame itself at VGA
         t0 = time.perf_counter()
-        dets = self.detector.detect(frame)
+        dets = self.detector.detect(small)
         timings["detect"] = (time.perf_counter() - t0) * 1000
         if not dets:
             return _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
         t0 = time.perf_counter()
-        sensor = self.measure_sensor(frame, dets[0].bbox_xyxy)
-        init = estimate_initial_pose(frame, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor,
+        sensor = self.measure_sensor(small, dets[0].bbox_xyxy)
+        init = estimate_initial_pose(small, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor,
                                      search=self.search_model())
         timings["initial_pose"] = (time.perf_counter() - t0) * 1000
+        det = dets[0] if stride == 1 else _full_resolution(dets[0], stride, frame.intrinsics.shape)
         if init.failed or init.pose is None:
-            return _Outcome(None, dets[0], init.refine, f"initial pose failed: {init.reason}", sensor,
+            return _Outcome(None, det, init.refine, f"initial pose failed: {init.reason}", sensor,
                             "ambiguous" if init.ambiguous else "failed")
-        return _Outcome(init.pose, dets[0], init.refine, "", sensor, "ok")
+        if stride == 1:
+            return _Outcome(init.pose, det, init.refine, "", sensor, "ok")
+        # found on the decimated frame: refined at full resolution in the part's window, as a carried pose is
+        pose, refine, reason, sensor = self._carried_refine(frame, init.pose, timings)
+        if pose is None:
+            return _Outcome(None, det, refine, reason, sensor, "failed")
+        return _Outcome(pose, det, refine, "", sensor, "ok")
+
+    def _carried_refine(self, frame: RGBDFrame, pose: Pose, timings: dict[str, float]
+                        ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
+        """:meth:`_given_pose` on the part's window (with room for the pose stages' reach) of ``frame``."""
+        from twinspect.inspect.window import POSE_REACH, crop_frame
+
+        win = self._window(frame, pose, POSE_REACH)
+        return self._given_pose(frame if win is None else crop_frame(frame, win), pose, timings)
 
     def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float]
                     ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
@@ -422,11 +450,7 @@ class Inspector:
         if not frame.valid.any():
             out = _Outcome(None, None, None, "the frame has no valid depth", None)
         elif initial_pose is not None:
-            from twinspect.inspect.window import POSE_REACH, crop_frame
-
-            win = self._window(frame, initial_pose, POSE_REACH)
-            pose, refine, reason, measured = self._given_pose(frame if win is None else crop_frame(frame, win),
-                                                              initial_pose, timings)
+            pose, refine, reason, measured = self._carried_refine(frame, initial_pose, timings)
             out = _Outcome(pose, None, refine, reason, measured, "ok" if pose is not None else "failed")
             if pose is None and pose_source == "carried":
                 log.info("carried pose did not refine (%s); estimating from scratch", reason)

@@ -27,7 +27,8 @@ from twinspect.core.typed import Box
 from twinspect.inspect.verdicts import PartVerdict
 from twinspect.render.base import Render, projected_box
 
-__all__ = ["part_window", "crop_frame", "uncrop_render", "uncrop_comparison", "uncrop_verdicts"]
+__all__ = ["part_window", "crop_frame", "uncrop_render", "uncrop_comparison", "uncrop_verdicts", "search_stride",
+           "decimate_frame"]
 
 # the reach of the pose stages beyond the twin's projected box, as a fraction of its larger side: the sensor is
 # measured in the box grown by 30 %, the ICP target in the box grown by 15 %
@@ -81,6 +82,27 @@ def crop_frame(frame: RGBDFrame, box: Box) -> RGBDFrame:
     x0, y0, x1, y1 = box
     return RGBDFrame(np.ascontiguousarray(frame.rgb[y0:y1, x0:x1]),
                      np.ascontiguousarray(frame.depth_mm[y0:y1, x0:x1]), crop_intrinsics(frame.intrinsics, box))
+
+
+def search_stride(intrinsics: CameraIntrinsics, max_pixels: int) -> int:
+    """The smallest integer stride that brings a frame of ``intrinsics`` to at most ``max_pixels`` (1: as it is)."""
+    if max_pixels <= 0 or intrinsics.width * intrinsics.height <= max_pixels:
+        return 1
+    return math.ceil(math.sqrt(intrinsics.width * intrinsics.height / max_pixels))
+
+
+def decimate_frame(frame: RGBDFrame, stride: int) -> RGBDFrame:
+    """Every ``stride``-th pixel of ``frame`` in both axes (no averaging: depth is not mixed across edges), with
+    the camera of that grid: pixel ``(i, j)`` is the frame's ``(stride * i, stride * j)``, so ``u' = u / stride``
+    for the OpenCV convention of pixel centres at integers (focal lengths and principal point divided)."""
+    if stride <= 1:
+        return frame
+    k = frame.intrinsics
+    rgb = np.ascontiguousarray(frame.rgb[::stride, ::stride])
+    depth = np.ascontiguousarray(frame.depth_mm[::stride, ::stride])
+    small = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride, depth.shape[1],
+                             depth.shape[0])
+    return RGBDFrame(rgb, depth, small)
 
 
 def _paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.ndarray:

@@ -29,7 +29,7 @@ def test_refine_benchmark_report_and_plot(tmp_path):
 
 
 def test_initial_benchmark_runs():
-    rep = bench_initial(frames=1, seed=0)
+    rep = bench_initial(frames=1, seed=0, peers=())
     assert rep["frames"] == 1 and rep["success"] == 1.0
     assert np.isfinite(rep["seconds_per_frame"]["median"])
 

@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,11 +21,19 @@ from twinspect.core.pose import Pose
 from twinspect.synth.real import lmo_scene
 from twinspect.synth.scenes import MotorSceneSimulator
 
-__all__ = ["perturb_pose", "bench_refine", "bench_initial", "plot_pose_bench", "ADD_THRESHOLDS_MM"]
+__all__ = ["perturb_pose", "bench_refine", "bench_initial", "plot_pose_bench", "ADD_THRESHOLDS_MM", "REFINE_PEERS",
+           "INITIAL_PEERS"]
 
 log = logging.getLogger(__name__)
 
 ADD_THRESHOLDS_MM = (0.1, 0.25, 0.5, 1.0, 2.0, 5.0)
+
+REFINE_PEERS = ("open3d_icp", "open3d_icp_visible")
+"""Peers of :func:`bench_refine` (:func:`~twinspect.bench.peers.open3d_icp` on every model sample / on those
+Open3D's hidden point removal keeps)."""
+
+INITIAL_PEERS = ("fpfh_ransac", "ppf")
+"""Peers of :func:`bench_initial`: Open3D FPFH + RANSAC + ICP, OpenCV's point-pair features + ICP."""
 
 
 def perturb_pose(pose: Pose, max_rot_deg: float, max_trans_mm: float, rng: np.random.Generator) -> Pose:
@@ -56,8 +68,12 @@ def bench_refine(
     lmo_root: str | Path | None = None,
     resolve_symmetry: bool = False,
     progress=None,
+    peers: tuple[str, ...] = REFINE_PEERS,
 ) -> dict:
     """Refine ``trials`` perturbed ground-truth poses by ICP; success rates at ADD thresholds (paper Fig. 5).
+
+    Every peer in ``peers`` refines the same starts on the same frames in the same run, interleaved with ours
+    (the order alternates per trial); ``peers`` and ``ratios`` of the report compare them with ours.
 
     Parameters
     ----------
@@ -70,6 +86,10 @@ def bench_refine(
         Sets ``ICPConfig.resolve_symmetry`` (colour check of the neighbouring symmetric twins).
     progress : callable, optional
         ``progress(label, done, total)``.
+    peers : tuple of str
+        Any of :data:`REFINE_PEERS`: ``open3d_icp`` (Open3D multi-scale point-to-plane ICP of every model sample
+        onto the observed cloud, our scales), ``open3d_icp_visible`` (the same on the samples Open3D's hidden point
+        removal keeps at the start pose).
 
     Returns
     -------
@@ -90,11 +110,15 @@ def bench_refine(
     points = model.sample_points(4000, seed=0)
     n_sym = max(int(model.symmetry_order), 1)
     twins = [rot_z(k * 360.0 / n_sym) for k in range(n_sym)]
+    run_peers = _refine_peers(peers, model, config)
     rows = []
+    peer_rows: dict[str, list[tuple[float, float, float]]] = {name: [] for name in run_peers}
     with create_renderer(model) as renderer:
         for i in range(trials):
             frame, gt, box = items[i % len(items)]
             init = perturb_pose(gt, max_rot_deg, max_trans_mm, rng)
+            if i % 2:  # peers first on odd trials: drift and caches hit both alike
+                _run_refine_peers(run_peers, peer_rows, frame, init, gt, box, points, twins)
             res = refine_pose(frame, model, renderer, init, box=box, config=config)
             est = res.estimate
             rows.append((
@@ -105,9 +129,103 @@ def bench_refine(
                 res.time_ms, min(add(est, Pose(gt.R @ T, gt.t_mm), points) for T in twins),
                 res.failed, _reason_code(res.reason),
             ))
+            if not i % 2:
+                _run_refine_peers(run_peers, peer_rows, frame, init, gt, box, points, twins)
             if progress is not None:
                 progress("refine", i + 1, trials)
-    return _refine_report(rows, scene, model, len(items), trials, max_rot_deg, max_trans_mm, seed, n_sym, config)
+    report = _refine_report(rows, scene, model, len(items), trials, max_rot_deg, max_trans_mm, seed, n_sym, config)
+    ours = {"success": report["success_after"], "ms": report["refine_ms"]["median"]}
+    report["peers"] = {name: _peer_summary(peer_rows[name], p.describe, p.setup_ms, "refine_ms")
+                       for name, p in run_peers.items()}
+    report["ratios"] = {name: _ratios(ours, report["peers"][name], "refine_ms") for name in run_peers}
+    report["samples"]["peer_add_after_mm"] = {name: np.round([r[0] for r in peer_rows[name]], 5).tolist()
+                                              for name in run_peers}
+    return report
+
+
+@dataclass
+class _Peer:
+    """A peer of a benchmark: ``run(frame, start_or_None, box) -> PeerResult`` and its one-time set-up."""
+
+    run: Callable[..., Any]
+    describe: str
+    setup_ms: float
+
+
+def _refine_peers(names: tuple[str, ...], model, config) -> dict[str, _Peer]:
+    """The refinement peers named in ``names`` (model samples made once, timed as set-up)."""
+    from twinspect.bench.peers import PeerICPConfig, model_cloud, open3d_icp
+
+    unknown = [n for n in names if n not in REFINE_PEERS]
+    if unknown:
+        raise ConfigError(f"unknown refinement peers {unknown}; expected some of {list(REFINE_PEERS)}")
+    t0 = time.perf_counter()
+    cloud = model_cloud(model, PeerICPConfig().model_points)
+    setup_ms = (time.perf_counter() - t0) * 1e3
+    out = {}
+    for name in names:
+        cfg = PeerICPConfig.like(config, visible_only=name == "open3d_icp_visible")
+        what = "hidden-point-removed" if cfg.visible_only else "all"
+        out[name] = _Peer(partial(_peer_icp, open3d_icp, cloud, cfg),
+                          f"Open3D registration_icp, point-to-plane, scales (voxel/max corr. mm) "
+                          f"{', '.join(f'{s.voxel_mm:g}/{s.max_corr_mm:g}' for s in cfg.scales)}, "
+                          f"{what} model samples onto the observed cloud (normals estimated)", setup_ms)
+    return out
+
+
+def _peer_icp(icp: Callable[..., Any], cloud, cfg, frame, init, box):
+    return icp(frame, cloud, init, box, cfg)
+
+
+def _run_refine_peers(run_peers: dict[str, _Peer], peer_rows: dict, frame, init: Pose, gt: Pose, box, points,
+                      twins) -> None:
+    """Every peer refines ``init``; appends (ADD, ms, symmetric ADD) per peer (NaN ADD when it gave no pose)."""
+    from twinspect.core.errors import TwinspectError
+    from twinspect.evaluate.pose_metrics import add
+
+    for name, peer in run_peers.items():
+        t0 = time.perf_counter()
+        try:
+            r = peer.run(frame, init, box)
+            est, ms = r.pose, r.time_ms
+        except TwinspectError as exc:
+            log.debug("peer %s gave no pose: %s", name, exc)
+            est, ms = None, (time.perf_counter() - t0) * 1e3
+        if est is None:
+            peer_rows[name].append((np.nan, ms, np.nan))
+        else:
+            peer_rows[name].append((add(est, gt, points), ms,
+                                    min(add(est, Pose(gt.R @ T, gt.t_mm), points) for T in twins)))
+
+
+def _peer_summary(rows: list, describe: str, setup_ms: float, time_key: str, scale: float = 1.0,
+                  thresholds: tuple[float, ...] = ADD_THRESHOLDS_MM) -> dict:
+    """A peer's success rates (ADD, and ADD up to the model's symmetry), ADD and time statistics."""
+    from twinspect.evaluate.pose_metrics import success_rates
+
+    a = np.array(rows, np.float64).reshape(-1, 3)
+    return {
+        "method": describe,
+        "success": success_rates(a[:, 0], thresholds),
+        "success_symmetric": success_rates(a[:, 2], thresholds),
+        "no_pose_fraction": float(np.mean(np.isnan(a[:, 0]))) if len(a) else 0.0,
+        "add_mm": _stats(a[:, 0]),
+        time_key: _stats(a[:, 1] * scale),
+        "setup_ms": round(setup_ms, 1),
+    }
+
+
+def _ratios(ours: dict, peer: dict, time_key: str) -> dict:
+    """Ours against a peer: success ours / peer (None where the peer's is 0) and ours - peer per threshold, and
+    the peer's median time over ours (> 1: the peer is slower)."""
+    def div(a: float, b: float) -> float | None:
+        return round(a / b, 4) if b > 0 and np.isfinite(a) and np.isfinite(b) else None
+
+    return {
+        "success_ours_over_peer": {th: div(v, peer["success"][th]) for th, v in ours["success"].items()},
+        "success_ours_minus_peer": {th: round(v - peer["success"][th], 4) for th, v in ours["success"].items()},
+        f"{time_key}_peer_over_ours": div(peer[time_key]["median"], ours["ms"]),
+    }
 
 
 def _refine_scenes(scene: str, frames: int, seed: int, lmo_root: str | Path | None, config):
@@ -178,14 +296,18 @@ def _reason_code(reason: str) -> str:
 
 
 def bench_initial(frames: int = 20, seed: int = 0, config=None, depth_noise_mm: float = 0.2, distractors: int = 2,
-                  progress=None) -> dict:
+                  progress=None, peers: tuple[str, ...] = INITIAL_PEERS, fpfh=None, ppf=None) -> dict:
     """Initial pose from scratch (plane detector + :func:`estimate_initial_pose`) on ``frames`` synthetic scenes.
 
     Success = not failed and ADD < 10 % of the diameter; ``success_symmetric`` also accepts a pose off by a
-    multiple of 360 / symmetry_order about the model z axis (geometry right, coil wrong).
+    multiple of 360 / symmetry_order about the model z axis (geometry right, coil wrong). Every peer in ``peers``
+    (:data:`INITIAL_PEERS`: ``fpfh_ransac``, Open3D FPFH + RANSAC + ICP; ``ppf``, OpenCV's ``ppf_match_3d`` + its
+    ICP) runs on the same frames and the same detection in the same run, the order rotating per frame; every
+    method's seconds per frame include the detection (timed once per frame), not the peers' one-time model
+    set-up (``setup_ms``: sampling, model features, PPF training). ``fpfh`` / ``ppf``: their
+    :class:`~twinspect.bench.peers.FPFHConfig` / :class:`~twinspect.bench.peers.PPFConfig`.
     """
     from twinspect.detect.plane import PlaneDetector
-    from twinspect.evaluate.pose_metrics import add
     from twinspect.pose.initial import InitialPoseConfig, estimate_initial_pose
     from twinspect.pose.scores import rot_z as _rot_z
     from twinspect.render import create_renderer
@@ -196,25 +318,105 @@ def bench_initial(frames: int = 20, seed: int = 0, config=None, depth_noise_mm: 
     points = model.sample_points(4000, seed=0)
     limit = 0.1 * model.diameter_mm
     n = max(int(model.symmetry_order), 1)
+    twins = [_rot_z(k * 360.0 / n) for k in range(n)]
     rows = []
+    run_peers = _initial_peers(peers, model, config, fpfh, ppf)
+    peer_rows: dict[str, list[tuple[float, float, float]]] = {name: [] for name in run_peers}
     with sim, create_renderer(model) as renderer:
         detector = PlaneDetector(model)
         for i in range(frames):
             sc = sim.scene(seed + 1000 + i, depth_noise_mm=depth_noise_mm, distractors=distractors)
             t0 = time.perf_counter()
             dets = detector.detect(sc.frame)
-            res = estimate_initial_pose(sc.frame, model, renderer, dets[0] if dets else None, config)
-            dt = time.perf_counter() - t0
-            if res.failed:
-                rows.append((np.nan, np.nan, dt, res.method, res.reason))
-            else:
-                est, gt = res.pose, sc.pose_gt
-                assert est is not None and gt is not None  # a pose when not failed; the scene has the object
-                err = add(est, gt, points)
-                esym = min(add(Pose(gt.R @ _rot_z(k * 360.0 / n), gt.t_mm), est, points) for k in range(n))
-                rows.append((err, esym, dt, res.method, ""))
+            detect_s = time.perf_counter() - t0
+            order = ["ours", *run_peers]
+            order = order[i % len(order):] + order[: i % len(order)]
+            for name in order:
+                if name != "ours":
+                    box = dets[0].bbox_xyxy if dets else None
+                    _run_initial_peer(name, run_peers[name], peer_rows[name], sc, box, detect_s, points, twins)
+                    continue
+                t0 = time.perf_counter()
+                res = estimate_initial_pose(sc.frame, model, renderer, dets[0] if dets else None, config)
+                rows.append(_initial_row(res, sc.pose_gt, points, twins, detect_s + time.perf_counter() - t0))
             if progress is not None:
                 progress("initial pose", i + 1, frames)
+    report = _initial_report(rows, model, frames, seed, limit)
+    ours = {"success": {"adds_10pct": report["success"]}, "ms": report["seconds_per_frame"]["median"]}
+    report["peers"] = {}
+    report["ratios"] = {}
+    for name, peer in run_peers.items():
+        summ = _peer_summary(peer_rows[name], peer.describe, peer.setup_ms, "seconds_per_frame",
+                             thresholds=(limit,))
+        summ["success"], summ["success_symmetric"] = summ["success"][limit], summ["success_symmetric"][limit]
+        report["peers"][name] = summ
+        rat = _ratios(ours, {**summ, "success": {"adds_10pct": summ["success"]}}, "seconds_per_frame")
+        report["ratios"][name] = {k: (v["adds_10pct"] if isinstance(v, dict) else v) for k, v in rat.items()}
+    report["samples"]["peer_add_mm"] = {name: np.round([r[0] for r in peer_rows[name]], 4).tolist()
+                                        for name in run_peers}
+    return report
+
+
+def _initial_row(res, gt: Pose | None, points: np.ndarray, twins: list[np.ndarray], seconds: float) -> tuple:
+    """(ADD, symmetric ADD, s, method, failure reason) of one of our initial poses."""
+    from twinspect.evaluate.pose_metrics import add
+
+    if res.failed or res.pose is None or gt is None:
+        return (np.nan, np.nan, seconds, res.method, res.reason or "no ground truth")
+    est = res.pose
+    esym = min(add(Pose(gt.R @ T, gt.t_mm), est, points) for T in twins)
+    return (add(est, gt, points), esym, seconds, res.method, "")
+
+
+def _initial_peers(names: tuple[str, ...], model, config, fpfh, ppf) -> dict[str, _Peer]:
+    """The initial-pose peers named in ``names``, their models prepared (timed as ``setup_ms``)."""
+    from twinspect.bench.peers import FPFHConfig, PPFConfig, PPFMatcher, fpfh_model, fpfh_ransac_pose, model_cloud
+
+    unknown = [n for n in names if n not in INITIAL_PEERS]
+    if unknown:
+        raise ConfigError(f"unknown initial-pose peers {unknown}; expected some of {list(INITIAL_PEERS)}")
+    out = {}
+    if "fpfh_ransac" in names:
+        fcfg = fpfh or FPFHConfig(config.fpfh_voxel_mm, config.fpfh_radius_mm, config.ransac_iterations,
+                                  config.ransac_confidence, above_mm=config.above_mm, seed=config.seed)
+        t0 = time.perf_counter()
+        fm = fpfh_model(model_cloud(model, 30000, config.seed), fcfg)
+        out["fpfh_ransac"] = _Peer(partial(fpfh_ransac_pose, model=fm, config=fcfg),
+                                   f"Open3D FPFH ({fcfg.voxel_mm:g} mm voxel, {fcfg.feature_radius_mm:g} mm radius) + "
+                                   f"RANSAC ({fcfg.ransac_iterations} iterations) + Open3D multi-scale ICP",
+                                   (time.perf_counter() - t0) * 1e3)
+    if "ppf" in names:
+        pcfg = ppf or PPFConfig()
+        matcher = PPFMatcher(model, pcfg)
+        out["ppf"] = _Peer(matcher.estimate, f"OpenCV ppf_match_3d.PPF3DDetector({pcfg.relative_sampling_step:g}, "
+                                             f"{pcfg.relative_distance_step:g}), top {pcfg.top_k} + "
+                                             f"ppf_match_3d_ICP", matcher.setup_ms)
+    return out
+
+
+def _run_initial_peer(name: str, peer: _Peer, rows: list, sc, box, detect_s: float, points: np.ndarray,
+                      twins: list[np.ndarray]) -> None:
+    """One peer on one frame: appends (ADD, s incl. detection, symmetric ADD); NaN ADD when it gave no pose."""
+    from twinspect.core.errors import TwinspectError
+    from twinspect.evaluate.pose_metrics import add
+
+    t0 = time.perf_counter()
+    est = None
+    if box is not None:
+        try:
+            est = peer.run(sc.frame, box=box).pose
+        except TwinspectError as exc:
+            log.debug("peer %s gave no pose: %s", name, exc)
+    seconds = detect_s + time.perf_counter() - t0
+    gt = sc.pose_gt
+    if est is None or gt is None:
+        rows.append((np.nan, seconds, np.nan))
+    else:
+        rows.append((add(est, gt, points), seconds, min(add(Pose(gt.R @ T, gt.t_mm), est, points) for T in twins)))
+
+
+def _initial_report(rows: list, model, frames: int, seed: int, limit: float) -> dict:
+    """The JSON report of our initial poses (:func:`bench_initial`) from their rows."""
     e = np.array([r[0] for r in rows], np.float64)
     es = np.array([r[1] for r in rows], np.float64)
     t = np.array([r[2] for r in rows], np.float64)
@@ -241,40 +443,109 @@ def bench_initial(frames: int = 20, seed: int = 0, config=None, depth_noise_mm: 
 
 
 def plot_pose_bench(report: dict, path: str | Path) -> Path:
-    """Histogram PNG of the ADD before/after refinement (log-spaced bins, thresholds marked)."""
+    """PNG of a pose benchmark: the ADD histogram (log-spaced bins, thresholds marked) and, when the report has
+    peers, the success rates and median times of ours and each peer side by side (written atomically)."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
+    from twinspect.io.atomic import atomic_write_bytes
+
+    peers = report.get("peers") or {}
+    fig, axes = plt.subplots(1, 3 if peers else 1, figsize=(17, 4.2) if peers else (7, 4), dpi=110, squeeze=False)
+    _plot_histogram(axes[0][0], report)
+    if peers:
+        _plot_peer_bars(axes[0][1], axes[0][2], report)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+_PEER_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:brown")
+
+
+def _colours(report: dict) -> dict[str, str]:
+    """One colour per method, the same in every panel: ours green, the peers after it."""
+    return {"ours": "tab:green", **{k: _PEER_COLOURS[j % len(_PEER_COLOURS)]
+                                    for j, k in enumerate(report.get("peers") or {})}}
+
+
+def _plot_histogram(ax, report: dict) -> None:
     s = report["samples"]
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    colours = _colours(report)
     # matplotlib's stub types ``bins`` as int | Sequence[float] | str; it takes any 1-D array
     bins: np.ndarray | int
     if "add_before_mm" in s:
         before, after = np.asarray(s["add_before_mm"]), np.asarray(s["add_after_mm"])
-        lo = max(min(before.min(), after.min()), 1e-3)
-        bins = np.logspace(np.log10(lo), np.log10(max(before.max(), after.max(), 10 * lo)), 50)
-        ax.hist(before, bins=bins, alpha=0.6, label="before ICP (perturbed)", color="tab:red")  # type: ignore[arg-type]
-        ax.hist(after, bins=bins, alpha=0.7, label="after ICP", color="tab:green")  # type: ignore[arg-type]
+        peer_after = {k: np.asarray(v, np.float64) for k, v in s.get("peer_add_after_mm", {}).items()}
+        finite = np.concatenate([before, after, *peer_after.values()])
+        finite = finite[np.isfinite(finite)]
+        lo = max(finite.min(), 1e-3)
+        bins = np.logspace(np.log10(lo), np.log10(max(finite.max(), 10 * lo)), 50)
+        ax.hist(before, bins=bins, alpha=0.5, label="before ICP (perturbed)", color="tab:red")
+        ax.hist(after, bins=bins, alpha=0.7, label="after our ICP", color="tab:green")
+        for k, v in peer_after.items():
+            ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", lw=1.5, label=f"after {k}", color=colours[k])
         for th in report["thresholds_mm"]:
             ax.axvline(th, color="grey", lw=0.6, ls="--")
         ax.set_title(f"pose refinement, {report['scene']}: {report['trials']} trials, "
-                     f"0-{report['max_rot_deg']:g} deg / 0-{report['max_trans_mm']:g} mm")
+                     f"0-{report['max_rot_deg']:g} deg / 0-{report['max_trans_mm']:g} mm", fontsize=9)
     else:
         e = np.asarray(s["add_mm"], np.float64)
-        e = e[np.isfinite(e)]
-        bins = np.logspace(np.log10(max(e.min(), 1e-3)), np.log10(max(e.max(), 1.0)), 30) if len(e) else 10
-        ax.hist(e, bins=bins, color="tab:green", label="initial pose from scratch")  # type: ignore[arg-type]
+        peer_e = {k: np.asarray(v, np.float64) for k, v in s.get("peer_add_mm", {}).items()}
+        finite = np.concatenate([e, *peer_e.values()])
+        finite = finite[np.isfinite(finite)]
+        bins = np.logspace(np.log10(max(finite.min(), 1e-3)), np.log10(max(finite.max(), 1.0)), 30) if len(
+            finite) else 10
+        ax.hist(e[np.isfinite(e)], bins=bins, color="tab:green", alpha=0.7, label="ours")
+        for k, v in peer_e.items():
+            ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", lw=1.5, label=k, color=colours[k])
         ax.axvline(report["success_threshold_mm"], color="grey", ls="--", label="10 % of diameter")
-        ax.set_title(f"initial pose, {report['frames']} synthetic frames")
+        ax.set_title(f"initial pose from scratch, {report['frames']} synthetic frames", fontsize=9)
     ax.set_xscale("log")
     ax.set_xlabel("ADD (mm)")
     ax.set_ylabel("count")
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    ax.legend(fontsize=7)
+
+
+def _plot_peer_bars(ax_success, ax_time, report: dict) -> None:
+    """Success rates (per ADD threshold, or the one 10 %-of-diameter criterion) and median time, ours and peers."""
+    peers = report["peers"]
+    names = ["ours", *peers]
+    refine = report["benchmark"] == "pose_refine"
+    if refine:
+        ths = [float(t) for t in report["thresholds_mm"]]
+        rates = {"ours": [report["success_after"][t] for t in ths],
+                 **{k: [p["success"][t] for t in ths] for k, p in peers.items()}}
+        labels = [f"< {t:g} mm" for t in ths]
+        times = [report["refine_ms"]["median"], *(p["refine_ms"]["median"] for p in peers.values())]
+        unit, key = "ms per refinement (median)", "refine_ms_peer_over_ours"
+    else:
+        rates = {"ours": [report["success"], report["success_symmetric"]],
+                 **{k: [p["success"], p["success_symmetric"]] for k, p in peers.items()}}
+        labels = [f"ADD < {report['success_threshold_mm']:.1f} mm (10 % of diameter)", "same, up to symmetry"]
+        times = [report["seconds_per_frame"]["median"], *(p["seconds_per_frame"]["median"] for p in peers.values())]
+        unit, key = "s per frame (median)", "seconds_per_frame_peer_over_ours"
+    colours = _colours(report)
+    x = np.arange(len(labels))
+    w = 0.8 / len(names)
+    for j, n in enumerate(names):
+        ax_success.bar(x + (j - (len(names) - 1) / 2) * w, rates[n], w, label=n, color=colours[n])
+    ax_success.set_xticks(x, labels, fontsize=8)
+    ax_success.set_ylim(0, 1.05)
+    ax_success.set_ylabel("success rate")
+    ax_success.legend(fontsize=7)
+    ax_success.set_title("success, same frames and starts", fontsize=9)
+    bars = ax_time.bar(np.arange(len(names)), times, color=[colours[n] for n in names])
+    ax_time.set_xticks(np.arange(len(names)), names, fontsize=8)
+    ax_time.set_ylabel(unit)
+    for b, n in zip(bars, names, strict=True):
+        r = report["ratios"][n][key] if n != "ours" else 1.0
+        ax_time.text(b.get_x() + b.get_width() / 2, b.get_height(), f"{b.get_height():.3g}\n({r:.3g}x)" if r else "",
+                     ha="center", va="bottom", fontsize=7)
+    ax_time.set_title("time; (peer / ours)", fontsize=9)

@@ -23,12 +23,17 @@ def pose(
     seed: int = typer.Option(0, help="Seed of scenes and perturbations."),
     resolve_symmetry: bool = typer.Option(False, "--resolve-symmetry",
                                           help="After ICP, pick the symmetric twin whose colours match best."),
+    peers: str = typer.Option("all", help="Peers run beside ours on the same frames and starts, comma-separated: "
+                                          "perturb: open3d_icp, open3d_icp_visible; global: fpfh_ransac, ppf; "
+                                          "'all' or 'none'."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
-    plot: Path | None = typer.Option(None, help="Write a histogram PNG of the ADD here."),
+    plot: Path | None = typer.Option(None, help="Write a PNG here: the ADD histogram, and success rates and "
+                                                "times of ours and the peers."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Pose benchmark: success rates at ADD thresholds, rotation/translation errors before/after, ms per ICP."""
-    from twinspect.bench.pose import bench_initial, bench_refine, plot_pose_bench
+    """Pose benchmark: success rates at ADD thresholds, rotation/translation errors before/after, ms per ICP; the
+    same for the peers (Open3D ICP; FPFH + RANSAC and OpenCV PPF with --initial global) and the ratios."""
+    from twinspect.bench.pose import INITIAL_PEERS, REFINE_PEERS, bench_initial, bench_refine, plot_pose_bench
     from twinspect.core.errors import TwinspectError
 
     # TwinspectError: run_cli turns it into one line on stderr and exit code 2
@@ -38,12 +43,14 @@ def pose(
         raise TwinspectError(f"--initial must be perturb or global, got {initial!r}")
     if initial == "global" and scene != "synthetic":
         raise TwinspectError("--initial global runs on synthetic frames only")
+    known = INITIAL_PEERS if initial == "global" else REFINE_PEERS
+    chosen = _peer_names(peers, known, initial)
     with progress_bar(quiet or json_out) as update:
         if initial == "global":
-            report = bench_initial(frames=frames or 20, seed=seed, progress=update)
+            report = bench_initial(frames=frames or 20, seed=seed, progress=update, peers=chosen)
         else:
             report = bench_refine(scene, trials, max_rot_deg, max_trans_mm, frames or 10, seed,
-                                  resolve_symmetry=resolve_symmetry, progress=update)
+                                  resolve_symmetry=resolve_symmetry, progress=update, peers=chosen)
     if plot is not None:
         plot_pose_bench(report, plot)
     if json_out:
@@ -52,6 +59,59 @@ def pose(
     if quiet:
         return
     _print_report(report)
+
+
+def _peer_names(peers: str, known: tuple[str, ...], initial: str) -> tuple[str, ...]:
+    """``--peers`` as a tuple of names (``all``: every peer of this mode, ``none``: none)."""
+    from twinspect.core.errors import TwinspectError
+
+    spec = peers.strip().lower()
+    if spec == "all":
+        return known
+    if spec in ("none", ""):
+        return ()
+    names = tuple(n.strip() for n in spec.split(",") if n.strip())
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise TwinspectError(f"--peers: {', '.join(bad)} not a peer of --initial {initial}; expected 'all', 'none' "
+                             f"or some of {', '.join(known)}")
+    return names
+
+
+def _print_peers(report: dict) -> None:
+    """Ours and every peer side by side: success rates, median ADD and time, and the time ratio."""
+    from rich.table import Table
+
+    peers = report.get("peers") or {}
+    if not peers:
+        return
+    refine = report["benchmark"] == "pose_refine"
+    names = ["ours", *peers]
+    t = Table(title="ours and the peers, same frames and starts")
+    t.add_column("")
+    for n in names:
+        t.add_column(n)
+    if refine:
+        for th in report["thresholds_mm"]:
+            t.add_row(f"ADD < {th:g} mm", f"{report['success_after'][th]:.1%}",
+                      *(f"{p['success'][th]:.1%}" for p in peers.values()))
+        t.add_row("median ADD mm", f"{report['add_mm']['after']['median']:.3g}",
+                  *(f"{p['add_mm']['median']:.3g}" for p in peers.values()))
+        tkey, unit = "refine_ms", "ms"
+    else:
+        t.add_row(f"ADD < {report['success_threshold_mm']:.1f} mm", f"{report['success']:.1%}",
+                  *(f"{p['success']:.1%}" for p in peers.values()))
+        t.add_row("same, up to symmetry", f"{report['success_symmetric']:.1%}",
+                  *(f"{p['success_symmetric']:.1%}" for p in peers.values()))
+        t.add_row("median ADD mm", f"{report['add_mm']['median']:.3g}",
+                  *(f"{p['add_mm']['median']:.3g}" for p in peers.values()))
+        tkey, unit = "seconds_per_frame", "s"
+    t.add_row(f"{unit} (median)", f"{report[tkey]['median']:.3g}",
+              *(f"{p[tkey]['median']:.3g}" for p in peers.values()))
+    ratios = [report["ratios"][n][f"{tkey}_peer_over_ours"] for n in peers]
+    t.add_row("time peer / ours", "1", *("-" if r is None else f"{r:.3g}" for r in ratios))
+    t.add_row("set-up ms (once)", "-", *(f"{p['setup_ms']:.0f}" for p in peers.values()))
+    console.print(t)
 
 
 def _print_report(report: dict) -> None:
@@ -64,6 +124,7 @@ def _print_report(report: dict) -> None:
             f"failed {report['failed_fraction']:.1%}, median ADD {report['add_mm']['median']:.2f} mm, "
             f"{report['seconds_per_frame']['median']:.2f} s/frame (median)"
         )
+        _print_peers(report)
         return
     t = Table(title=f"pose refinement: {report['scene']} ({report['model']}), {report['trials']} trials, "
                     f"0-{report['max_rot_deg']:g} deg / 0-{report['max_trans_mm']:g} mm")
@@ -88,3 +149,4 @@ def _print_report(report: dict) -> None:
     ms = report["refine_ms"]
     console.print(f"refinement: median {ms['median']:.1f} ms, p90 {ms['p90']:.1f} ms; "
                   f"failed {report['failed_fraction']:.1%} {report['failure_reasons'] or ''}")
+    _print_peers(report)

@@ -38,4 +38,6 @@ if [[ ",$EXTRAS," == *",pyrender,"* ]]; then
   # pyrender pins PyOpenGL 3.1.0, whose OSMesa support is broken; 3.1.10 works (the pin is only a warning).
   "$VENV/bin/python" -m pip install -q "PyOpenGL==3.1.10" 2>&1 | grep -v "dependency conflicts\|requires PyOpenGL\|resolver" || true
 fi
+# exactly one opencv distribution provides cv2 (the contrib build; ultralytics pulls opencv-python)
+bash scripts/one_opencv.sh "$VENV"
 touch "$VENV/.installed"

@@ -101,4 +101,58 @@ def serve(
                       f"(latency {t['latency_ms']['median']} ms median)")
 
 
+@app.command("inspect")
+def inspect(
+    dataset: Path | None = typer.Option(None, help="BOP-layout dataset (default: a small synthetic VGA one, made "
+                                                   "for the run in a temporary folder)."),
+    scenes: int | None = typer.Option(None, min=1, help="At most this many scenes (default: 3 when generated, all "
+                                                        "of --dataset)."),
+    waypoints: int = typer.Option(3, min=1, help="Views per generated scene (the first estimated from scratch, the "
+                                                 "others carried)."),
+    seed: int = typer.Option(5, help="Seed of the generated set."),
+    warmup: bool = typer.Option(True, help="Inspect the first frame once, untimed, before the timed run (lazy "
+                                           "imports, render context)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
+    plot: Path | None = typer.Option(None, help="Write a stacked bar chart PNG of the stage medians here."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Per-stage timings of the whole pipeline (first frame of a scene vs carried frames) and peak RSS."""
+    from twinspect.bench.inspect import bench_inspect, plot_inspect_bench
+
+    if dataset is not None and not (dataset / "camera.json").is_file():
+        fail(f"--dataset {dataset}: no camera.json (expected a BOP-layout dataset)")
+    with progress_bar(quiet or json_out) as update:
+        report = bench_inspect(dataset, scenes, waypoints, seed, update, warmup)
+    if plot is not None:
+        plot_inspect_bench(report, plot)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    _print_inspect(report)
+
+
+def _print_inspect(report: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"pipeline stages, {report['frames']} frames {report['resolution']} ({report['scenes']} scenes), "
+                    f"ms: median (p95, n)")
+    t.add_column("stage")
+    names = [g for g in ("first", "carried", "all") if report["groups"][g]["frames"]]
+    for g in names:
+        t.add_column(g)
+    for k in report["groups"]["all"]["stages_ms"]:
+        cells = []
+        for g in names:
+            s = report["groups"][g]["stages_ms"].get(k, {"n": 0})
+            cells.append(f"{s['median']:.1f} ({s['p95']:.1f}, {s['n']})" if s["n"] else "-")
+        t.add_row(k, *cells)
+    console.print(t)
+    console.print(f"peak RSS {report['peak_rss_mb']} MB (at start {report['rss_start_mb']} MB); "
+                  f"first / carried total {report['ratios'].get('first_over_carried_total', '-')}x; "
+                  f"{report['fallbacks']} carried views fell back to a pose from scratch, "
+                  f"{report['pose_failed']} poses failed")
+
+
 _register_pose()

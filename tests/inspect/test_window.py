@@ -43,6 +43,9 @@ def test_window_gives_the_full_frame_answer(motor, inspectors, defects):
     win, full = inspectors
     a, b = win.inspect(frame, pose, pose_source="carried"), full.inspect(frame, pose, pose_source="carried")
     assert part_window(motor, pose, frame.intrinsics) is not None  # the crop is really taken
+    x0, y0, x1, y1 = a.window  # the window's maps are kept, the full frame's made on demand
+    assert a.window_render.depth_mm.shape == (y1 - y0, x1 - x0) and b.window is None
+    assert a.to_dict()["thresholds"] == b.to_dict()["thresholds"] and a.to_dict()["ignored_px"] == 0
     assert np.allclose(a.pose.matrix, b.pose.matrix, atol=1e-9)
     assert [v.verdict for v in a.verdicts] == [v.verdict for v in b.verdicts]
     assert any(v.is_defect for v in b.verdicts) == bool(defects)  # the cases do exercise the verdicts

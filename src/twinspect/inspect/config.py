@@ -238,6 +238,10 @@ class InspectConfig:
         Refine an external / carried pose with ICP (else take it as given).
     paper : PaperMethodConfig
         The fixed thresholds of ``method="paper"``.
+    close_icp_scales : int
+        A pose known to within a few mm (carried from the scene's first view through the recorded camera motion,
+        off by the hand-eye error; or found on the decimated frame) is refined by only the last this-many scales of
+        ``icp`` (the projective ones); an external pose and a pose from scratch by all. 0 = always all.
     search_max_pixels : int
         Detection and the from-scratch initial pose run on the frame decimated by the smallest integer stride that
         leaves at most this many pixels (a 2 MP frame: every second pixel); the refinement, the comparison and
@@ -260,6 +264,7 @@ class InspectConfig:
     swaps: SwapConfig = field(default_factory=SwapConfig)
     refine_external: bool = True
     paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
+    close_icp_scales: int = 0
     search_max_pixels: int = 500_000
     window: bool = True
 
@@ -271,7 +276,7 @@ class InspectConfig:
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
-        check_ints(self, "search_max_pixels")
+        check_ints(self, "search_max_pixels", "close_icp_scales")
         if not isinstance(self.window, bool):
             raise ConfigError(f"InspectConfig.window must be true or false, got {self.window!r}")
         if not isinstance(self.detector, str):

@@ -12,6 +12,7 @@ import resource
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
+from functools import cached_property
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
@@ -61,9 +62,9 @@ class InspectionResult:
     refine : RefineResult or None
         The ICP refinement of the final pose.
     render : Render or None
-        The twin at ``pose``.
+        The twin at ``pose`` (full frame; made from the window's on first access).
     comparison : Comparison or None
-        Deviation maps, thresholds and regions.
+        Deviation maps, thresholds and regions (full frame; made from the window's on first access).
     verdicts : list of PartVerdict
         One per part (all ``unknown`` when the pose failed).
     timings_ms : dict
@@ -72,6 +73,13 @@ class InspectionResult:
         The process's peak resident memory so far.
     sensor : SensorModel or None
         The depth sensor measured on the frame (with the comparison's edge band), when the frame had depth.
+    window : (x0, y0, x1, y1) or None
+        The part's window the render and comparison were made in (:mod:`~twinspect.inspect.window`); None when
+        they cover the whole frame.
+    window_render, window_comparison : Render, Comparison or None
+        The render and comparison of ``window`` (of the whole frame when it is None): what ``render`` and
+        ``comparison`` are pasted from, when something asks for the full-frame maps (images, the station's
+        calibration), and not before (a dataset run without images never needs them).
     """
 
     pose: Pose | None
@@ -80,12 +88,32 @@ class InspectionResult:
     reason: str
     detection: Detection | None
     refine: RefineResult | None
-    render: Render | None
-    comparison: Comparison | None
+    window_render: Render | None
+    window_comparison: Comparison | None
     verdicts: list[PartVerdict]
     timings_ms: dict[str, float]
     peak_rss_mb: float = 0.0
     sensor: SensorModel | None = None
+    window: Box | None = None
+    frame_shape: tuple[int, int] | None = None
+
+    @cached_property
+    def render(self) -> Render | None:
+        from twinspect.inspect.window import uncrop_render
+
+        r = self.window_render
+        if r is None or self.window is None or self.frame_shape is None:
+            return r
+        return uncrop_render(r, self.window, self.frame_shape)
+
+    @cached_property
+    def comparison(self) -> Comparison | None:
+        from twinspect.inspect.window import uncrop_comparison
+
+        c = self.window_comparison
+        if c is None or self.window is None or self.frame_shape is None:
+            return c
+        return uncrop_comparison(c, self.window, self.frame_shape)
 
     @property
     def defects(self) -> list[PartVerdict]:
@@ -111,12 +139,11 @@ class InspectionResult:
                                            "occluded_fraction": None if r.check is None
                                            else r.check.occluded_fraction},
             "sensor": None if self.sensor is None else self.sensor.to_dict(),
-            "thresholds": None if self.comparison is None else {
-                "depth_mm": float(self.comparison.depth_threshold_mm),
-                "delta_e": float(self.comparison.delta_e_threshold),
-                "silhouette_band_px": int(self.comparison.silhouette_band_px)},
-            "ignored_px": None if self.comparison is None or self.comparison.ignored is None else int(
-                np.count_nonzero(self.comparison.ignored)),
+            "thresholds": None if (c := self.window_comparison) is None else {
+                "depth_mm": float(c.depth_threshold_mm),
+                "delta_e": float(c.delta_e_threshold),
+                "silhouette_band_px": int(c.silhouette_band_px)},
+            "ignored_px": None if c is None or c.ignored is None else int(np.count_nonzero(c.ignored)),
             "verdicts": [{"part_index": v.part_index, "part_name": v.part_name, "part_type": v.part_type,
                           "verdict": v.verdict, "score": float(v.score),
                           "evidence": {k: _jsonable(x) for k, x in v.evidence.items()}} for v in self.verdicts],
@@ -263,24 +290,31 @@ class Inspector:
         if stride == 1:
             return _Outcome(init.pose, det, init.refine, "", sensor, "ok")
         # found on the decimated frame: refined at full resolution in the part's window, as a carried pose is
-        pose, refine, reason, sensor = self._carried_refine(frame, init.pose, timings)
+        pose, refine, reason, sensor = self._carried_refine(frame, init.pose, timings, close=True)
         if pose is None:
             return _Outcome(None, det, refine, reason, sensor, "failed")
         return _Outcome(pose, det, refine, "", sensor, "ok")
 
-    def _carried_refine(self, frame: RGBDFrame, pose: Pose, timings: dict[str, float]
+    def _carried_refine(self, frame: RGBDFrame, pose: Pose, timings: dict[str, float], close: bool = False
                         ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
         """:meth:`_given_pose` on the part's window (with room for the pose stages' reach) of ``frame``."""
         from twinspect.inspect.window import POSE_REACH, crop_frame
 
         win = self._window(frame, pose, POSE_REACH)
-        return self._given_pose(frame if win is None else crop_frame(frame, win), pose, timings)
+        return self._given_pose(frame if win is None else crop_frame(frame, win), pose, timings, close)
 
-    def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float]
+    def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float], close: bool = False
                     ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
-        """An external or carried pose, refined by ICP (``config.refine_external``)."""
+        """An external or carried pose, refined by ICP (``config.refine_external``); ``close``: known to within a
+        few mm (carried, or found on the decimated frame), refined by the last ``config.close_icp_scales``."""
+        from dataclasses import replace as replaced
+
         from twinspect.pose import refine_pose
         from twinspect.render.base import projected_box
+
+        icp = self.config.icp
+        if close and 0 < self.config.close_icp_scales < len(icp.scales):
+            icp = replaced(icp, scales=icp.scales[-self.config.close_icp_scales:])
 
         sensor = self.measure_sensor(frame, projected_box(self.model, initial_pose, frame.intrinsics))
         if not self.config.refine_external:
@@ -288,8 +322,7 @@ class Inspector:
         t0 = time.perf_counter()
         refine, reason, pose = None, "", None
         try:
-            refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=self.config.icp,
-                                 sensor=sensor)
+            refine = refine_pose(frame, self.model, self.renderer, initial_pose, config=icp, sensor=sensor)
         except RegistrationError as exc:
             reason = f"refinement failed: {exc}"
         timings["refine"] = (time.perf_counter() - t0) * 1000
@@ -312,21 +345,20 @@ class Inspector:
         return part_window(self.model, pose, frame.intrinsics, max(search), reach)
 
     def _judge_in_window(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None,
-                         timings: dict[str, float]) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
-        """:meth:`_judge` on the part's window of ``frame``, the results pasted back into the full frame."""
-        from twinspect.inspect.window import crop_frame, uncrop_comparison, uncrop_render, uncrop_verdicts
+                         timings: dict[str, float]
+                         ) -> tuple[Render | None, Comparison | None, list[PartVerdict], Box | None]:
+        """:meth:`_judge` on the part's window of ``frame`` (returned; None: the whole frame), the verdicts' masks
+        pasted back into the full frame (the render and comparison stay the window's: see InspectionResult)."""
+        from twinspect.inspect.window import crop_frame, uncrop_verdicts
 
         win = None if pose is None else self._window(frame, pose)
         if win is None:
-            return self._judge(frame, pose, sensor, timings)
+            return (*self._judge(frame, pose, sensor, timings), None)
         render, comparison, verdicts = self._judge(crop_frame(frame, win), pose, sensor, timings)
         t0 = time.perf_counter()
-        shape = frame.intrinsics.shape
-        out = (None if render is None else uncrop_render(render, win, shape),
-               None if comparison is None else uncrop_comparison(comparison, win, shape),
-               uncrop_verdicts(verdicts, win, shape))
+        verdicts = uncrop_verdicts(verdicts, win, frame.intrinsics.shape)
         timings["compare_and_judge"] = timings.get("compare_and_judge", 0.0) + (time.perf_counter() - t0) * 1000
-        return out
+        return render, comparison, verdicts, win
 
     def _judge(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None, timings: dict[str, float]
                ) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
@@ -450,14 +482,15 @@ class Inspector:
         if not frame.valid.any():
             out = _Outcome(None, None, None, "the frame has no valid depth", None)
         elif initial_pose is not None:
-            pose, refine, reason, measured = self._carried_refine(frame, initial_pose, timings)
+            pose, refine, reason, measured = self._carried_refine(frame, initial_pose, timings,
+                                                                  close=pose_source == "carried")
             out = _Outcome(pose, None, refine, reason, measured, "ok" if pose is not None else "failed")
             if pose is None and pose_source == "carried":
                 log.info("carried pose did not refine (%s); estimating from scratch", reason)
                 out, source = self._from_scratch(frame, timings), "global"
         else:
             out = self._from_scratch(frame, timings)
-        render, comparison, verdicts = self._judge_in_window(frame, out.pose, out.sensor, timings)
+        render, comparison, verdicts, win = self._judge_in_window(frame, out.pose, out.sensor, timings)
         if out.status == "ambiguous":
             verdicts = [replace(v, evidence=MappingProxyType({**v.evidence, "reason": out.reason})) for v in verdicts]
         sensor: SensorModel | None = out.sensor
@@ -465,7 +498,7 @@ class Inspector:
             sensor = sensor.with_bleed(comparison.silhouette_band_px)
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return InspectionResult(out.pose, out.status, source, out.reason, out.detection, out.refine, render,
-                                comparison, verdicts, timings, _peak_rss_mb(), sensor)
+                                comparison, verdicts, timings, _peak_rss_mb(), sensor, win, frame.intrinsics.shape)
 
     def inspect_views(self, frames: list[RGBDFrame], world_to_camera: list[Pose | None],
                       initial_pose: Pose | None = None) -> list[InspectionResult]:

@@ -82,20 +82,27 @@ def surface_normals(depth_mm: np.ndarray, intrinsics: CameraIntrinsics,
         raise FrameError(f"depth of shape {d.shape} at offset {offset} does not fit a {intrinsics.shape} image")
     u = (np.arange(c0, c0 + d.shape[1], dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx)
     v = (np.arange(r0, r0 + d.shape[0], dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy)
-    pts = np.stack([u[None, :] * d, v[:, None] * d, d], axis=-1)
-    dx = np.full_like(pts, np.nan)
-    dy = np.full_like(pts, np.nan)
-    dx[:, 1:-1] = pts[:, 2:] - pts[:, :-2]
-    dy[1:-1] = pts[2:] - pts[:-2]
+    # per coordinate plane (x, y, z), the arithmetic of numpy's cross and norm on stacked points, without the
+    # (H, W, 3) temporaries
+    planes = (u[None, :] * d, v[:, None] * d, d)
+    h, w = d.shape
+    dx = [np.full((h, w), np.nan, np.float32) for _ in range(3)]
+    dy = [np.full((h, w), np.nan, np.float32) for _ in range(3)]
+    for k in range(3):
+        dx[k][:, 1:-1] = planes[k][:, 2:] - planes[k][:, :-2]
+        dy[k][1:-1] = planes[k][2:] - planes[k][:-2]
     hole = d <= 0
     near_hole = hole.copy()
     near_hole[:, 1:-1] |= hole[:, 2:] | hole[:, :-2]
     near_hole[1:-1] |= hole[2:] | hole[:-2]
-    n = np.cross(dx, dy)
+    n = np.empty((h, w, 3), np.float32)
+    n[..., 0] = dx[1] * dy[2] - dx[2] * dy[1]
+    n[..., 1] = dx[2] * dy[0] - dx[0] * dy[2]
+    n[..., 2] = dx[0] * dy[1] - dx[1] * dy[0]
     with np.errstate(invalid="ignore", divide="ignore"):
         n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    n[n[..., 2] > 0] *= -1.0  # towards the camera (negative z)
-    n[near_hole] = np.nan
+    n *= np.where(n[..., 2] > 0, np.float32(-1.0), np.float32(1.0))[..., None]  # towards the camera (negative z)
+    np.copyto(n, np.float32(np.nan), where=near_hole[..., None])
     return n
 
 

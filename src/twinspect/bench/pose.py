@@ -98,7 +98,6 @@ def bench_refine(
     """
     from dataclasses import replace
 
-    from twinspect.evaluate.pose_metrics import add, rotation_error_deg, rotation_error_frobenius, translation_error_mm
     from twinspect.pose.refine import refine_pose
     from twinspect.pose.scores import rot_z
     from twinspect.render import create_renderer
@@ -119,16 +118,8 @@ def bench_refine(
             init = perturb_pose(gt, max_rot_deg, max_trans_mm, rng)
             if i % 2:  # peers first on odd trials: drift and caches hit both alike
                 _run_refine_peers(run_peers, peer_rows, frame, init, gt, box, points, twins)
-            res = refine_pose(frame, model, renderer, init, box=box, config=config)
-            est = res.estimate
-            rows.append((
-                add(init, gt, points), add(est, gt, points),
-                rotation_error_deg(init.R, gt.R), rotation_error_deg(est.R, gt.R),
-                rotation_error_frobenius(init.R, gt.R), rotation_error_frobenius(est.R, gt.R),
-                translation_error_mm(init.t_mm, gt.t_mm), translation_error_mm(est.t_mm, gt.t_mm),
-                res.time_ms, min(add(est, Pose(gt.R @ T, gt.t_mm), points) for T in twins),
-                res.failed, _reason_code(res.reason),
-            ))
+            rows.append(_refine_row(refine_pose(frame, model, renderer, init, box=box, config=config), init, gt,
+                                    points, twins))
             if not i % 2:
                 _run_refine_peers(run_peers, peer_rows, frame, init, gt, box, points, twins)
             if progress is not None:
@@ -141,6 +132,20 @@ def bench_refine(
     report["samples"]["peer_add_after_mm"] = {name: np.round([r[0] for r in peer_rows[name]], 5).tolist()
                                               for name in run_peers}
     return report
+
+
+def _refine_row(res: Any, init: Pose, gt: Pose, points: np.ndarray, twins: list[np.ndarray]) -> tuple:
+    """One trial of our refinement: ADD, rotation (deg, Frobenius) and translation errors before / after, ms,
+    the ADD to the nearest symmetric twin, failed and the reason's code."""
+    from twinspect.evaluate.pose_metrics import add, rotation_error_deg, rotation_error_frobenius, translation_error_mm
+
+    est = res.estimate
+    return (add(init, gt, points), add(est, gt, points),
+            rotation_error_deg(init.R, gt.R), rotation_error_deg(est.R, gt.R),
+            rotation_error_frobenius(init.R, gt.R), rotation_error_frobenius(est.R, gt.R),
+            translation_error_mm(init.t_mm, gt.t_mm), translation_error_mm(est.t_mm, gt.t_mm),
+            res.time_ms, min(add(est, Pose(gt.R @ T, gt.t_mm), points) for T in twins),
+            res.failed, _reason_code(res.reason))
 
 
 @dataclass

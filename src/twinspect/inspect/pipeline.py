@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from functools import cached_property
 from types import MappingProxyType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -40,6 +40,7 @@ if TYPE_CHECKING:
 __all__ = ["InspectConfig", "InspectionResult", "Inspector"]
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,23 +98,22 @@ class InspectionResult:
     window: Box | None = None
     frame_shape: tuple[int, int] | None = None
 
+    def _full_frame(self, value: _T | None, uncrop: Callable[[_T, Box, tuple[int, int]], _T]) -> _T | None:
+        if value is None or self.window is None or self.frame_shape is None:
+            return value
+        return uncrop(value, self.window, self.frame_shape)
+
     @cached_property
     def render(self) -> Render | None:
         from twinspect.inspect.window import uncrop_render
 
-        r = self.window_render
-        if r is None or self.window is None or self.frame_shape is None:
-            return r
-        return uncrop_render(r, self.window, self.frame_shape)
+        return self._full_frame(self.window_render, uncrop_render)
 
     @cached_property
     def comparison(self) -> Comparison | None:
         from twinspect.inspect.window import uncrop_comparison
 
-        c = self.window_comparison
-        if c is None or self.window is None or self.frame_shape is None:
-            return c
-        return uncrop_comparison(c, self.window, self.frame_shape)
+        return self._full_frame(self.window_comparison, uncrop_comparison)
 
     @property
     def defects(self) -> list[PartVerdict]:

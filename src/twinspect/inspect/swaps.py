@@ -29,6 +29,8 @@ __all__ = ["resolve_swaps"]
 
 _GEOMETRIC = ("existence", "position", "deformation", "crack")
 _MAX_CACHED = 16
+# triangles the cached swap twins may hold together (a 214k-triangle tray: 4 twins, not 16 holding ~600 MB)
+_MAX_CACHED_FACES = 1_000_000
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -101,7 +103,9 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
                     rv = r.render(pose, frame.intrinsics)
             else:
                 if (p, q) not in renderers:
-                    while len(renderers) >= _MAX_CACHED:  # the oldest out (each holds a GL copy of the twin)
+                    # the oldest out: each holds a GL copy of the whole twin, so a dense model keeps fewer
+                    limit = max(2, min(_MAX_CACHED, _MAX_CACHED_FACES // max(model.n_faces, 1)))
+                    while len(renderers) >= limit:
                         renderers.pop(next(iter(renderers))).close()
                     renderers[(p, q)] = create_renderer(model.with_part_geometry(p, q), backend)
                 rv = renderers[(p, q)].render(pose, frame.intrinsics)

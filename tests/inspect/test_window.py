@@ -118,3 +118,20 @@ def test_pose_search_on_a_decimated_frame(motor):
     assert coarse.verdicts[7].verdict == "existence"  # coil 6 is part 7
     x0, y0, x1, y1 = coarse.detection.bbox_xyxy  # reported in the full frame's pixels
     assert x1 <= k.width and y1 <= k.height and coarse.refine is not None and not coarse.refine.failed
+
+
+def test_window_at_the_image_border(motor, inspectors):
+    """A twin cut by the image border (the window clipped there) is judged as on the whole frame."""
+    from twinspect.render.base import projected_box
+
+    frame, pose, _, _ = simulate_view(29, SynthConfig(), defects=[{"category": "existence", "coil": 9}])
+    x0, y0, x1, y1 = projected_box(motor, pose, frame.intrinsics)
+    cut = crop_frame(frame, ((x0 + x1) // 2 - 40, 0, frame.intrinsics.width, frame.intrinsics.height))
+    win, full = inspectors
+    a, b = win.inspect(cut, pose, pose_source="external"), full.inspect(cut, pose, pose_source="external")
+    assert a.window is not None and a.window[0] == 0  # clipped at the left border
+    assert [v.verdict for v in a.verdicts] == [v.verdict for v in b.verdicts]
+    for va, vb in zip(a.verdicts, b.verdicts, strict=True):
+        _same_array(va.mask, vb.mask, va.part_name)
+    _same_array(a.comparison.depth.signed_mm, b.comparison.depth.signed_mm, "signed_mm")
+    _same_array(a.render.part_id, b.render.part_id, "part_id")

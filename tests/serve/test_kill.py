@@ -45,9 +45,15 @@ def test_sigkill_loses_no_answered_frame_and_resends_are_stored_once(station_dat
     deadline = time.monotonic() + 120
     while len(answered) < 6 and time.monotonic() < deadline:
         time.sleep(0.01)
+    import psutil
+
+    workers = psutil.Process(svc.proc.pid).children(recursive=True)
     svc.kill()  # SIGKILL while the clients post
     for t in threads:
         t.join(60)
+    # its workers notice and leave (a worker with images queued for the dead service once waited for ever)
+    gone, alive = psutil.wait_procs(workers, timeout=60)
+    assert workers and not alive, [p.pid for p in alive]
     assert len(answered) >= 6 and unanswered, (len(answered), unanswered)
     with ServiceProcess(args, log=tmp_path / "service.log") as again:
         c = again.client()
@@ -98,3 +104,21 @@ def test_a_worker_killed_mid_frame_is_replaced_and_the_frame_resent(service, sta
         assert c.get_json("/health")[1]["workers"]["alive"] == 1
     finally:
         c.close()
+
+
+def test_image_writer_does_not_wait_for_a_gone_service(tmp_path):
+    """The worker's image thread stops when the service is gone; queuing more frames and closing then return
+    (they once waited for ever on its full queue: an orphaned worker holding ~350 MB after a SIGKILL)."""
+    from twinspect.serve.worker import _ImageWriter
+
+    writer = _ImageWriter(None, lambda msg: False, tmp_path)  # every send fails: the service is gone
+    done = threading.Event()
+
+    def feed():
+        for _ in range(5):  # the first is taken and written (badly: not a real frame), the send fails, it stops
+            writer.put(None, type("Job", (), {"id": "x", "images": True})())
+        writer.close()
+        done.set()
+
+    threading.Thread(target=feed, daemon=True).start()
+    assert done.wait(20), "the image writer blocked on its queue after the service went away"

@@ -236,7 +236,19 @@ class _ImageWriter:
         self._thread.start()
 
     def put(self, out: Outcome, job: Job) -> None:
-        self._jobs.put((out, job))
+        self._offer((out, job))
+
+    def _offer(self, item: tuple[Outcome, Job] | None) -> None:
+        """Queue ``item`` while the writer runs; once it has stopped (the service is gone) there is nobody to write
+        for, and waiting on its full queue would keep this worker alive for ever."""
+        import queue
+
+        while self._thread.is_alive():
+            try:
+                self._jobs.put(item, timeout=0.5)
+                return
+            except queue.Full:
+                continue
 
     def _run(self) -> None:
         while (item := self._jobs.get()) is not None:
@@ -250,7 +262,7 @@ class _ImageWriter:
                 return
 
     def close(self) -> None:
-        self._jobs.put(None)
+        self._offer(None)
         self._thread.join(60.0)
 
 

@@ -105,6 +105,18 @@ class CameraIntrinsics:
             self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, w, h
         )
 
+    def cropped(self, box: tuple[int, int, int, int]) -> CameraIntrinsics:
+        """Intrinsics of the crop ``box`` ``(x0, y0, x1, y1)`` (end exclusive): the same focal lengths, the
+        principal point moved by the crop's origin."""
+        x0, y0, x1, y1 = box
+        return CameraIntrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, x1 - x0, y1 - y0)
+
+    def decimated(self, stride: int) -> CameraIntrinsics:
+        """Intrinsics of every ``stride``-th pixel in both axes (``image[::stride, ::stride]``): pixel ``(i, j)``
+        is this camera's ``(stride * i, stride * j)``, so with pixel centres at integers ``u' = u / stride``."""
+        w, h = -(-self.width // stride), -(-self.height // stride)
+        return CameraIntrinsics(self.fx / stride, self.fy / stride, self.cx / stride, self.cy / stride, w, h)
+
     def project(self, points_mm: np.ndarray) -> np.ndarray:
         """Project camera-space points to pixels.
 

@@ -11,7 +11,7 @@ has where there is no twin.
 from __future__ import annotations
 
 import math
-from dataclasses import fields, is_dataclass, replace
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from twinspect.core.geometry import grow_box
 from twinspect.core.pose import Pose
 from twinspect.core.typed import Box
 from twinspect.inspect.verdicts import PartVerdict
-from twinspect.render.base import Render, projected_box
+from twinspect.render.base import Render, box_corners, projected_box
 
 __all__ = ["part_window", "crop_frame", "uncrop_render", "uncrop_comparison", "uncrop_verdicts", "search_stride",
            "decimate_frame"]
@@ -60,9 +60,7 @@ def part_window(model: TwinModel, pose: Pose, intrinsics: CameraIntrinsics, sear
     box = projected_box(model, pose, intrinsics)
     if box is None or box == (0, 0, 0, 0):
         return None
-    lo, hi = model.bounds_mm
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    z_near = float(pose.apply(corners)[:, 2].min())
+    z_near = float(box_corners(model, pose)[:, 2].min())
     search_px = math.ceil(search_mm * max(intrinsics.fx, intrinsics.fy) / max(z_near, 1.0)) if search_mm > 0 else 0
     side = max(box[2] - box[0], box[3] - box[1])
     win = grow_box(box, int(reach * side) + search_px + _PAD_PX, intrinsics.shape)
@@ -72,9 +70,8 @@ def part_window(model: TwinModel, pose: Pose, intrinsics: CameraIntrinsics, sear
 
 
 def crop_intrinsics(intrinsics: CameraIntrinsics, box: Box) -> CameraIntrinsics:
-    """The camera of the crop ``box``: same focal lengths, the principal point moved by the crop's origin."""
-    x0, y0, x1, y1 = box
-    return CameraIntrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - x0, intrinsics.cy - y0, x1 - x0, y1 - y0)
+    """The camera of the crop ``box`` (:meth:`~twinspect.core.camera.CameraIntrinsics.cropped`)."""
+    return intrinsics.cropped(box)
 
 
 def crop_frame(frame: RGBDFrame, box: Box) -> RGBDFrame:
@@ -97,12 +94,8 @@ def decimate_frame(frame: RGBDFrame, stride: int) -> RGBDFrame:
     for the OpenCV convention of pixel centres at integers (focal lengths and principal point divided)."""
     if stride <= 1:
         return frame
-    k = frame.intrinsics
-    rgb = np.ascontiguousarray(frame.rgb[::stride, ::stride])
-    depth = np.ascontiguousarray(frame.depth_mm[::stride, ::stride])
-    small = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride, depth.shape[1],
-                             depth.shape[0])
-    return RGBDFrame(rgb, depth, small)
+    return RGBDFrame(np.ascontiguousarray(frame.rgb[::stride, ::stride]),
+                     np.ascontiguousarray(frame.depth_mm[::stride, ::stride]), frame.intrinsics.decimated(stride))
 
 
 def _paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.ndarray:
@@ -143,5 +136,4 @@ def uncrop_comparison(cmp: Comparison, box: Box, shape: tuple[int, int]) -> Comp
 
 def uncrop_verdicts(verdicts: list[PartVerdict], box: Box, shape: tuple[int, int]) -> list[PartVerdict]:
     """The verdicts of the crop ``box`` with their masks in the full frame of ``shape`` (H, W)."""
-    assert all(is_dataclass(v) for v in verdicts)
     return [replace(v, mask=_paste(v.mask, box, shape, False)) for v in verdicts]

@@ -55,12 +55,11 @@ def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.n
     """
     import cv2
 
-    rows = np.flatnonzero(render_depth.any(axis=1))
-    if len(rows) == 0:
+    box = _rendered_window(render_depth)
+    if box is None:
         return float("inf")
-    cols = np.flatnonzero(render_depth[rows[0]:rows[-1] + 1].any(axis=0))
     st = max(int(stride), 1)
-    win = np.s_[rows[0]:rows[-1] + 1:st, cols[0]:cols[-1] + 1:st]
+    win = (slice(box[0].start, box[0].stop, st), slice(box[1].start, box[1].stop, st))
     rd, fd = render_depth[win], frame.depth_mm[win]
     m = (rd > 0) & (fd > 0) & (np.abs(fd - rd) < tolerance_mm)
     if np.count_nonzero(m) < 20:

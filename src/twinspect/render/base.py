@@ -100,6 +100,14 @@ def render_variant(renderer: Renderer, variant: TwinModel, pose: Pose, intrinsic
         return other.render(pose, intrinsics)
 
 
+def box_corners(model: TwinModel, pose: Pose) -> np.ndarray:
+    """(8, 3) camera-space corners (mm) of the model's bounding box at ``pose``."""
+    lo, hi = model.bounds_mm
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    out: np.ndarray = pose.apply(corners)
+    return out
+
+
 def clip_range(model: TwinModel, pose: Pose) -> tuple[float, float]:
     """Tight near/far planes (mm) around the model's bounding box at ``pose``.
 
@@ -107,8 +115,7 @@ def clip_range(model: TwinModel, pose: Pose) -> tuple[float, float]:
     camera-space Z directly do not depend on them beyond depth ordering.
     """
     lo, hi = model.bounds_mm
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    z = pose.apply(corners)[:, 2]
+    z = box_corners(model, pose)[:, 2]
     pad = 1e-3 * float(np.linalg.norm(hi - lo)) + 0.5
     far = float(z.max()) + pad
     if far <= 0:
@@ -125,9 +132,7 @@ def projected_box(
     Returns ``None`` when the model's box crosses the camera plane (then the whole image is used), and an
     empty rectangle ``(0, 0, 0, 0)`` when it projects outside the image.
     """
-    lo, hi = model.bounds_mm
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    pc = pose.apply(corners)
+    pc = box_corners(model, pose)
     if np.any(pc[:, 2] <= 1e-3):
         return None
     uv = intrinsics.project(pc)

@@ -57,7 +57,8 @@ def inspect(
     dataset: Path | None = typer.Option(None, help="Inspect every frame of this dataset instead."),
     out: Path = typer.Option(..., help="Output folder."),
     mesh_unit: str | None = typer.Option(None, help="Unit of a mesh file given as --model (mm, cm, m, inch)."),
-    detector: str = typer.Option("plane", help="plane (training-free) or onnx:PATH."),
+    detector: str = typer.Option("auto", help="auto (training-free: plane, then clutter), plane, clutter or "
+                                 "onnx:PATH."),
     renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
     method: str = typer.Option("twinspect", help="twinspect (this package's verdicts) or paper (the paper's "
                                                  "fixed-threshold disparity images, a baseline)."),

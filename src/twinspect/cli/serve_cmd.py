@@ -12,7 +12,8 @@ def serve(
     camera: Path = typer.Option(..., help="BOP camera.json of the station (intrinsics; depth_scale if present)."),
     out: Path = typer.Option(..., help="Store folder: results.sqlite and images/<frame id>/."),
     station: Path | None = typer.Option(None, help="A station file from 'twinspect calibrate' (teach-in)."),
-    detector: str = typer.Option("plane", help="plane (training-free) or onnx:PATH."),
+    detector: str = typer.Option("auto", help="auto (training-free: plane, then clutter), plane, clutter or "
+                                 "onnx:PATH."),
     renderer: str = typer.Option("moderngl", help="moderngl, pyrender or open3d."),
     method: str = typer.Option("twinspect", help="twinspect or paper (the baseline)."),
     mesh_unit: str | None = typer.Option(None, help="Unit of a mesh file given as --model (mm, cm, m, inch)."),

@@ -10,6 +10,7 @@ import numpy as np
 from twinspect.cad.model import TwinModel
 from twinspect.core.errors import DetectionError
 from twinspect.core.frame import RGBDFrame
+from twinspect.core.pose import Pose
 
 __all__ = ["Detection", "Detector", "create_detector"]
 
@@ -28,12 +29,16 @@ class Detection:
         Instance mask; the plane detector returns the rectangular box mask (as the paper does with YOLO boxes).
     label : str
         Class label (the model's name for the training-free detector).
+    pose_hint : Pose or None
+        A model-to-camera pose found with the detection (the clutter detector's render-and-compare check), for the
+        initial pose to start from.
     """
 
     bbox_xyxy: tuple[int, int, int, int]
     score: float
     mask: np.ndarray | None = None
     label: str = "object"
+    pose_hint: Pose | None = None
 
     def __post_init__(self) -> None:
         box = tuple(int(v) for v in self.bbox_xyxy)
@@ -62,6 +67,8 @@ def create_detector(spec: str, model: TwinModel, **kwargs) -> Detector:
     ----------
     spec : str
         ``"plane"``: training-free support-plane removal + clustering (:class:`PlaneDetector`);
+        ``"clutter"``: training-free footprint matching + render-and-compare for objects among others
+        (:class:`~twinspect.detect.clutter.ClutterDetector`; ``renderer=`` to share one);
         ``"onnx:PATH"``: a trained detector exported to ONNX.
     model : TwinModel
         The object to find (its size filters the candidates).
@@ -74,6 +81,10 @@ def create_detector(spec: str, model: TwinModel, **kwargs) -> Detector:
         from twinspect.detect.plane import PlaneDetector
 
         return PlaneDetector(model, **kwargs)
+    if spec == "clutter":
+        from twinspect.detect.clutter import ClutterDetector
+
+        return ClutterDetector(model, **kwargs)
     if spec.startswith("onnx:"):
         path = spec[len("onnx:"):]
         if not path:
@@ -81,4 +92,4 @@ def create_detector(spec: str, model: TwinModel, **kwargs) -> Detector:
         from twinspect.detect.onnx import OnnxDetector
 
         return OnnxDetector(path, model, **kwargs)
-    raise DetectionError(f"unknown detector spec {spec!r}; expected 'plane' or 'onnx:PATH'")
+    raise DetectionError(f"unknown detector spec {spec!r}; expected 'plane', 'clutter' or 'onnx:PATH'")

@@ -9,6 +9,7 @@ from twinspect.compare.comparison import CompareConfig
 from twinspect.compare.shading import ColorSpace
 from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError
+from twinspect.detect.clutter import ClutterDetectorConfig
 from twinspect.detect.plane import PlaneDetectorConfig
 from twinspect.pose.local import LocalFitConfig
 from twinspect.pose.settings import ICPConfig, InitialPoseConfig
@@ -219,9 +220,13 @@ class InspectConfig:
     renderer : {"moderngl", "pyrender", "open3d"}
         Twin render backend.
     detector : str
-        ``"plane"`` (training-free) or ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
+        ``"auto"`` (training-free: the support-plane detector, and the clutter detector when it finds nothing
+        or no pose fits its best box), ``"plane"``, ``"clutter"`` (training-free, for objects among others:
+        :mod:`~twinspect.detect.clutter`) or ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
     detect : PlaneDetectorConfig
-        Settings of the training-free detector (ignored by a trained one).
+        Settings of the support-plane detector (ignored by a trained one).
+    clutter : ClutterDetectorConfig
+        Settings of the clutter detector; its best ``keep`` detections are tried in turn.
     initial : InitialPoseConfig
         Zero-shot initial pose from a detection.
     icp : ICPConfig
@@ -254,8 +259,9 @@ class InspectConfig:
 
     method: str = "twinspect"
     renderer: str = "moderngl"
-    detector: str = "plane"
+    detector: str = "auto"
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
+    clutter: ClutterDetectorConfig = field(default_factory=ClutterDetectorConfig)
     initial: InitialPoseConfig = field(default_factory=InitialPoseConfig)
     icp: ICPConfig = field(default_factory=ICPConfig)
     local: LocalFitConfig = field(default_factory=LocalFitConfig)
@@ -269,7 +275,8 @@ class InspectConfig:
     window: bool = True
 
     def __post_init__(self) -> None:
-        for name, kind in (("detect", PlaneDetectorConfig), ("initial", InitialPoseConfig), ("icp", ICPConfig),
+        for name, kind in (("detect", PlaneDetectorConfig), ("clutter", ClutterDetectorConfig),
+                           ("initial", InitialPoseConfig), ("icp", ICPConfig),
                            ("local", LocalFitConfig), ("compare", CompareConfig), ("verdicts", VerdictConfig),
                            ("swaps", SwapConfig)):
             if not isinstance(getattr(self, name), kind):
@@ -280,5 +287,5 @@ class InspectConfig:
         if not isinstance(self.window, bool):
             raise ConfigError(f"InspectConfig.window must be true or false, got {self.window!r}")
         if not isinstance(self.detector, str):
-            raise ConfigError(f"InspectConfig.detector must be a spec string ('plane', 'onnx:PATH'), got "
-                              f"{self.detector!r}")
+            raise ConfigError("InspectConfig.detector must be a spec string ('auto', 'plane', 'clutter', "
+                              f"'onnx:PATH'), got {self.detector!r}")

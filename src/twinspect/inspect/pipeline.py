@@ -94,14 +94,19 @@ class Inspector:
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
         self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
+        self._clutter: Detector | None = None
+        self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
-        elif self.config.detector == "plane":
+        elif self.config.detector in ("plane", "auto"):
             self.detector = create_detector("plane", model, config=self.config.detect)
+        elif self.config.detector == "clutter":
+            self.detector = self.clutter_detector()
         else:
             self.detector = create_detector(self.config.detector, model)
 
     def close(self) -> None:
+        self._clutter = None  # it renders with the search model's renderer, closed below
         self.renderer.close()
         if self._search is not None and self._search[1] is not self.renderer:
             self._search[1].close()
@@ -145,33 +150,60 @@ class Inspector:
                 self._search = (self.model, self.renderer)
         return self._search
 
+    def clutter_detector(self) -> Detector:
+        """The training-free clutter detector (:class:`~twinspect.detect.clutter.ClutterDetector`) on the search
+        model's renderer, made once."""
+        if self._clutter is None:
+            from twinspect.detect.clutter import ClutterDetector
+
+            light, renderer = self.search_model()
+            self._clutter = ClutterDetector(light, renderer, self.config.clutter)
+        return self._clutter
+
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
+        """Detect, then the initial pose from the best detection; with ``detector="auto"``, when the support-plane
+        detector finds nothing or no pose fits its best box, the clutter detector's best few are tried in turn."""
         from twinspect.inspect.window import decimate_frame, search_stride
-        from twinspect.pose import estimate_initial_pose
 
         stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
         small = decimate_frame(frame, stride)  # the frame itself at VGA
+        detectors = [self.detector]
+        if self.config.detector == "auto" and self._given_detector is None:
+            detectors.append(self.clutter_detector())
+        out = _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
+        for detector in detectors:
+            t0 = time.perf_counter()
+            dets = detector.detect(small)
+            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
+            tries = dets[:1] if detector is self.detector else dets[: self.config.clutter.keep]
+            for det in tries:
+                out = self._pose_from(frame, small, stride, det, timings)
+                if out.status == "ok" or out.status == "ambiguous":
+                    return out
+        return out
+
+    def _pose_from(self, frame: RGBDFrame, small: RGBDFrame, stride: int, det: Detection, timings: dict[str, float]
+                   ) -> _Outcome:
+        """The initial pose from one detection on the search frame ``small`` (``frame`` decimated by ``stride``),
+        refined at full resolution when decimated."""
+        from twinspect.pose import estimate_initial_pose
+
         t0 = time.perf_counter()
-        dets = self.detector.detect(small)
-        timings["detect"] = (time.perf_counter() - t0) * 1000
-        if not dets:
-            return _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
-        t0 = time.perf_counter()
-        sensor = self.measure_sensor(small, dets[0].bbox_xyxy)
-        init = estimate_initial_pose(small, self.model, self.renderer, dets[0], self.config.initial, sensor=sensor,
+        sensor = self.measure_sensor(small, det.bbox_xyxy)
+        init = estimate_initial_pose(small, self.model, self.renderer, det, self.config.initial, sensor=sensor,
                                      search=self.search_model())
-        timings["initial_pose"] = (time.perf_counter() - t0) * 1000
-        det = dets[0] if stride == 1 else _full_resolution(dets[0], stride, frame.intrinsics.shape)
+        timings["initial_pose"] = timings.get("initial_pose", 0.0) + (time.perf_counter() - t0) * 1000
+        full = det if stride == 1 else _full_resolution(det, stride, frame.intrinsics.shape)
         if init.failed or init.pose is None:
-            return _Outcome(None, det, init.refine, f"initial pose failed: {init.reason}", sensor,
+            return _Outcome(None, full, init.refine, f"initial pose failed: {init.reason}", sensor,
                             "ambiguous" if init.ambiguous else "failed")
         if stride == 1:
-            return _Outcome(init.pose, det, init.refine, "", sensor, "ok")
+            return _Outcome(init.pose, full, init.refine, "", sensor, "ok")
         # found on the decimated frame: refined at full resolution in the part's window, as a carried pose is
         pose, refine, reason, sensor = self._carried_refine(frame, init.pose, timings, close=True)
         if pose is None:
-            return _Outcome(None, det, refine, reason, sensor, "failed")
-        return _Outcome(pose, det, refine, "", sensor, "ok")
+            return _Outcome(None, full, refine, reason, sensor, "failed")
+        return _Outcome(pose, full, refine, "", sensor, "ok")
 
     def _carried_refine(self, frame: RGBDFrame, pose: Pose, timings: dict[str, float], close: bool = False
                         ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:

@@ -275,9 +275,14 @@ def _resolve_symmetry(scene: _Scene, model: TwinModel, renderer: Renderer, best:
     return [out[k] for k in order], order[0], ratio
 
 
-def _generate(scene: _Scene, model: TwinModel, renderer: Renderer, config: InitialPoseConfig
-              ) -> tuple[list[PoseCandidate], int]:
-    """Every generator's hypotheses, each briefly refined and scored; the candidates and the hypothesis count."""
+def _generate(scene: _Scene, model: TwinModel, renderer: Renderer, config: InitialPoseConfig,
+              hint: Pose | None = None) -> tuple[list[PoseCandidate], int]:
+    """Every generator's hypotheses, each briefly refined and scored; the candidates and the hypothesis count.
+    A detection's pose (``hint``, already checked against the frame by the detector) is the only hypothesis."""
+    if hint is not None:
+        depth = render_depth(renderer, hint, scene.frame.intrinsics)
+        score = depth_score(scene.frame, depth, scene.object_mask, config.score_tolerance_mm)
+        return [PoseCandidate(hint, score, "detection")], 1
     cands: list[PoseCandidate] = []
     n_hyp = 0
     for method in config.methods:
@@ -361,7 +366,9 @@ def estimate_initial_pose(
     renderer : Renderer
         Renders ``model``; reused for every hypothesis.
     box : (x0, y0, x1, y1) or Detection, optional
-        Where the object is (end exclusive); the whole image when None.
+        Where the object is (end exclusive); the whole image when None. A detection with a ``pose_hint`` (the
+        clutter detector's) starts from that pose alone, scored on the rendered pixels only (neighbours in the box
+        do not count against it).
     config : InitialPoseConfig
     sensor : SensorModel, optional
         The frame's depth sensor; measured around the box when None.
@@ -380,6 +387,7 @@ def estimate_initial_pose(
         Depth all zero, NaN/inf, or of another size than the intrinsics.
     """
     t0 = time.perf_counter()
+    hint = box.pose_hint if isinstance(box, Detection) else None
     box, (light, light_renderer) = _check_inputs(frame, model, renderer, box, search)
 
     def fail(reason: str, n: int = 0, cands=()) -> InitialPoseResult:
@@ -390,7 +398,9 @@ def estimate_initial_pose(
     scene = _prepare_scene(frame, model, box, config, sensor)
     if isinstance(scene, str):
         return fail(scene)
-    cands, n_hyp = _generate(scene, light, light_renderer, config)
+    if hint is not None:  # in clutter the box holds neighbours: the scores count the rendered pixels only
+        scene.object_mask = np.zeros_like(scene.object_mask)
+    cands, n_hyp = _generate(scene, light, light_renderer, config, hint)
     if not cands:
         return fail("no hypothesis could be refined", n_hyp)
     refined = _refine_best(scene, light, light_renderer, cands, config)
@@ -410,8 +420,9 @@ def estimate_initial_pose(
             return replace(res, ambiguous=True)
     if best.score < config.min_score:
         return fail(f"best render-and-compare score {best.score:.2f} < {config.min_score}", n_hyp, ranked[:10])
-    final = safe_refine(frame, model, renderer, best.pose, config=config.final_icp, target=scene.target,
-                        sensor=scene.sensor)
+    # a detection's pose is refined on the frame around its own projection (the box may hold its neighbours)
+    final = safe_refine(frame, model, renderer, best.pose, config=config.final_icp,
+                        target=None if hint is not None else scene.target, sensor=scene.sensor)
     if final is None or final.failed:
         why = "not refinable" if final is None else final.reason
         return fail(f"the best candidate failed its final refinement: {why}", n_hyp, ranked[:10])

@@ -1,0 +1,144 @@
+"""The clutter detector on synthetic scenes: the object touching its neighbours, 30-60 % hidden behind an occluder,
+beside a distractor of its own size in another colour; the footprint matching on its own."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twinspect.cad.model import Part, TwinModel
+
+CAM_DIST = 700.0
+
+
+def _box(size, centre, colour):
+    import trimesh
+
+    m = trimesh.creation.box(extents=size)
+    return np.asarray(m.vertices) + np.asarray(centre, float), np.asarray(m.faces), colour
+
+
+def _model(boxes, name, colour=None) -> TwinModel:
+    """One part made of boxes (an L-shaped bracket: its footprint tells its yaw)."""
+    vs, fs, n = [], [], 0
+    for v, f, _ in boxes:
+        vs.append(v)
+        fs.append(f + n)
+        n += len(v)
+    v = np.concatenate(vs)
+    col = colour or boxes[0][2]
+    return TwinModel(v, np.concatenate(fs), np.tile(np.array(col, np.uint8), (len(v), 1)),
+                     np.zeros(sum(len(f) for f in fs), np.int16), (Part(0, name, name, tuple(col)),), name=name)
+
+
+def _bracket(colour=(40, 90, 200)) -> TwinModel:
+    return _model([_box((90, 40, 30), (0, 0, 15), colour), _box((30, 40, 70), (30, 0, 35), colour)], "bracket")
+
+
+def _scene(occluder_y: float, seed: int = 0):
+    """Table, the bracket (yaw 35 deg at (0, 0)), a tall box touching it, a same-size distractor in red, and a
+    wall in front; rendered as one model (part 1 is the bracket). Returns frame, bracket pose, visible fraction."""
+    from twinspect.core import RGBDFrame
+    from twinspect.core.camera import CameraIntrinsics
+    from twinspect.core.pose import Pose
+    from twinspect.pose.scores import rot_z
+    from twinspect.render import create_renderer
+    from twinspect.synth.camera import look_at
+
+    intr = CameraIntrinsics(572.4, 573.6, 325.3, 242.0, 640, 480)
+    target = _bracket()
+    R = rot_z(35.0)
+    world = Pose(R, np.array([0.0, 0.0, 0.0]))
+    table = _model([_box((900, 900, 10), (0, 0, -5), (170, 165, 160))], "table")
+    others = [_box((60, 60, 110), (0, 74, 55), (60, 160, 60)),            # touching the bracket's side
+              _box((90, 40, 70), (-170, -60, 35), (200, 40, 40)),          # a distractor of its size
+              _box((20, 100, 90), (110, occluder_y, 45), (230, 220, 90))]  # a wall in front
+    parts = [(Part(0, "table", "table", (170, 165, 160)), table.vertices_mm, table.faces, table.vertex_colors),
+             (Part(1, "bracket", "bracket", (40, 90, 200)), target.vertices_mm @ R.T, target.faces,
+              target.vertex_colors)]
+    for i, (v, f, c) in enumerate(others):
+        parts.append((Part(2 + i, f"o{i}", f"o{i}", c), v, f, np.tile(np.array(c, np.uint8), (len(v), 1))))
+    scene = TwinModel.merge(parts, "scene")
+    cam = look_at((CAM_DIST * 0.9, -CAM_DIST * 0.05, CAM_DIST * 0.55), (0, 0, 30))
+    rng = np.random.default_rng(seed)
+    with create_renderer(scene) as r:
+        s = r.render(cam, intr)
+    with create_renderer(target) as r:
+        alone = r.render(cam.compose(world), intr)
+    depth = s.depth_mm + rng.normal(0, 0.5, s.depth_mm.shape).astype(np.float32) * (s.depth_mm > 0)
+    rgb = np.clip(s.rgb.astype(np.float32) * 0.8 + rng.normal(0, 3, s.rgb.shape), 0, 255).astype(np.uint8)
+    visible = s.part_id == 1
+    frac = visible.sum() / max(alone.mask.sum(), 1)
+    vs, us = np.nonzero(visible)
+    vbox = (us.min(), vs.min(), us.max() + 1, vs.max() + 1)
+    return RGBDFrame(rgb, depth.astype(np.float32), intr), target, cam.compose(world), frac, vbox
+
+
+def _iou(a, b):
+    ix = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
+    return ix * iy / u
+
+
+def _add(model, a, b):
+    p = model.sample_surface(2000, 0)[0]
+    return float(np.linalg.norm(a.apply(p) - b.apply(p), axis=1).mean())
+
+
+@pytest.mark.parametrize("occluder_y", [-50.0, -30.0])  # 31 and 55 % of the bracket hidden
+def test_touching_and_occluded_object_is_found_with_its_pose(occluder_y):
+    from twinspect.detect.clutter import ClutterDetector
+
+    frame, model, gt, frac, vbox = _scene(occluder_y)
+    assert 0.4 <= frac <= 0.7, frac  # 30-60 % hidden
+    with ClutterDetector(model) as det:
+        dets = det.detect(frame)
+    assert dets, "nothing found"
+    best = dets[0]
+    assert _iou(best.bbox_xyxy, vbox) >= 0.7, (best.bbox_xyxy, vbox)
+    assert _add(model, best.pose_hint, gt) < 0.1 * model.diameter_mm
+    assert best.label == "bracket" and 0 < best.score <= 1
+
+
+def test_clutter_detector_finds_nothing_where_the_object_is_not():
+    from twinspect.detect.clutter import ClutterDetector
+
+    frame, model, _, _, _ = _scene(-30.0)
+    other = _model([_box((150, 150, 150), (0, 0, 75), (250, 0, 250))], "big magenta cube")
+    with ClutterDetector(other) as det:
+        dets = det.detect(frame)
+    assert all(d.score < 0.5 for d in dets), [d.score for d in dets]
+
+
+def test_inspector_finds_the_object_in_clutter_from_scratch():
+    """``detector="clutter"`` (and ``"auto"``, which falls back to it) gives the pose of a hidden, touching part."""
+    from twinspect.inspect import InspectConfig, Inspector
+
+    frame, model, gt, _, _ = _scene(-30.0)
+    with Inspector(model, InspectConfig(detector="clutter")) as ins:
+        res = ins.inspect(frame)
+    assert res.pose_status == "ok", res.reason
+    assert _add(model, res.pose, gt) < 2.0
+    assert [v.verdict for v in res.verdicts] == ["ok"]
+
+
+def test_footprint_match_peaks_at_the_object():
+    """A bare height map with one box on the table: the best cell and yaw of the match are the box's."""
+    from twinspect.core.geometry import Plane
+    from twinspect.detect.topview import footprints, grid_peaks, height_map, match_footprint
+
+    rng = np.random.default_rng(0)
+    plane = Plane(np.array([0.0, 0.0, 1.0]), 0.0, 40000, 1.0)
+    table = np.c_[rng.uniform(-300, 300, (40000, 2)), rng.normal(0, 0.3, 40000)]
+    top = np.c_[rng.uniform(-30, 30, (4000, 1)) + 100, rng.uniform(-10, 10, (4000, 1)) - 50, np.full((4000, 1), 40.0)]
+    pts = np.concatenate([table[~((np.abs(table[:, 0] - 100) < 30) & (np.abs(table[:, 1] + 50) < 10))], top])
+    hm = height_map(pts, plane, 5.0, 200.0)
+    local = np.c_[rng.uniform(-30, 30, (3000, 1)), rng.uniform(-10, 10, (3000, 1)), np.full((3000, 1), 40.0)]
+    scores = [match_footprint(hm, fp, 40.0)[0] for fp in footprints(local, 5.0, 15.0, 180.0)]
+    stack = np.stack(scores)
+    (r, c), = grid_peaks(stack.max(0), 4, 0.1, 1)
+    p = hm.cell_point(r, c)
+    # the plane axes may run either way: the box centre is where the peak is, and the yaw is 0 or 180 (period 180)
+    assert np.hypot(p[0] - 100, p[1] + 50) < 7.5, p
+    assert stack[:, r, c].argmax() == 0

@@ -105,10 +105,10 @@ class ClutterDetectorConfig:
         check_ints(self, "seed")
 
 
-def visible_check(frame: RGBDFrame, render_depth: np.ndarray, box: tuple[int, int, int, int], tolerance_mm: float,
-                  ignored: np.ndarray | None = None) -> tuple[float, float, np.ndarray]:
-    """Render-and-compare of a pose rendered in ``box`` (``render_depth`` is the box's size); ``ignored`` rendered
-    pixels (the model's don't-care regions) count for nothing.
+def visible_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float, ignored: np.ndarray | None = None
+                  ) -> tuple[float, float, np.ndarray]:
+    """Render-and-compare of a pose (``frame`` and ``render_depth`` of one size: the pose's window); ``ignored``
+    rendered pixels (the model's don't-care regions) count for nothing.
 
     Returns
     -------
@@ -120,19 +120,15 @@ def visible_check(frame: RGBDFrame, render_depth: np.ndarray, box: tuple[int, in
     visible : (h, w) bool
         Rendered pixels not hidden by something in front (invalid depth counts as visible).
     """
-    x0, y0, x1, y1 = box
-    fd = frame.depth_mm[y0:y1, x0:x1]
-    rd = render_depth
-    rendered = rd > 0
-    visible = rendered & ~((fd > 0) & (fd < rd - tolerance_mm))
-    if ignored is not None:
-        rendered = rendered & ~ignored
-    valid = rendered & (fd > 0)
-    agree = valid & (np.abs(fd - rd) < tolerance_mm)
-    behind = valid & (fd > rd + tolerance_mm)
-    n_agree = int(np.count_nonzero(agree))
-    support = n_agree / max(n_agree + int(np.count_nonzero(behind)), 1)
-    seen = n_agree / max(int(np.count_nonzero(rendered)), 1)
+    from twinspect.pose.scores import render_check
+
+    fd = frame.depth_mm
+    rendered = render_depth > 0
+    visible = rendered & ~((fd > 0) & (fd < render_depth - tolerance_mm))
+    rd = render_depth if ignored is None else np.where(ignored, 0.0, render_depth).astype(np.float32)
+    agree, behind, n = render_check(frame, rd, tolerance_mm)
+    support = agree / (agree + behind) if agree + behind > 0 else 0.0
+    seen = agree * n / max(int(np.count_nonzero(rd > 0)), 1)
     return support, seen, visible
 
 
@@ -171,6 +167,9 @@ class ClutterDetector:
         self._base = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
         self._height = float(hi[2] - lo[2])
         self._local: np.ndarray | None = None
+        from twinspect.pose.settings import InitialPoseConfig
+
+        self._icp = InitialPoseConfig().short_icp  # the initial pose's brief refinement of a hypothesis
 
     @property
     def renderer(self) -> Renderer:
@@ -212,10 +211,12 @@ class ClutterDetector:
         if plane is None:
             log.info("clutter detector: no support plane holds %.0f %% of the depth", 100 * cfg.min_plane_fraction)
             return []
-        proposals = self._propose(frame, plane, pts, vs, us)
+        from twinspect.detect.yolo_decode import box_iou
+
+        proposals, cell = self._propose(frame, plane, pts, vs, us)
         tol = self._tolerance(frame, pts[:, 2])
         # a proposal is off by up to half a cell and half a yaw step at the model's rim
-        slack = self._cell + 0.5 * self.model.diameter_mm * np.sin(np.deg2rad(cfg.yaw_step_deg / 2))
+        slack = cell + 0.5 * self.model.diameter_mm * np.sin(np.deg2rad(cfg.yaw_step_deg / 2))
         coarse = [self._score(frame, p, tol + slack) for p in proposals]
         coarse = sorted((h for h in coarse if h.box is not None), key=lambda h: -h.score)[: cfg.verify]
         coarse = [self._turn(frame, h, plane, tol + slack) for h in coarse]
@@ -223,7 +224,7 @@ class ClutterDetector:
         ranked = sorted((h for h in refined if h is not None and h.score >= cfg.min_score), key=lambda h: -h.score)
         out: list[Detection] = []
         for h in ranked:
-            if h.box is None or any(_iou(h.box, d.bbox_xyxy) > 0.5 for d in out):
+            if h.box is None or (out and box_iou(np.array(h.box), np.array([d.bbox_xyxy for d in out])).max() > 0.5):
                 continue
             out.append(Detection(h.box, h.score, box_mask(h.box, intr.shape), self.model.name, pose_hint=h.pose))
             if len(out) >= cfg.keep:
@@ -244,8 +245,9 @@ class ClutterDetector:
             return self.config.tolerance_mm
 
     def _propose(self, frame: RGBDFrame, plane: Plane, pts: np.ndarray, vs: np.ndarray, us: np.ndarray
-                 ) -> list[Pose]:
-        """Poses at the best footprint matches of both rankings (geometry; geometry x colour)."""
+                 ) -> tuple[list[Pose], float]:
+        """Poses at the best footprint matches of both rankings (geometry; geometry x colour), and the height
+        map's cell (mm)."""
         from twinspect.detect.topview import colour_likelihood, footprints, grid_peaks, height_map, match_footprint
         from twinspect.pose.placement import align_z
         from twinspect.pose.scores import rot_z
@@ -260,7 +262,6 @@ class ClutterDetector:
         uv = pts[keep] @ align_z(plane.normal)[:, :2]
         span = uv.max(0) - uv.min(0) if len(uv) else np.zeros(2)
         cell = max(cell, float(np.sqrt(span[0] * span[1] / cfg.max_cells)))
-        self._cell = cell
         like = colour_likelihood(frame.rgb, m.vertex_colors, cfg.colour_bins)[vs, us]
         hmap = height_map(pts, plane, cell, 1.5 * d, cfg.plane_distance_mm, like)
         if self._local is None:  # the model's surface, and which of it is don't-care
@@ -288,24 +289,25 @@ class ClutterDetector:
                 seen.add(key)
                 R = hmap.axes @ rot_z(yaw[int(arg[r, c])])
                 poses.append(Pose(R, hmap.cell_point(r, c) - R @ self._base))
-        return poses
+        return poses, cell
 
     def _score(self, frame: RGBDFrame, pose: Pose, tolerance_mm: float) -> _Hypothesis:
         """Render ``pose`` in its projected box and score it (support x visible share x colour factor)."""
+        from twinspect.compare.regions import ignore_mask
+        from twinspect.pose.scores import colour_distance
         from twinspect.render.base import projected_box
 
         intr = frame.intrinsics
         box = projected_box(self.model, pose, intr)
         if box is None:
             return _Hypothesis(pose, 0.0, None)
-        from twinspect.compare.regions import ignore_mask
-
-        r = self.renderer.render(pose, intr.cropped(box))
-        ignored = ignore_mask(r.depth_mm, pose, intr.cropped(box), self.model.ignore_regions)
-        support, seen, visible = visible_check(frame, r.depth_mm, box, tolerance_mm, ignored)
         x0, y0, x1, y1 = box
-        cd = _colour_distance(frame.rgb[y0:y1, x0:x1], r.rgb, r.depth_mm, frame.depth_mm[y0:y1, x0:x1],
-                              tolerance_mm, self.config.max_channel_gain)
+        sub = RGBDFrame(frame.rgb[y0:y1, x0:x1], frame.depth_mm[y0:y1, x0:x1], intr.cropped(box))
+        r = self.renderer.render(pose, sub.intrinsics)
+        ignored = ignore_mask(r.depth_mm, pose, sub.intrinsics, self.model.ignore_regions)
+        support, seen, visible = visible_check(sub, r.depth_mm, tolerance_mm, ignored)
+        cd = colour_distance(sub, r.rgb, r.depth_mm, tolerance_mm, max_channel_gain=self.config.max_channel_gain,
+                             robust=True)
         colour = float(np.exp(-cd / self.config.colour_scale)) if np.isfinite(cd) else 0.0
         score = support * min(seen / self.config.min_visible, 1.0) * colour
         rows, cols = np.nonzero(visible)
@@ -336,14 +338,13 @@ class ClutterDetector:
         from twinspect.core.geometry import grow_box
         from twinspect.pose.cloud import prepare_target
         from twinspect.pose.refine import safe_refine
-        from twinspect.pose.settings import InitialPoseConfig
         from twinspect.render.base import projected_box
 
         intr = frame.intrinsics
         box = projected_box(self.model, pose, intr)
         if box is None:
             return None
-        icp = InitialPoseConfig().short_icp
+        icp = self._icp
         crop = grow_box(box, icp.box_margin_px, intr.shape)
         x0, y0, x1, y1 = crop
         d = self.model.diameter_mm
@@ -365,33 +366,3 @@ class ClutterDetector:
         if res is None:
             return None
         return self._score(frame, res.estimate, tolerance_mm)
-
-
-def _colour_distance(rgb: np.ndarray, albedo: np.ndarray, render_depth: np.ndarray, depth: np.ndarray,
-                     tolerance_mm: float, max_channel_gain: float, lightness_weight: float = 0.3) -> float:
-    """Median CIELAB distance between the frame and the rendered albedo where the depth agrees, after a gain per
-    channel (the lighting and the camera's white balance) held within ``max_channel_gain`` of their mean, so a
-    blue model cannot be turned yellow; inf when fewer than 20 pixels compare."""
-    import cv2
-
-    m = (render_depth > 0) & (depth > 0) & (np.abs(depth - render_depth) < tolerance_mm)
-    if np.count_nonzero(m) < 20:
-        return float("inf")
-    f = rgb[m].astype(np.float32) / 255.0
-    a = albedo[m].astype(np.float32) / 255.0
-    gain = (f * a).sum(0) / np.maximum((a * a).sum(0), 1e-6)
-    mean = float(gain.mean())
-    gain = np.clip(gain, mean / max_channel_gain, mean * max_channel_gain)
-    lab_f = cv2.cvtColor(f[None], cv2.COLOR_RGB2Lab)[0]
-    lab_a = cv2.cvtColor(np.clip(a * gain, 0.0, 1.0)[None], cv2.COLOR_RGB2Lab)[0]
-    d = lab_f - lab_a
-    d[:, 0] *= lightness_weight
-    return float(np.median(np.linalg.norm(d, axis=1)))  # neighbours' pixels at the rim do not count
-
-
-def _iou(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
-    ix = max(0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union else 0.0

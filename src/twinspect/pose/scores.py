@@ -46,12 +46,17 @@ def depth_score(frame: RGBDFrame, render_depth: np.ndarray, object_mask: np.ndar
 
 
 def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.ndarray, tolerance_mm: float = 5.0,
-                    lightness_weight: float = 0.3, stride: int = 1) -> float:
+                    lightness_weight: float = 0.3, stride: int = 1, max_channel_gain: float | None = None,
+                    robust: bool = False) -> float:
     """Mean CIELAB distance between the rendered albedo and the frame where both see the model's surface.
 
     The albedo is first scaled by a per-channel gain (least squares over the pixels), since the frame is lit;
     L* is weighted by ``lightness_weight``. Only every ``stride``-th pixel (both axes) is compared (2 = a quarter
     of the work, for ranking hypotheses). Returns inf when no pixel is comparable.
+
+    ``max_channel_gain``: each channel's gain is held within this factor of the channels' mean gain (the white
+    balance, not a repainting: a one-colour blue model cannot be made yellow); None leaves the gains free.
+    ``robust``: the median distance instead of the mean (neighbours' pixels at the model's rim do not count).
     """
     import cv2
 
@@ -67,12 +72,16 @@ def colour_distance(frame: RGBDFrame, render_rgb: np.ndarray, render_depth: np.n
     f = frame.rgb[win][m].astype(np.float32) / 255.0
     a = render_rgb[win][m].astype(np.float32) / 255.0
     gain = (f * a).sum(0) / np.maximum((a * a).sum(0), 1e-6)
+    if max_channel_gain is not None:
+        mean = float(gain.mean())
+        gain = np.clip(gain, mean / max_channel_gain, mean * max_channel_gain)
     a = np.clip(a * gain, 0.0, 1.0)
     lab_f = cv2.cvtColor(f[None], cv2.COLOR_RGB2Lab)[0]
     lab_a = cv2.cvtColor(a[None], cv2.COLOR_RGB2Lab)[0]
     d = lab_f - lab_a
     d[:, 0] *= lightness_weight
-    return float(np.mean(np.linalg.norm(d, axis=1)))
+    dist = np.linalg.norm(d, axis=1)
+    return float(np.median(dist) if robust else np.mean(dist))
 
 
 def render_check(frame: RGBDFrame, render_depth: np.ndarray, tolerance_mm: float, erode_px: int = 0

@@ -173,6 +173,22 @@ def test_factory_builds_the_onnx_backend(constant_detector, cube):
     assert len(det.detect_image(np.zeros((64, 64, 3), np.uint8))) == 1
 
 
+def test_a_multi_class_detector_keeps_the_models_class(tmp_path, cube):
+    from dataclasses import replace
+
+    from twinspect.detect.onnx import OnnxDetector
+
+    # one box per class, both confident: the model's class alone survives
+    _constant_yolo(tmp_path / "detector.onnx", 64, _head([[16, 16, 8, 8], [48, 48, 8, 8]], [[0.9, 0.0], [0.0, 0.8]]))
+    _detector_json(tmp_path, 64, names=("ape", "can"))
+    image = np.zeros((64, 64, 3), np.uint8)
+    assert [d.label for d in OnnxDetector(tmp_path / "detector.onnx").detect_image(image)] == ["ape", "can"]
+    can = OnnxDetector(tmp_path / "detector.onnx", replace(cube, name="can"))
+    assert [(d.label, d.bbox_xyxy) for d in can.detect_image(image)] == [("can", (44, 44, 52, 52))]
+    with pytest.raises(DetectionError, match=r"knows the classes \['ape', 'can'\], not the model 'duck'"):
+        OnnxDetector(tmp_path / "detector.onnx", replace(cube, name="duck"))
+
+
 def test_missing_onnx_file(tmp_path):
     from twinspect.detect.onnx import OnnxDetector
 

@@ -58,7 +58,7 @@ def test_samples_have_exact_boxes(randomizer):
         # the box is the visible-pixel box: the model rendered alone covers at least the box' edge rows/columns
         x0, y0, x1, y1 = s.box_xyxy
         assert 0 <= x0 < x1 <= 128 and 0 <= y0 < y1 <= 96
-        alone = randomizer._object.render(s.pose, s.intrinsics).mask
+        alone = randomizer._objects[0].render(s.pose, s.intrinsics).mask
         assert alone[:, x0].any() and alone[:, x1 - 1].any() and alone[y0].any() and alone[y1 - 1].any()
         assert SMALL.min_visible - 1e-9 <= s.visible_fraction <= 1.0
     assert boxes >= 9
@@ -126,3 +126,56 @@ def test_write_dataset_refuses_a_foreign_folder(tmp_path, motor):
     (tmp_path / "mine.txt").write_text("keep me")
     with pytest.raises(TwinspectError, match="holds no dataset.json"):
         write_yolo_dataset(tmp_path, motor, 2, imgsz=64, config=SMALL)
+
+
+# ----------------------------------------------------------------------------------------------- several models
+@pytest.fixture(scope="module")
+def two_models():
+    from dataclasses import replace
+
+    import trimesh
+
+    from twinspect.cad.model import Part, TwinModel
+
+    box = trimesh.creation.box(extents=(40.0, 30.0, 20.0))
+    v = np.asarray(box.vertices, np.float32)
+    v[:, 2] -= v[:, 2].min()
+    block = TwinModel(v, np.asarray(box.faces), np.full((len(v), 3), (200, 40, 40), np.uint8),
+                      np.zeros(len(box.faces), np.int16), (Part(0, "block", "block", (200, 40, 40)),), name="block")
+    return [replace(motor_like_model(), name="motor"), block]
+
+
+def test_several_models_are_labelled_by_class(two_models):
+    cfg = RandomizationConfig(width=160, height=120, object_size=(0.2, 0.5), negative_p=0.0, distractors=(0, 1))
+    from twinspect.render import create_renderer
+
+    alone = [create_renderer(m, "moderngl") for m in two_models]
+    classes_seen, both = set(), 0
+    with DomainRandomizer(two_models, cfg) as dr:
+        assert dr.models == two_models
+        for seed in range(10):
+            s = dr.sample(np.random.default_rng(seed))
+            ids = [o.class_id for o in s.objects]
+            assert len(ids) == len(set(ids)) and set(ids) <= {0, 1}
+            classes_seen |= set(ids)
+            both += len(ids) == 2
+            for o in s.objects:
+                x0, y0, x1, y1 = o.box_xyxy
+                assert 0 <= x0 < x1 <= 160 and 0 <= y0 < y1 <= 120
+                assert cfg.label_min_visible <= o.visible_fraction <= 1.0
+                # the box holds this model's visible pixels: it lies inside the box of the model rendered alone
+                fx0, fy0, fx1, fy1 = mask_box(alone[o.class_id].render(o.pose, s.intrinsics).mask)
+                assert fx0 <= x0 and fy0 <= y0 and x1 <= fx1 and y1 <= fy1
+    for r in alone:
+        r.close()
+    assert classes_seen == {0, 1} and both >= 3
+
+
+def test_dataset_of_several_models(tmp_path, two_models):
+    cfg = RandomizationConfig(width=96, height=72, object_size=(0.2, 0.5), negative_p=0.0)
+    ds = write_yolo_dataset(tmp_path / "ds", two_models, 6, imgsz=64, seed=2, config=cfg, val_fraction=0.3)
+    assert "names:\n  0: \"motor\"\n  1: \"block\"\n" in ds.data_yaml.read_text()
+    lines = [ln for f in sorted((tmp_path / "ds" / "labels").rglob("*.txt")) for ln in f.read_text().splitlines()]
+    assert len(lines) == ds.n_boxes > 6 and {ln.split()[0] for ln in lines} == {"0", "1"}
+    with pytest.raises(TwinspectError, match="distinct"):
+        write_yolo_dataset(tmp_path / "bad", [two_models[0], two_models[0]], 2, imgsz=64, config=cfg)

@@ -15,7 +15,13 @@ def pose(
                                       help="Rotation error: angle uniform in [0, max] deg."),
     max_trans_mm: float = typer.Option(10.0, "--max-trans-mm", min=0.0,
                                        help="Translation error: length uniform in [0, max] mm."),
-    scene: str = typer.Option("synthetic", help="synthetic (motor-like scenes) or lmo (the LM-O can, real depth)."),
+    scene: str = typer.Option("synthetic", help="synthetic (motor-like scenes), lmo (the LM-O can, real depth), or "
+                                                "with --initial global a BOP scene folder of several objects "
+                                                "(DATASET/test/NNNNNN): each object from scratch against its GT."),
+    detector: str = typer.Option("auto", help="With --scene PATH: the detector of the first frame (auto, clutter, "
+                                              "plane or onnx:PATH), as for inspect."),
+    min_visible: float = typer.Option(0.9, min=0.0, max=1.0, help="With --scene PATH: objects at least this "
+                                                                  "visible (BOP visib_fract)."),
     initial: str = typer.Option("perturb",
                                 help="perturb: refine perturbed GT poses; global: initial pose from scratch."),
     frames: int | None = typer.Option(None, min=1,
@@ -38,7 +44,13 @@ def pose(
 
     # TwinspectError: run_cli turns it into one line on stderr and exit code 2
     if scene not in ("synthetic", "lmo"):
-        raise TwinspectError(f"--scene must be synthetic or lmo, got {scene!r}")
+        if not Path(scene).is_dir():
+            raise TwinspectError(f"--scene must be synthetic, lmo or a BOP scene folder, got {scene!r} (no such "
+                                 f"folder)")
+        if initial != "global":
+            raise TwinspectError("--scene PATH needs --initial global (the first frame from scratch, per object)")
+        _scene_initial(Path(scene), detector, min_visible, json_out, quiet)
+        return
     if initial not in ("perturb", "global"):
         raise TwinspectError(f"--initial must be perturb or global, got {initial!r}")
     if initial == "global" and scene != "synthetic":
@@ -59,6 +71,32 @@ def pose(
     if quiet:
         return
     _print_report(report)
+
+
+def _scene_initial(scene: Path, detector: str, min_visible: float, json_out: bool, quiet: bool) -> None:
+    """``bench pose --initial global --scene PATH``: every object of a real BOP scene from scratch."""
+    from rich.table import Table
+
+    from twinspect.bench.scene import bench_initial_scene
+
+    with progress_bar(quiet or json_out) as update:
+        report = bench_initial_scene(scene, detector, min_visible=min_visible, progress=update)
+    if json_out:
+        print_json(report)
+        return
+    if quiet:
+        return
+    s = report["summary"]
+    t = Table(title=f"first frame from scratch ({detector}) on {scene}: {s['posed']} of {s['objects']} posed within "
+                    f"10 % of the diameter, {s['same_verdicts']} with the ground-truth pose's verdicts, "
+                    f"{s['seconds_median']:.2f} s median")
+    for c in ("image", "object", "visible", "box IoU", "metric", "error mm", "limit mm", "verdicts", "same", "s"):
+        t.add_column(c)
+    for r in report["objects"]:
+        t.add_row(str(r["im_id"]), str(r["obj_id"]), f"{r['visible']:.2f}", f"{r['iou']:.3f}", r["metric"],
+                  "-" if r["error_mm"] is None else f"{r['error_mm']:.1f}", f"{r['limit_mm']:.1f}",
+                  ",".join(r["verdicts"]), str(r["same_verdicts_as_gt_pose"]), f"{r['seconds']:.2f}")
+    console.print(t)
 
 
 def _peer_names(peers: str, known: tuple[str, ...], initial: str) -> tuple[str, ...]:

@@ -59,7 +59,11 @@ class ClutterDetectorConfig:
         Proposals turned about the plane normal in ``turn_step_deg`` steps (the best turn kept), refined by a short
         ICP and scored again.
     keep : int
-        Detections returned (best first).
+        Detections returned at most (best first).
+    rival : float
+        A detection after the best is returned only when it scores at least this share of the best: a rival
+        worth trying when the best's pose does not fit, not a clearly worse explanation (on LM-O the wrong
+        places of a missed object score about 0.4-0.55 against 0.73-0.77 for the found objects).
     tolerance_mm : float
         Depth agreement of the render-and-compare score (grown by the sensor's noise and step where measured).
     colour_scale : float
@@ -87,6 +91,7 @@ class ClutterDetectorConfig:
     verify: int = 6
     turn_step_deg: float = 30.0
     keep: int = 3
+    rival: float = 0.8
     tolerance_mm: float = 5.0
     colour_scale: float = 20.0
     max_channel_gain: float = 1.5
@@ -99,7 +104,7 @@ class ClutterDetectorConfig:
         check_positive(self, "plane_distance_mm", "cell_fraction", "min_cell_px", "yaw_step_deg", "turn_step_deg",
                        "tolerance_mm",
                        "colour_scale", "max_channel_gain")
-        check_fractions(self, "min_plane_fraction", "colour_weight", "min_visible", "min_score")
+        check_fractions(self, "min_plane_fraction", "colour_weight", "min_visible", "min_score", "rival")
         check_ints(self, "ransac_iterations", "max_plane_points", "max_cells", "proposals", "verify", "keep",
                    "colour_bins", "surface_samples", minimum=1)
         check_ints(self, "seed")
@@ -224,6 +229,8 @@ class ClutterDetector:
         ranked = sorted((h for h in refined if h is not None and h.score >= cfg.min_score), key=lambda h: -h.score)
         out: list[Detection] = []
         for h in ranked:
+            if out and h.score < cfg.rival * out[0].score:
+                break
             if h.box is None or (out and box_iou(np.array(h.box), np.array([d.bbox_xyxy for d in out])).max() > 0.5):
                 continue
             out.append(Detection(h.box, h.score, box_mask(h.box, intr.shape), self.model.name, pose_hint=h.pose))

@@ -151,7 +151,9 @@ class OnnxDetector:
     path : path
         The ``.onnx`` file; ``detector.json`` must lie in the same folder and name it in ``model``.
     model : TwinModel, optional
-        The object to find (given by :func:`twinspect.detect.create_detector`; recorded, not needed).
+        The object to find (given by :func:`twinspect.detect.create_detector`). With a detector of several
+        classes, :meth:`detect` keeps the boxes of the class named as the model (``model.name``); a model the
+        detector has no class for is an error. A one-class detector reports its boxes whatever the name.
     config : OnnxDetectorConfig, optional
 
     Raises
@@ -178,6 +180,15 @@ class OnnxDetector:
             )
         self._session = _open_session(self.path, self.config.threads, self.config.spinning)
         self._input_name = self._check_io()
+        self.class_id: int | None = None  # the class detect() keeps (None: all)
+        names = self.info.class_names
+        if model is not None and len(names) > 1:
+            if model.name not in names:
+                raise DetectionError(
+                    f"{self.path}: the detector knows the classes {list(names)}, not the model {model.name!r}; "
+                    f"train it with this model (train-detector --model, repeatable) or name the model as its class"
+                )
+            self.class_id = names.index(model.name)
 
     @property
     def imgsz(self) -> int:
@@ -232,11 +243,14 @@ class OnnxDetector:
         return OnnxPrediction(boxes, scores[keep], classes[keep], 1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2))
 
     def detect_image(self, image: np.ndarray) -> list[Detection]:
-        """Detections in an (H, W, 3) uint8 RGB image, best first, with rectangular box masks."""
+        """Detections in an (H, W, 3) uint8 RGB image, best first, with rectangular box masks; only the model's
+        class when the detector has several (see the class docstring)."""
         pred = self.predict(image)
         h, w = np.asarray(image).shape[:2]
         out = []
         for box, score, cls in zip(pred.boxes_xyxy, pred.scores, pred.class_ids, strict=True):
+            if self.class_id is not None and int(cls) != self.class_id:
+                continue
             x0, y0, x1, y1 = (int(round(v)) for v in box)
             x0, y0 = min(max(x0, 0), w - 1), min(max(y0, 0), h - 1)
             x1, y1 = min(max(x1, x0 + 1), w), min(max(y1, y0 + 1), h)

@@ -221,8 +221,14 @@ class InspectConfig:
         Twin render backend.
     detector : str
         ``"auto"`` (training-free: the support-plane detector, and the clutter detector when it finds nothing
-        or no pose fits its best box), ``"plane"``, ``"clutter"`` (training-free, for objects among others:
-        :mod:`~twinspect.detect.clutter`) or ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
+        or no pose fits its best box; the clutter detector first in clutter, see ``auto_rival``), ``"plane"``,
+        ``"clutter"`` (training-free, for objects among others: :mod:`~twinspect.detect.clutter`) or
+        ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
+    auto_rival : float
+        With ``detector="auto"``: when the support-plane detector's second candidate scores at least this share of
+        its best, several things of the model's size stand on the plane and its size match cannot tell them
+        apart; the clutter detector (shape, colour, render-and-compare) then goes first and the plane detector's
+        best box is tried after it.
     detect : PlaneDetectorConfig
         Settings of the support-plane detector (ignored by a trained one).
     clutter : ClutterDetectorConfig
@@ -260,6 +266,7 @@ class InspectConfig:
     method: str = "twinspect"
     renderer: str = "moderngl"
     detector: str = "auto"
+    auto_rival: float = 0.5
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
     clutter: ClutterDetectorConfig = field(default_factory=ClutterDetectorConfig)
     initial: InitialPoseConfig = field(default_factory=InitialPoseConfig)
@@ -284,6 +291,7 @@ class InspectConfig:
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
         check_ints(self, "search_max_pixels", "close_icp_scales")
+        check_fractions(self, "auto_rival")
         if not isinstance(self.window, bool):
             raise ConfigError(f"InspectConfig.window must be true or false, got {self.window!r}")
         if not isinstance(self.detector, str):

@@ -160,22 +160,56 @@ class Inspector:
             self._clutter = ClutterDetector(light, renderer, self.config.clutter)
         return self._clutter
 
+    def detect(self, frame: RGBDFrame) -> list[Detection]:
+        """The detections the first frame starts from, best first, at ``frame``'s resolution: the configured
+        detector's on the search frame (with ``detector="auto"``, the first of :meth:`_detection_rounds` that
+        finds something)."""
+        from twinspect.inspect.window import decimate_frame, search_stride
+
+        stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
+        small = decimate_frame(frame, stride)
+        for _, dets in self._detection_rounds(small, {}):
+            if dets:
+                return [d if stride == 1 else _full_resolution(d, stride, frame.intrinsics.shape) for d in dets]
+        return []
+
+    def _detection_rounds(self, small: RGBDFrame, timings: dict[str, float]
+                          ) -> Iterator[tuple[Detector, list[Detection]]]:
+        """The detectors in the order they are tried, each with its detections on ``small`` (run when reached).
+
+        One round, the configured detector, unless ``detector="auto"``: then the support-plane detector and the
+        clutter detector, the clutter detector first when the plane detector's candidates are rivals (its second
+        scores at least ``config.auto_rival`` of its best: several things of the model's size on the plane)."""
+
+        def run(detector: Detector) -> list[Detection]:
+            t0 = time.perf_counter()
+            dets = detector.detect(small)
+            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
+            return dets
+
+        first = run(self.detector)
+        if self.config.detector != "auto" or self._given_detector is not None:
+            yield self.detector, first
+            return
+        rivals = len(first) > 1 and first[1].score >= self.config.auto_rival * first[0].score
+        if not rivals:
+            yield self.detector, first
+        clutter = self.clutter_detector()
+        yield clutter, run(clutter)
+        if rivals:
+            yield self.detector, first
+
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
-        """Detect, then the initial pose from the best detection; with ``detector="auto"``, when the support-plane
-        detector finds nothing or no pose fits its best box, the clutter detector's best few are tried in turn."""
+        """Detect, then the initial pose from the best detection, detector by detector
+        (:meth:`_detection_rounds`): the best box of the plane detector (or a trained one), the best ``keep``
+        of the clutter detector, until a pose fits."""
         from twinspect.inspect.window import decimate_frame, search_stride
 
         stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
         small = decimate_frame(frame, stride)  # the frame itself at VGA
-        detectors = [self.detector]
-        if self.config.detector == "auto" and self._given_detector is None:
-            detectors.append(self.clutter_detector())
         out = _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
-        for detector in detectors:
-            t0 = time.perf_counter()
-            dets = detector.detect(small)
-            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
-            tries = dets[:1] if detector is self.detector else dets[: self.config.clutter.keep]
+        for detector, dets in self._detection_rounds(small, timings):
+            tries = dets[: self.config.clutter.keep] if detector is self._clutter else dets[:1]
             for det in tries:
                 out = self._pose_from(frame, small, stride, det, timings)
                 if out.status == "ok" or out.status == "ambiguous":

@@ -89,8 +89,10 @@ def _transform(solid, T: np.ndarray):
 def plate_solid(p: MotorParams):
     from manifold3d import Manifold
 
-    plate = Manifold.cylinder(p.plate_height_mm, p.plate_radius_mm, circular_segments=96)
-    hub = Manifold.cylinder(p.hub_height_mm, p.hub_radius_mm, circular_segments=48).translate(
+    from twinspect.synth.parts import cylinder
+
+    plate = cylinder(p.plate_height_mm, p.plate_radius_mm, 96)
+    hub = cylinder(p.hub_height_mm, p.hub_radius_mm, 48).translate(
         [0, 0, p.plate_height_mm])
     a, b, _ = p.coil_size_mm
     cl = p.slot_clearance_mm

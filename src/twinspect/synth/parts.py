@@ -105,6 +105,16 @@ def transform_points(T: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.asarray(v, np.float64) @ np.asarray(T[:3, :3]).T + np.asarray(T[:3, 3])
 
 
+def cylinder(height: float, radius: float, segments: int) -> Manifold:
+    """A manifold cylinder (base at z = 0, axis z) of ``segments`` sides, mm.
+
+    The segment count is passed by position: manifold3d 3.x names it ``circular_segments``, 4.x ``quality``.
+    """
+    from manifold3d import Manifold
+
+    return Manifold.cylinder(float(height), float(radius), -1.0, int(segments))
+
+
 def manifold_arrays(solid: Manifold) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (float64, mm) and faces (int64) of a manifold."""
     m = solid.to_mesh()
@@ -112,9 +122,14 @@ def manifold_arrays(solid: Manifold) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _solid(vertices: np.ndarray, faces: np.ndarray) -> Manifold | None:
+    import manifold3d
     from manifold3d import Error, Manifold, Mesh
 
-    solid = Manifold(Mesh(vert_properties=np.asarray(vertices, np.float32), tri_verts=np.asarray(faces, np.uint32)))
+    mesh = Mesh(vert_properties=np.asarray(vertices, np.float32), tri_verts=np.asarray(faces, np.uint32))
+    try:
+        solid = Manifold(mesh)
+    except getattr(manifold3d, "ManifoldError", ()):  # 4.x raises where 3.x sets a status
+        return None
     return solid if solid.status() == Error.NoError and not solid.is_empty() else None
 
 

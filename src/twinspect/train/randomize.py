@@ -1,15 +1,20 @@
-"""Domain-randomised training images of one CAD model, rendered by the twin renderer (paper §3.1, offline phase).
+"""Domain-randomised training images of CAD models, rendered by the twin renderer (paper §3.1, offline phase).
 
 One image: a random pinhole camera; the model either resting on a textured support plane (random yaw, camera
 elevation, distance and roll) or floating at a random orientation in front of a random background; distractor
 shapes (boxes, cylinders, spheres of random colours) around or in front of it; per-part colour jitter;
 Lambert + Blinn-Phong shading from depth normals under a random light, cast shadows on the plane, colour
 gains, gamma, blur and noise. The label is the exact box of the model's visible pixels (the renderer's mask).
+
+With several models (one class each) an image holds a random subset of them, standing side by side on the
+plane (touching, hiding each other) or floating: each one is the others' distractor, as in real clutter, and
+each is labelled whose visible share is at least ``label_min_visible``.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -19,9 +24,11 @@ from twinspect.cad.model import Part, TwinModel
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import TwinspectError
 from twinspect.core.pose import Pose
-from twinspect.train.textures import random_color, random_texture, value_noise
+from twinspect.train.lighting import shade
+from twinspect.train.textures import random_color, random_texture
 
-__all__ = ["RandomizationConfig", "SyntheticSample", "DomainRandomizer", "distractor_models", "mask_box"]
+__all__ = ["RandomizationConfig", "SampleObject", "SyntheticSample", "DomainRandomizer", "distractor_models",
+           "mask_box"]
 
 log = logging.getLogger(__name__)
 
@@ -49,9 +56,14 @@ class RandomizationConfig:
     distractors : (2,) int
         Number of distractor shapes, inclusive.
     negative_p : float
-        Probability of an image without the model (empty label).
+        Probability of an image without any model (empty label).
     min_visible : float
-        Distractors are dropped while the model's visible fraction would fall below this.
+        Distractors are dropped while a model's visible fraction would fall below this.
+    label_min_visible : float
+        With several models, a model is labelled when at least this share of its in-image pixels is visible
+        (the others, hidden by their neighbours, are left out of the label).
+    models_p : float
+        With several models, the probability that an image shows all of them (otherwise a uniform number).
     recolor_p : float
         Probability of repainting one random part in a random colour (colour / type defects look like this).
     part_gain : float
@@ -74,6 +86,8 @@ class RandomizationConfig:
     distractors: tuple[int, int] = (0, 6)
     negative_p: float = 0.05
     min_visible: float = 0.6
+    label_min_visible: float = 0.15
+    models_p: float = 0.5
     recolor_p: float = 0.2
     part_gain: float = 0.15
     shadow_p: float = 0.7
@@ -91,6 +105,31 @@ class RandomizationConfig:
             raise TwinspectError(f"hfov_deg must lie in (0, 170) degrees, got {self.hfov_deg}")
         if self.distractors[0] < 0 or self.distractors[1] < self.distractors[0]:
             raise TwinspectError(f"distractors must be (min, max) with 0 <= min <= max, got {self.distractors}")
+        for name in ("negative_p", "min_visible", "label_min_visible", "models_p", "plane_p"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise TwinspectError(f"{name} must be a fraction in [0, 1], got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class SampleObject:
+    """One labelled model in a training image.
+
+    Attributes
+    ----------
+    class_id : int
+        Index of the model in the randomizer's list.
+    box_xyxy : tuple of 4 int
+        Box of the model's visible pixels ``(x0, y0, x1, y1)``, end exclusive.
+    visible_fraction : float
+        Visible / unoccluded in-image model pixels (1 without occluders).
+    pose : Pose
+        Model-to-camera pose (mm).
+    """
+
+    class_id: int
+    box_xyxy: tuple[int, int, int, int]
+    visible_fraction: float
+    pose: Pose
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,20 +139,27 @@ class SyntheticSample:
     Attributes
     ----------
     rgb : (H, W, 3) uint8
-    box_xyxy : tuple of 4 int or None
-        Box of the model's visible pixels ``(x0, y0, x1, y1)``, end exclusive; None when the model is absent.
-    visible_fraction : float
-        Visible / unoccluded model pixels (1 without occluders; 0 when absent).
-    pose : Pose or None
-        Model-to-camera pose (mm).
+    objects : tuple of SampleObject
+        The labelled models (empty for a negative image).
     intrinsics : CameraIntrinsics
     """
 
     rgb: np.ndarray
-    box_xyxy: tuple[int, int, int, int] | None
-    visible_fraction: float
-    pose: Pose | None
+    objects: tuple[SampleObject, ...]
     intrinsics: CameraIntrinsics
+
+    @property
+    def box_xyxy(self) -> tuple[int, int, int, int] | None:
+        """The first labelled model's box (the model's, with one model); None when none is labelled."""
+        return self.objects[0].box_xyxy if self.objects else None
+
+    @property
+    def visible_fraction(self) -> float:
+        return self.objects[0].visible_fraction if self.objects else 0.0
+
+    @property
+    def pose(self) -> Pose | None:
+        return self.objects[0].pose if self.objects else None
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -195,32 +241,13 @@ def _look_at(eye, target, roll: float) -> Pose:
     return Pose(R, -R @ eye)
 
 
-def _normals(depth: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-facing unit normals (H, W, 3) float32 from central differences of the point map, and their validity."""
-    P = rays * depth[..., None]
-    du = np.zeros_like(P)
-    dv = np.zeros_like(P)
-    du[:, 1:-1] = P[:, 2:] - P[:, :-2]
-    dv[1:-1] = P[2:] - P[:-2]
-    n = np.empty_like(P)
-    n[..., 0] = du[..., 1] * dv[..., 2] - du[..., 2] * dv[..., 1]
-    n[..., 1] = du[..., 2] * dv[..., 0] - du[..., 0] * dv[..., 2]
-    n[..., 2] = du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0]
-    norm = np.sqrt(np.einsum("ijk,ijk->ij", n, n))
-    jump = np.maximum(np.abs(du[..., 2]), np.abs(dv[..., 2])) < 0.1 * depth
-    valid = (depth > 0) & (norm > 1e-12) & jump
-    sign = np.where(np.einsum("ijk,ijk->ij", n, P) > 0, -1.0, 1.0).astype(np.float32)
-    n *= (sign / np.maximum(norm, 1e-12))[..., None]
-    return n, valid
-
-
 class DomainRandomizer:
-    """Renders domain-randomised images of ``model``; holds one renderer per mesh (reuse it for many images).
+    """Renders domain-randomised images of one or several models; holds one renderer per mesh (reuse it).
 
     Parameters
     ----------
-    model : TwinModel
-        The object to detect; its model z axis is "up" when it rests on the support plane.
+    model : TwinModel or sequence of TwinModel
+        The objects to detect, one class each (class id = position); model z is "up" on the support plane.
     config : RandomizationConfig, optional
     backend : str
         Render backend (see :func:`twinspect.render.create_renderer`).
@@ -228,21 +255,25 @@ class DomainRandomizer:
         Fixes the distractor shapes (the images draw from the generator passed to :meth:`sample`).
     """
 
-    def __init__(self, model: TwinModel, config: RandomizationConfig | None = None, backend: str = "moderngl",
-                 seed: int = 0) -> None:
+    def __init__(self, model: TwinModel | Sequence[TwinModel], config: RandomizationConfig | None = None,
+                 backend: str = "moderngl", seed: int = 0) -> None:
         from twinspect.render import create_renderer
 
-        self.model = model
+        self.models = [model] if isinstance(model, TwinModel) else list(model)
+        if not self.models:
+            raise TwinspectError("DomainRandomizer needs at least one model")
+        self.model = self.models[0]
         self.config = config if config is not None else RandomizationConfig()
-        self._diameter = float(model.diameter_mm)
-        self._object = create_renderer(model, backend)
-        self._plane = create_renderer(_plane_model(40.0 * self._diameter), backend)
+        diameters = [float(m.diameter_mm) for m in self.models]
+        self._diameter = float(np.median(diameters))
+        self._objects = [create_renderer(m, backend) for m in self.models]
+        self._plane = create_renderer(_plane_model(40.0 * max(diameters)), backend)
         shapes = distractor_models(self._diameter, np.random.default_rng([seed, 2718]))
         self._distractors = [create_renderer(m, backend) for m in shapes]
         self._rays: dict[tuple[float, float, float, float, int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def close(self) -> None:
-        for r in (self._object, self._plane, *self._distractors):
+        for r in (*self._objects, self._plane, *self._distractors):
             r.close()
 
     def __enter__(self):
@@ -261,10 +292,10 @@ class DomainRandomizer:
         cy = (h - 1) / 2 + rng.uniform(-0.03, 0.03) * h
         return CameraIntrinsics(fx, fy, cx, cy, w, h)
 
-    def _distance(self, rng: np.random.Generator, intr: CameraIntrinsics) -> float:
+    def _distance(self, rng: np.random.Generator, intr: CameraIntrinsics, diameter: float) -> float:
         lo, hi = self.config.object_size
         frac = np.exp(rng.uniform(np.log(lo), np.log(hi)))
-        return float(intr.fx * self._diameter / (frac * min(intr.width, intr.height)))
+        return float(intr.fx * diameter / (frac * min(intr.width, intr.height)))
 
     def _recentre(self, rng: np.random.Generator, intr: CameraIntrinsics) -> Pose:
         """A camera rotation that moves the optical axis' image point to a random pixel."""
@@ -274,31 +305,77 @@ class DomainRandomizer:
         d = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
         return Pose(_align_z_to(d / np.linalg.norm(d)), np.zeros(3))
 
+    def _chosen(self, rng: np.random.Generator) -> list[int]:
+        """Which models one image shows (all of one; with several, all or a uniform number), in random order."""
+        n = len(self.models)
+        if n == 1:
+            return [0]
+        k = n if rng.random() < self.config.models_p else int(rng.integers(1, n + 1))
+        return [int(i) for i in rng.permutation(n)[:k]]
+
+    def _on_plane(self, rng: np.random.Generator, chosen: list[int]) -> list[np.ndarray]:
+        """Plane positions (x, y mm) of the chosen models: side by side, their footprint circles 60-100 % apart."""
+        radii = []
+        for i in chosen:
+            lo, hi = self.models[i].bounds_mm
+            radii.append(0.5 * float(np.hypot(*(hi - lo)[:2])))
+        spots = [np.zeros(2)]
+        for j in range(1, len(chosen)):
+            spread = 1.2 * float(np.sqrt(np.sum(np.square(radii[: j + 1]))))
+            best, best_gap = spots[0], -np.inf
+            for _ in range(30):
+                a, r = rng.uniform(0, 2 * np.pi), spread * np.sqrt(rng.random())
+                xy = np.array([r * np.cos(a), r * np.sin(a)])
+                gap = min(np.linalg.norm(xy - spots[m]) / (radii[j] + radii[m]) for m in range(j))
+                if gap >= rng.uniform(0.6, 1.0):
+                    best = xy
+                    break
+                if gap > best_gap:
+                    best, best_gap = xy, gap
+            spots.append(best)
+        return spots
+
     def _placements(self, rng: np.random.Generator, intr: CameraIntrinsics):
-        """(world_to_camera or None, object_to_camera, distractor poses in the camera) for one image."""
+        """(world_to_camera or None, [(model index, object_to_camera)], distractor poses) for one image."""
         cfg = self.config
-        lo, hi = self.model.bounds_mm
-        centre = (lo + hi) / 2
-        dist = self._distance(rng, intr)
+        chosen = self._chosen(rng)
+        first = self.models[chosen[0]]
+        D = float(first.diameter_mm) if len(self.models) == 1 else self._diameter
+        dist = self._distance(rng, intr, D)
         shift = self._recentre(rng, intr)
         n_dis = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
-        D = self._diameter
         if rng.random() < cfg.plane_p:
-            R = _rot_z(rng.uniform(0, 2 * np.pi))
-            o2w = Pose(R, -R @ np.array([centre[0], centre[1], lo[2]]))
-            target = np.array([0.0, 0.0, centre[2] - lo[2]])
+            objects = []
+            for i, xy in zip(chosen, self._on_plane(rng, chosen), strict=True):
+                lo, hi = self.models[i].bounds_mm
+                centre = (lo + hi) / 2
+                R = _rot_z(rng.uniform(0, 2 * np.pi))
+                base = np.array([centre[0], centre[1], lo[2]])
+                objects.append((i, Pose(R, np.array([xy[0], xy[1], 0.0]) - R @ base)))
+            lo, hi = first.bounds_mm
+            target = np.array([0.0, 0.0, (hi[2] - lo[2]) / 2])  # the first model's centre: in view
             el, az = np.deg2rad(rng.uniform(*cfg.elevation_deg)), rng.uniform(0, 2 * np.pi)
             eye = target + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
             w2c = shift @ _look_at(eye, target, np.deg2rad(rng.uniform(-cfg.roll_deg, cfg.roll_deg)))
             dis = []
             for _ in range(n_dis):
                 k = int(rng.integers(len(self._distractors)))
-                a, r = rng.uniform(0, 2 * np.pi), rng.uniform(0.6, 2.5) * D
+                a, r = rng.uniform(0, 2 * np.pi), rng.uniform(0.6, 2.5) * D * max(1.0, np.sqrt(len(chosen)))
                 t_mm = np.array([r * np.cos(a), r * np.sin(a), 0.0])
                 dis.append((k, w2c @ Pose(_rot_z(rng.uniform(0, 2 * np.pi)), t_mm)))
-            return w2c, w2c @ o2w, dis
-        R = _random_rotation(rng)
-        o2c = shift @ Pose(R, np.array([0.0, 0.0, dist]) - R @ centre)
+            return w2c, [(i, w2c @ o2w) for i, o2w in objects], dis
+        objects = []
+        for n, i in enumerate(chosen):
+            lo, hi = self.models[i].bounds_mm
+            R = _random_rotation(rng)
+            if n == 0:
+                o2c = shift @ Pose(R, np.array([0.0, 0.0, dist]) - R @ ((lo + hi) / 2))
+            else:
+                z = dist * rng.uniform(0.8, 1.5)
+                u, v = rng.uniform(0, intr.width), rng.uniform(0, intr.height)
+                p = z * np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+                o2c = Pose(R, p - R @ ((lo + hi) / 2))
+            objects.append((i, o2c))
         dis = []
         for _ in range(n_dis):
             k = int(rng.integers(len(self._distractors)))
@@ -306,7 +383,7 @@ class DomainRandomizer:
             u, v = rng.uniform(0, intr.width), rng.uniform(0, intr.height)
             p = z * np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
             dis.append((k, Pose(_random_rotation(rng), p)))
-        return None, o2c, dis
+        return None, objects, dis
 
     # ------------------------------------------------------------------ one image
     def sample(self, rng: np.random.Generator) -> SyntheticSample:
@@ -314,8 +391,9 @@ class DomainRandomizer:
         cfg = self.config
         intr = self._camera(rng)
         h, w = intr.shape
-        w2c, o2c, dis = self._placements(rng, intr)
-        with_object = rng.random() >= cfg.negative_p
+        w2c, objects, dis = self._placements(rng, intr)
+        if rng.random() < cfg.negative_p:
+            objects = []
 
         depth = np.zeros((h, w), np.float32)
         albedo = self._texture(rng, h, w)  # background behind everything
@@ -327,20 +405,23 @@ class DomainRandomizer:
             albedo[pr.mask] = tex[pr.mask]
             label[pr.mask] = 1
 
-        obj = self._object.render(o2c, intr) if with_object else None
-        obj_area = int(obj.mask.sum()) if obj is not None else 0
-        occluded = np.zeros((h, w), bool)
+        renders = [self._objects[i].render(o2c, intr) for i, o2c in objects]
+        obj_depth = np.zeros((h, w), np.float32)  # the objects' own z-buffer (they hide each other)
+        for r in renders:
+            closer = r.mask & ((obj_depth == 0) | (r.depth_mm < obj_depth))
+            obj_depth[closer] = r.depth_mm[closer]
+        areas = [max(int(r.mask.sum()), 1) for r in renders]
+        occluded = [np.zeros((h, w), bool) for _ in renders]
         for k, pose in dis:
             if pose.t_mm[2] <= 0.05 * self._diameter:
                 continue  # behind (or at) the camera
             r = self._distractors[k].render(pose, intr)
             if not r.mask.any():
                 continue
-            if obj is not None and obj_area:
-                occ = occluded | (r.mask & obj.mask & (r.depth_mm < obj.depth_mm))
-                if occ.sum() > (1 - cfg.min_visible) * obj_area:
-                    continue
-                occluded = occ
+            occ = [o | (r.mask & ob.mask & (r.depth_mm < ob.depth_mm)) for o, ob in zip(occluded, renders, strict=True)]
+            if any(o.sum() > (1 - cfg.min_visible) * a for o, a in zip(occ, areas, strict=True)):
+                continue
+            occluded = occ
             col = random_color(rng, 20, 250)
             dal = np.broadcast_to(col, (h, w, 3))
             if rng.random() < 0.3:
@@ -350,18 +431,20 @@ class DomainRandomizer:
             albedo[closer] = dal[closer]
             label[closer] = 2
 
-        box, visible_fraction = None, 0.0
-        if obj is not None:
-            oal = self._object_albedo(rng, obj)
-            closer = obj.mask & ((depth == 0) | (obj.depth_mm <= depth))
-            depth[closer] = obj.depth_mm[closer]
+        found = []
+        for (i, o2c), r, area in zip(objects, renders, areas, strict=True):
+            oal = self._object_albedo(rng, self.models[i], r)
+            closer = r.mask & (r.depth_mm <= obj_depth) & ((depth == 0) | (r.depth_mm <= depth))
+            depth[closer] = r.depth_mm[closer]
             albedo[closer] = oal[closer]
             label[closer] = 3
-            box = mask_box(closer)
-            visible_fraction = float(closer.sum()) / max(obj_area, 1)
+            box, visible = mask_box(closer), float(closer.sum()) / area
+            if box is not None and (len(self.models) == 1 or visible >= cfg.label_min_visible):
+                found.append(SampleObject(i, box, visible, o2c))
 
-        rgb = self._shade(rng, albedo, depth, label, w2c, intr)
-        return SyntheticSample(rgb, box, visible_fraction, o2c if with_object else None, intr)
+        rays, view = self._pixel_rays(intr)
+        rgb = shade(rng, albedo, depth, label, w2c, intr, rays, view, self.config)
+        return SyntheticSample(rgb, tuple(found), intr)
 
     def _plane_texture(self, rng, depth, mask, w2c: Pose, intr: CameraIntrinsics) -> np.ndarray:
         """Albedo of the support plane: a random texture mapped in perspective through the plane coordinates."""
@@ -380,8 +463,8 @@ class DomainRandomizer:
         mx, my = maps
         return cv2.remap(tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
-    def _object_albedo(self, rng, render) -> np.ndarray:
-        n = len(self.model.parts)
+    def _object_albedo(self, rng, model: TwinModel, render) -> np.ndarray:
+        n = len(model.parts)
         g = self.config.part_gain
         gains = rng.uniform(1 - g, 1 + g, (n + 1, 3)).astype(np.float32) * np.float32(rng.uniform(1 - g, 1 + g))
         alb = render.rgb.astype(np.float32) * gains[render.part_id.astype(np.int64) + 1]
@@ -404,66 +487,3 @@ class DomainRandomizer:
         """A random texture drawn at half resolution and upsampled (they are smooth; 4x cheaper)."""
         small = random_texture(rng, max(h // 2, 8), max(w // 2, 8), **kwargs)
         return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-
-    def _shade(self, rng, albedo, depth, label, w2c: Pose | None, intr: CameraIntrinsics) -> np.ndarray:
-        """Light the albedo: ambient + Lambert + Blinn-Phong from depth normals, shadows, gains, blur, noise."""
-        cfg = self.config
-        h, w = depth.shape
-        rays, view = self._pixel_rays(intr)
-        normals, valid = _normals(depth, rays)
-        if w2c is not None:  # a light above the support plane, given in the camera frame
-            el, az = np.deg2rad(rng.uniform(25, 90)), rng.uniform(0, 2 * np.pi)
-            light = w2c.R @ np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        else:
-            light = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -rng.uniform(0.3, 1.5)])
-        light = (light / np.linalg.norm(light)).astype(np.float32)
-        ambient, diffuse = rng.uniform(0.2, 0.6), rng.uniform(0.4, 1.0)
-        ndl = np.clip(normals @ light, 0, 1)
-        shade = np.where(valid, ambient + diffuse * ndl, ambient + diffuse * 0.7).astype(np.float32)
-        half = view + light
-        half /= np.sqrt(np.einsum("ijk,ijk->ij", half, half))[..., None]
-        ndh = np.clip(np.einsum("ijk,ijk->ij", normals, half), 0, 1)
-        spec = np.float32(rng.uniform(0.0, 0.5)) * ndh ** np.float32(rng.uniform(8, 60))
-        spec[~valid] = 0
-        if w2c is not None and rng.random() < cfg.shadow_p:
-            shade *= 1 - rng.uniform(0.3, 0.7) * self._shadow(depth, label, rays, w2c, light, intr)
-        shade[label == 0] = rng.uniform(0.6, 1.1)  # the background texture: its own brightness, unlit
-        shade *= 1 + rng.uniform(0.0, 0.3) * (value_noise(rng, h, w, octaves=1, base_cells=2) - 0.5)
-        tint = rng.uniform(0.85, 1.15, 3).astype(np.float32)
-        img: np.ndarray = albedo * shade[..., None] * tint + 255.0 * spec[..., None]
-        img = 255.0 * np.clip(img / 255.0 * rng.uniform(0.7, 1.3), 0, 1) ** rng.uniform(0.8, 1.25)
-        if rng.random() < cfg.blur_p:
-            img = cv2.GaussianBlur(img, (0, 0), rng.uniform(*cfg.blur_sigma_px))
-        elif rng.random() < 0.1:  # motion blur
-            k = int(rng.integers(3, 9))
-            kern: np.ndarray = np.zeros((k, k), np.float32)
-            kern[k // 2] = 1.0 / k
-            rot = cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1.0)
-            kern = cv2.warpAffine(kern, rot, (k, k))
-            img = cv2.filter2D(img, -1, kern / max(kern.sum(), 1e-6))
-        sigma = rng.uniform(*cfg.noise_sigma)
-        if sigma > 0:
-            img += np.float32(sigma) * rng.standard_normal(img.shape, dtype=np.float32)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
-
-    def _shadow(self, depth, label, rays, w2c: Pose, light, intr: CameraIntrinsics) -> np.ndarray:
-        """(H, W) float32 soft shadow mask on the support plane: caster points projected along the light."""
-        casters = label >= 2
-        if not casters.any():
-            return np.zeros(depth.shape, np.float32)
-        pts = (rays * depth[..., None])[casters].astype(np.float64)
-        n_cam = w2c.R[:, 2]  # plane normal (world z) in the camera
-        height = (pts - w2c.t_mm) @ n_cam  # signed height above the plane (plane passes through world origin)
-        cos = float(light @ n_cam)
-        if cos <= 1e-3:
-            return np.zeros(depth.shape, np.float32)
-        on_plane = pts - (height / cos)[:, None] * light[None, :]
-        ok = on_plane[:, 2] > 1e-3
-        uv = intr.project(on_plane[ok])
-        u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
-        inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height)
-        m = np.zeros(depth.shape, np.uint8)
-        m[v[inside], u[inside]] = 255
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
-        soft = cv2.GaussianBlur(m.astype(np.float32) / 255.0, (0, 0), 1.5)
-        return np.where(label == 1, soft, 0).astype(np.float32)

@@ -20,6 +20,7 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -29,7 +30,7 @@ from twinspect.cad.model import TwinModel
 from twinspect.core.errors import BackendUnavailableError, TwinspectError
 from twinspect.io.atomic import write_json
 from twinspect.train.randomize import RandomizationConfig
-from twinspect.train.yolo_dataset import YoloDataset, write_yolo_dataset
+from twinspect.train.yolo_dataset import YoloDataset, class_names, write_yolo_dataset
 
 __all__ = ["TrainConfig", "TrainResult", "train_detector", "export_onnx", "write_detector_json", "TRAIN_EXTRA_HINT"]
 
@@ -75,7 +76,7 @@ class TrainConfig:
         Wall-time budget of training in hours: ultralytics then re-plans the epochs after the first one and
         stops when the budget is spent (``epochs`` is only the first plan).
     class_name : str or None
-        Class label (default: the model's name).
+        Class label of a single model (default: the model's name; several models are named by their names).
     randomization : RandomizationConfig
     """
 
@@ -218,7 +219,7 @@ def _fit_and_export(job: dict, report) -> dict:
         data=job["data_yaml"], epochs=cfg.epochs, imgsz=cfg.imgsz, batch=cfg.batch, workers=cfg.workers,
         device=cfg.device, project=str(out / "runs"), name="train", exist_ok=True, seed=cfg.seed,
         deterministic=True, pretrained=False, amp=False, plots=False, cache="ram" if cfg.cache else False,
-        close_mosaic=cfg.effective_close_mosaic, warmup_epochs=cfg.warmup_epochs, single_cls=True,
+        close_mosaic=cfg.effective_close_mosaic, warmup_epochs=cfg.warmup_epochs, single_cls=job["n_classes"] == 1,
         verbose=job["verbose"], patience=max(cfg.epochs, 10), time=cfg.time_limit_h,
     )
     train_s = time.perf_counter() - t0
@@ -281,17 +282,20 @@ def _run_child(job: dict, progress) -> dict:
             proc.join()
 
 
-def train_detector(model: TwinModel, out_dir: str | os.PathLike[str], config: TrainConfig | None = None,
-                   progress=None, verbose: bool = True) -> TrainResult:
+def train_detector(model: TwinModel | Sequence[TwinModel], out_dir: str | os.PathLike[str],
+                   config: TrainConfig | None = None, progress=None, verbose: bool = True) -> TrainResult:
     """Render a synthetic dataset of ``model``, train YOLO on it from scratch, export ``detector.onnx``.
+
+    Several models train one detector with one class per model, named by the models' names (what
+    :class:`~twinspect.detect.onnx.OnnxDetector` matches the inspected model against).
 
     Rendering runs in ``config.render_workers`` spawned processes (or here when 1); training and export in one
     spawned process (torch is never imported here). The exported file is checked with onnxruntime.
 
     Parameters
     ----------
-    model : TwinModel
-        The CAD model (assembly) to detect.
+    model : TwinModel or sequence of TwinModel
+        The CAD model (assembly) to detect, or several (one class each).
     out_dir : path
         Output folder (created); see the module docstring for its layout.
     config : TrainConfig, optional
@@ -313,26 +317,27 @@ def train_detector(model: TwinModel, out_dir: str | os.PathLike[str], config: Tr
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     _check_train_extra()
-    class_name = cfg.class_name or model.name
-    dataset = write_yolo_dataset(out / "dataset", model, cfg.images, cfg.imgsz, seed=cfg.seed,
-                                 config=cfg.randomization, val_fraction=cfg.val_fraction, class_name=class_name,
+    models = [model] if isinstance(model, TwinModel) else list(model)
+    names = class_names(models, cfg.class_name if len(models) == 1 and cfg.class_name else None)
+    dataset = write_yolo_dataset(out / "dataset", models, cfg.images, cfg.imgsz, seed=cfg.seed,
+                                 config=cfg.randomization, val_fraction=cfg.val_fraction, class_name=names,
                                  workers=cfg.render_workers, progress=progress)
     log.info("rendered %d images in %.1f s", cfg.images, dataset.render_s)
 
     job = {"out": str(out), "config": cfg, "data_yaml": str(dataset.data_yaml), "verbose": verbose,
-           "threads": cfg.threads}
+           "threads": cfg.threads, "n_classes": len(names)}
     fit = _run_child(job, progress)
     onnx_path = out / "detector.onnx"
     shutil.copyfile(fit["onnx"], onnx_path)
     params = asdict(cfg)
     params["close_mosaic"] = cfg.effective_close_mosaic
-    det_json = write_detector_json(out / "detector.json", onnx_path.name, [class_name], cfg.imgsz, {
+    det_json = write_detector_json(out / "detector.json", onnx_path.name, names, cfg.imgsz, {
         "architecture": cfg.architecture,
         "onnx_opset": cfg.opset,
         "ultralytics_version": fit["ultralytics_version"],
         "torch_version": fit["torch_version"],
         "created_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-        "cad_model": model.name,
+        "cad_model": models[0].name if len(models) == 1 else [m.name for m in models],
         "dataset": {"path": str(dataset.root), "n_train": dataset.n_train, "n_val": dataset.n_val,
                     "synthetic": True},
         "training": params,

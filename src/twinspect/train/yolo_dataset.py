@@ -4,7 +4,7 @@ Layout::
 
     DIR/data.yaml                      path, train, val, names
     DIR/images/{train,val}/NNNNNN.png  long side resized to ``imgsz`` (area interpolation)
-    DIR/labels/{train,val}/NNNNNN.txt  one line ``0 cx cy w h`` (normalised to [0, 1]); empty for negatives
+    DIR/labels/{train,val}/NNNNNN.txt  one line ``class cx cy w h`` (normalised to [0, 1]) per labelled model
     DIR/dataset.json                   generator parameters, counts, render time
 
 Label coordinates are pixel-edge boxes divided by the image size, so they do not change with the resize.
@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,7 +29,7 @@ from twinspect.io.atomic import atomic_write_text, write_json
 from twinspect.io.images import write_rgb
 from twinspect.train.randomize import DomainRandomizer, RandomizationConfig
 
-__all__ = ["YoloDataset", "write_yolo_dataset", "yolo_label_line", "read_yolo_labels"]
+__all__ = ["YoloDataset", "write_yolo_dataset", "yolo_label_line", "read_yolo_labels", "class_names"]
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,19 @@ def read_yolo_labels(path: str | os.PathLike[str], width: int, height: int) -> n
     return np.asarray(rows, np.float64).reshape(-1, 5)
 
 
+def class_names(models: Sequence[TwinModel], given: str | Sequence[str] | None = None) -> list[str]:
+    """One class label per model: ``given`` (a string for one model) or the models' names; they must differ."""
+    if given is None:
+        names = [m.name for m in models]
+    else:
+        names = [given] if isinstance(given, str) else [str(n) for n in given]
+    if len(names) != len(models):
+        raise TwinspectError(f"{len(models)} models need {len(models)} class names, got {len(names)}: {names}")
+    if len(set(names)) != len(names) or not all(names):
+        raise TwinspectError(f"class names must be distinct and non-empty (name the models apart), got {names}")
+    return names
+
+
 def _resize_long_side(rgb: np.ndarray, long_side: int) -> np.ndarray:
     h, w = rgb.shape[:2]
     r = long_side / max(h, w)
@@ -83,8 +97,8 @@ def _clear(root: Path) -> None:
             shutil.rmtree(root / sub)
 
 
-def _render_range(root: Path, model: TwinModel, cfg: RandomizationConfig, indices: list[int], n_train: int,
-                  imgsz: int, seed: int, backend: str, progress=None) -> int:
+def _render_range(root: Path, model: TwinModel | list[TwinModel], cfg: RandomizationConfig, indices: list[int],
+                  n_train: int, imgsz: int, seed: int, backend: str, progress=None) -> int:
     """Render and write images ``indices``; return how many carry a box."""
     n_boxes = 0
     with DomainRandomizer(model, cfg, backend=backend, seed=seed) as dr:
@@ -93,11 +107,9 @@ def _render_range(root: Path, model: TwinModel, cfg: RandomizationConfig, indice
             sample = dr.sample(np.random.default_rng([seed, i]))
             h, w = sample.rgb.shape[:2]
             write_rgb(root / "images" / split / f"{i:06d}.png", _resize_long_side(sample.rgb, imgsz))
-            line = ""
-            if sample.box_xyxy is not None:
-                line = yolo_label_line(sample.box_xyxy, w, h) + "\n"
-                n_boxes += 1
-            atomic_write_text(root / "labels" / split / f"{i:06d}.txt", line)
+            lines = "".join(yolo_label_line(o.box_xyxy, w, h, o.class_id) + "\n" for o in sample.objects)
+            n_boxes += len(sample.objects)
+            atomic_write_text(root / "labels" / split / f"{i:06d}.txt", lines)
             if progress:
                 progress(done)
     return n_boxes
@@ -109,18 +121,21 @@ def _render_job(args) -> int:
 
 def write_yolo_dataset(
     out_dir: str | os.PathLike[str],
-    model: TwinModel,
+    model: TwinModel | Sequence[TwinModel],
     n_images: int,
     imgsz: int,
     seed: int = 0,
     config: RandomizationConfig | None = None,
     val_fraction: float = 0.05,
-    class_name: str | None = None,
+    class_name: str | Sequence[str] | None = None,
     backend: str = "moderngl",
     workers: int = 1,
     progress=None,
 ) -> YoloDataset:
     """Render ``n_images`` randomised images of ``model`` and write them as a YOLO dataset in ``out_dir``.
+
+    Several models make one class each (class id = position), shown together (see
+    :class:`~twinspect.train.randomize.DomainRandomizer`).
 
     Image ``i`` draws from ``numpy.random.default_rng([seed, i])``: the dataset is the same whatever ``workers``,
     and any image can be reproduced alone. The last ``round(val_fraction * n_images)`` images (at least one
@@ -128,6 +143,8 @@ def write_yolo_dataset(
 
     Parameters
     ----------
+    class_name : str or sequence of str, optional
+        Class label per model (default: the models' names, which must then differ).
     imgsz : int
         Images are stored with their long side at most this (the training size), pixels.
     workers : int
@@ -143,7 +160,8 @@ def write_yolo_dataset(
     root = Path(out_dir).resolve()
     n_val = min(max(round(val_fraction * n_images), 1 if n_images >= 2 else 0), n_images - 1)
     n_train = n_images - n_val
-    name = class_name or model.name
+    models = [model] if isinstance(model, TwinModel) else list(model)
+    names = class_names(models, class_name)
     _clear(root)
     t0 = time.perf_counter()
     if workers <= 1:
@@ -151,7 +169,7 @@ def write_yolo_dataset(
             if progress:
                 progress("render", done, n_images)
 
-        n_boxes = _render_range(root, model, cfg, list(range(n_images)), n_train, imgsz, seed, backend, tick)
+        n_boxes = _render_range(root, models, cfg, list(range(n_images)), n_train, imgsz, seed, backend, tick)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -160,7 +178,7 @@ def write_yolo_dataset(
         chunks = [list(range(i, min(i + step, n_images))) for i in range(0, n_images, step)]
         n_boxes, done = 0, 0
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_render_job, (root, model, cfg, c, n_train, imgsz, seed, backend)): len(c)
+            futs = {ex.submit(_render_job, (root, models, cfg, c, n_train, imgsz, seed, backend)): len(c)
                     for c in chunks}
             for fut in as_completed(futs):
                 n_boxes += fut.result()
@@ -173,12 +191,13 @@ def write_yolo_dataset(
         f"path: {json.dumps(str(root))}\n"
         "train: images/train\n"
         f"val: images/{'val' if n_val else 'train'}\n"
-        f"names:\n  0: {json.dumps(name)}\n"
+        "names:\n" + "".join(f"  {k}: {json.dumps(n)}\n" for k, n in enumerate(names))
     )
     data_yaml = atomic_write_text(root / "data.yaml", yaml)
     write_json(root / "dataset.json", {
-        "model": model.name, "class_names": [name], "n_images": n_images, "n_train": n_train, "n_val": n_val,
-        "n_boxes": n_boxes, "imgsz": imgsz, "seed": seed, "render_s": round(render_s, 2),
+        "model": models[0].name if len(models) == 1 else [m.name for m in models], "class_names": names,
+        "n_images": n_images, "n_train": n_train, "n_val": n_val, "n_boxes": n_boxes, "imgsz": imgsz, "seed": seed,
+        "render_s": round(render_s, 2),
         "randomization": asdict(cfg),
     })
     return YoloDataset(root, data_yaml, n_train, n_val, n_boxes, render_s)

@@ -38,26 +38,31 @@ M8_AT = [(152.0, -20.0), (152.0, 20.0)]
 
 def _hex_bolt(across_flats: float, head_h: float, shank_r: float, shank_len: float):
     """A hex bolt, its own frame at the underside of the head, axis +z (head up)."""
-    from manifold3d import Manifold
 
-    head = Manifold.cylinder(head_h, across_flats / np.sqrt(3.0), circular_segments=6)
-    shank = Manifold.cylinder(shank_len, shank_r, circular_segments=32).translate([0, 0, -shank_len])
+    from twinspect.synth.parts import cylinder
+
+    head = cylinder(head_h, across_flats / np.sqrt(3.0), 6)
+    shank = cylinder(shank_len, shank_r, 32).translate([0, 0, -shank_len])
     return head + shank
 
 
 def _plate():
     from manifold3d import Manifold
 
+    from twinspect.synth.parts import cylinder
+
     x, y, h = PLATE
     plate = Manifold.cube([x, y, h], center=True).translate([PLATE_X0 + x / 2, 0, h / 2])
     for (bx, by), (_, _, r, _) in [*((p, BOLT_M10) for p in M10_AT), *((p, BOLT_M8) for p in M8_AT)]:
-        hole = Manifold.cylinder(h, r + 0.3, circular_segments=32).translate([bx, by, 3.0])
+        hole = cylinder(h, r + 0.3, 32).translate([bx, by, 3.0])
         plate = plate - hole
     return plate
 
 
 def _housing():
     from manifold3d import Manifold
+
+    from twinspect.synth.parts import cylinder
 
     fx0, fx1, fy, ft = FLANGE
     bx0, bx1, by, top = BODY
@@ -66,11 +71,11 @@ def _housing():
     body_h = top - base_z - ft
     body = Manifold.cube([bx1 - bx0, 2 * by, body_h], center=True).translate(
         [(bx0 + bx1) / 2, 0, base_z + ft + body_h / 2])
-    bore = Manifold.cylinder(400.0, SHAFT_R + 1.0, circular_segments=64).rotate([0, 90, 0]).translate(
+    bore = cylinder(400.0, SHAFT_R + 1.0, 64).rotate([0, 90, 0]).translate(
         [-200.0, 0, SHAFT_Z])
     housing = flange + body - bore
     for bx, by_ in M10_AT:
-        housing = housing - Manifold.cylinder(ft + 2, BOLT_M10[2] + 0.5, circular_segments=32).translate(
+        housing = housing - cylinder(ft + 2, BOLT_M10[2] + 0.5, 32).translate(
             [bx, by_, base_z - 1])
     return housing
 
@@ -78,15 +83,17 @@ def _housing():
 def _bracket():
     from manifold3d import Manifold
 
+    from twinspect.synth.parts import cylinder
+
     x0, x1, x2, hw, top, t = BRACKET
     z0 = PLATE[2]
     upright = Manifold.cube([x1 - x0, 2 * hw, top - z0], center=True).translate([(x0 + x1) / 2, 0, (top + z0) / 2])
     foot = Manifold.cube([x2 - x1, 2 * hw, t], center=True).translate([(x1 + x2) / 2, 0, z0 + t / 2])
-    hole = Manifold.cylinder(40.0, SHAFT_R + 0.5, circular_segments=64).rotate([0, 90, 0]).translate(
+    hole = cylinder(40.0, SHAFT_R + 0.5, 64).rotate([0, 90, 0]).translate(
         [x0 - 20, 0, SHAFT_Z])
     bracket = upright + foot - hole
     for bx, by in M8_AT:
-        bracket = bracket - Manifold.cylinder(t + 2, BOLT_M8[2] + 0.5, circular_segments=32).translate(
+        bracket = bracket - cylinder(t + 2, BOLT_M8[2] + 0.5, 32).translate(
             [bx, by, z0 - 1])
     return bracket
 

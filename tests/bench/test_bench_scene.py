@@ -144,3 +144,19 @@ def test_cli_scene_and_training_errors_are_one_line(bop_scene, tmp_path, capsys,
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert expect in err and len(err.splitlines()) == 1, err
+
+
+def test_detect_scene_with_a_trained_detector_counts_boxes_on_empty_board(bop_scene, tmp_path):
+    pytest.importorskip("onnx", reason="building a test ONNX model needs the 'onnx' package (extra 'train')")
+    from tests.detect.test_onnx import _constant_yolo, _detector_json, _head
+    from twinspect.bench.scene import bench_detect_scene, read_bop_scene
+
+    (img,) = read_bop_scene(bop_scene)
+    x0, y0, x1, y1 = img.objects[1].box  # the block; 640 x 480 into 640 x 640: scale 1, 80 px padding on top
+    boxes = [[(x0 + x1) / 2, (y0 + y1) / 2 + 80, x1 - x0, y1 - y0], [600, 560, 30, 30]]  # the block; empty board
+    _constant_yolo(tmp_path / "detector.onnx", 640, _head(boxes, [[0.0, 0.9], [0.0, 0.6]]))
+    _detector_json(tmp_path, 640, names=("obj_000001", "obj_000002"))
+    rep = bench_detect_scene(bop_scene, f"onnx:{tmp_path / 'detector.onnx'}", min_visible=0.0)
+    rows = {r["obj_id"]: r for r in rep["objects"]}
+    assert rows[2]["found"] and rows[2]["iou"] > 0.95 and not rows[1]["found"] and rows[1]["score"] is None
+    assert rep["summary"]["false_boxes"] == 1 and rep["false_boxes"][0]["box"] == [585, 465, 615, 480]

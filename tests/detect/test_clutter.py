@@ -142,3 +142,54 @@ def test_footprint_match_peaks_at_the_object():
     # the plane axes may run either way: the box centre is where the peak is, and the yaw is 0 or 180 (period 180)
     assert np.hypot(p[0] - 100, p[1] + 50) < 7.5, p
     assert stack[:, r, c].argmax() == 0
+
+
+def _table_scene(extra=()):
+    """The bracket (yaw 35 deg at the origin) on a table, with ``extra`` (vertices, faces, colour) boxes; the frame,
+    the bracket model and its pose."""
+    from twinspect.core import RGBDFrame
+    from twinspect.core.camera import CameraIntrinsics
+    from twinspect.core.pose import Pose
+    from twinspect.pose.scores import rot_z
+    from twinspect.render import create_renderer
+    from twinspect.synth.camera import look_at
+
+    model = _bracket()
+    R = rot_z(35.0)
+    parts = [(Part(0, "table", "table", (170, 165, 160)), *_box((900, 900, 10), (0, 0, -5), (170, 165, 160))[:2],
+              np.tile(np.array((170, 165, 160), np.uint8), (8, 1))),
+             (Part(1, "bracket", "bracket", (40, 90, 200)), model.vertices_mm @ R.T, model.faces, model.vertex_colors)]
+    for i, (v, f, c) in enumerate(extra):
+        parts.append((Part(2 + i, f"o{i}", f"o{i}", c), v, f, np.tile(np.array(c, np.uint8), (len(v), 1))))
+    intr = CameraIntrinsics(572.4, 573.6, 325.3, 242.0, 640, 480)
+    cam = look_at((CAM_DIST * 0.9, -CAM_DIST * 0.05, CAM_DIST * 0.55), (0, 0, 30))
+    with create_renderer(TwinModel.merge(parts, "scene")) as r:
+        s = r.render(cam, intr)
+    return RGBDFrame(s.rgb, s.depth_mm, intr), model, cam.compose(Pose(R, np.zeros(3)))
+
+
+def test_auto_puts_the_clutter_detector_first_among_rivals():
+    """Two things of the bracket's size beside it (a red bracket-sized block, a green box): the plane detector's
+    candidates are rivals, so ``auto`` starts from the clutter detector (its detections carry a pose)."""
+    from twinspect.inspect import InspectConfig, Inspector
+
+    frame, model, gt = _table_scene([_box((90, 40, 70), (-170, -60, 35), (200, 40, 40)),
+                                     _box((70, 50, 60), (60, 170, 30), (60, 160, 60))])
+    with Inspector(model, InspectConfig(detector="auto")) as ins:
+        plane = ins.detector.detect(frame)
+        assert len(plane) > 1 and plane[1].score >= ins.config.auto_rival * plane[0].score, [d.score for d in plane]
+        dets = ins.detect(frame)
+        assert dets and dets[0].pose_hint is not None
+        res = ins.inspect(frame)
+    assert res.pose_status == "ok" and _add(model, res.pose, gt) < 2.0, res.reason
+
+
+def test_auto_keeps_the_plane_box_for_an_object_standing_alone():
+    from twinspect.inspect import InspectConfig, Inspector
+
+    frame, model, gt = _table_scene()
+    with Inspector(model, InspectConfig(detector="auto")) as ins:
+        dets = ins.detect(frame)
+        res = ins.inspect(frame)
+    assert len(dets) == 1 and dets[0].pose_hint is None
+    assert res.pose_status == "ok" and _add(model, res.pose, gt) < 2.0, res.reason

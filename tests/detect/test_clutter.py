@@ -193,3 +193,52 @@ def test_auto_keeps_the_plane_box_for_an_object_standing_alone():
         res = ins.inspect(frame)
     assert len(dets) == 1 and dets[0].pose_hint is None
     assert res.pose_status == "ok" and _add(model, res.pose, gt) < 2.0, res.reason
+
+
+def test_region_limits_the_places_searched():
+    """Searched only in a box around the object, the clutter detector finds it; in a box on the distractor, the
+    bracket is not reported there with a fitting score."""
+    from twinspect.detect.clutter import ClutterDetector
+
+    frame, model, gt, _, vbox = _scene(-30.0)
+    x0, y0, x1, y1 = vbox
+    g = int(0.1 * max(x1 - x0, y1 - y0))
+    with ClutterDetector(model) as det:
+        inside = det.detect(frame, region=(x0 - g, y0 - g, x1 + g, y1 + g))
+        assert inside and _add(model, inside[0].pose_hint, gt) < 0.1 * model.diameter_mm
+        u, v = (int(x) for x in _project_world(frame, gt, (-170.0, -60.0, 35.0)))  # the red distractor
+        elsewhere = det.detect(frame, region=(u - 30, v - 30, u + 30, v + 30))
+    for d in elsewhere:
+        cu, cv = _project_world(frame, d.pose_hint, (0.0, 0.0, 0.0), model_frame=True)
+        assert abs(cu - u) < 60 and abs(cv - v) < 60
+        assert d.score < inside[0].score
+
+
+def _project_world(frame, pose, point, model_frame=False):
+    """Pixel of a world point of the scene (world = the bracket's frame rotated back by its yaw), or of a model
+    point at ``pose`` with ``model_frame``."""
+    from twinspect.pose.scores import rot_z
+
+    p = np.asarray(point, float)
+    if not model_frame:
+        p = rot_z(35.0).T @ p  # world -> bracket frame
+    return frame.intrinsics.project(pose.apply(p[None]))[0]
+
+
+def test_a_trained_box_is_made_into_a_pose_by_the_clutter_detector():
+    """A box from another detector (here a fixed one, as a trained detector gives) holding the bracket and its
+    touching neighbour: the pose comes from the clutter detector's search within the box."""
+    from twinspect.core.geometry import box_mask
+    from twinspect.detect.base import Detection
+    from twinspect.inspect import InspectConfig, Inspector
+
+    frame, model, gt, _, vbox = _scene(-30.0)
+
+    class Fixed:
+        def detect(self, f):
+            return [Detection(vbox, 0.9, box_mask(vbox, f.depth_mm.shape), "bracket")]
+
+    with Inspector(model, InspectConfig(), detector=Fixed()) as ins:
+        res = ins.inspect(frame)
+    assert res.pose_status == "ok" and _add(model, res.pose, gt) < 2.0, res.reason
+    assert res.detection is not None and res.detection.pose_hint is not None

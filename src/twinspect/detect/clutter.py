@@ -29,6 +29,7 @@ from twinspect.core.errors import DetectionError
 from twinspect.core.frame import RGBDFrame, check_frame
 from twinspect.core.geometry import Plane, backproject_pixels, box_mask, fit_plane
 from twinspect.core.pose import Pose
+from twinspect.core.typed import Box
 from twinspect.detect.base import Detection
 from twinspect.render.base import Renderer
 
@@ -144,6 +145,22 @@ class _Hypothesis:
     box: tuple[int, int, int, int] | None
 
 
+def _cells_in(hmap, intr, region: Box, height_mm: float) -> np.ndarray:
+    """(H, W) bool: the height map's cells whose point ``height_mm`` above the plane projects into ``region``."""
+    rows, cols = hmap.height_mm.shape
+    r, c = np.mgrid[0:rows, 0:cols]
+    u = hmap.origin_uv_mm[0] + (c.ravel() + 0.5) * hmap.cell_mm
+    v = hmap.origin_uv_mm[1] + (r.ravel() + 0.5) * hmap.cell_mm
+    p = (np.outer(u, hmap.axes[:, 0]) + np.outer(v, hmap.axes[:, 1]) - hmap.plane.d_mm * hmap.plane.normal
+         + height_mm * hmap.axes[:, 2])
+    ok = p[:, 2] > 1e-6
+    uv = np.full((len(p), 2), -1.0)
+    uv[ok] = intr.project(p[ok])
+    x0, y0, x1, y1 = region
+    hit = ok & (uv[:, 0] >= x0) & (uv[:, 0] < x1) & (uv[:, 1] >= y0) & (uv[:, 1] < y1)
+    return hit.reshape(rows, cols)
+
+
 class ClutterDetector:
     """Finds one CAD model among other objects on a support plane (no training); see the module docstring.
 
@@ -196,7 +213,7 @@ class ClutterDetector:
         self.close()
 
     # ------------------------------------------------------------------------------------------------
-    def detect(self, frame: RGBDFrame, plane: Plane | None = None) -> list[Detection]:
+    def detect(self, frame: RGBDFrame, plane: Plane | None = None, region: Box | None = None) -> list[Detection]:
         """Detections of the model, best first, each with its pose (``pose_hint``); [] when nothing fits.
 
         Parameters
@@ -204,6 +221,9 @@ class ClutterDetector:
         frame : RGBDFrame
         plane : Plane, optional
             The support plane when already known (fitted on the whole frame otherwise).
+        region : (x0, y0, x1, y1) int, optional
+            Only places whose model centre projects into this pixel box (end exclusive) are proposed: a box from
+            another detector (e.g. a trained one) made into poses.
         """
         depth = check_frame(frame, "clutter detector")
         cfg = self.config
@@ -218,7 +238,7 @@ class ClutterDetector:
             return []
         from twinspect.detect.yolo_decode import box_iou
 
-        proposals, cell = self._propose(frame, plane, pts, vs, us)
+        proposals, cell = self._propose(frame, plane, pts, vs, us, region)
         tol = self._tolerance(frame, pts[:, 2])
         # a proposal is off by up to half a cell and half a yaw step at the model's rim
         slack = cell + 0.5 * self.model.diameter_mm * np.sin(np.deg2rad(cfg.yaw_step_deg / 2))
@@ -251,10 +271,10 @@ class ClutterDetector:
             log.debug("sensor not measured (%s): tolerance %.1f mm", exc, self.config.tolerance_mm)
             return self.config.tolerance_mm
 
-    def _propose(self, frame: RGBDFrame, plane: Plane, pts: np.ndarray, vs: np.ndarray, us: np.ndarray
-                 ) -> tuple[list[Pose], float]:
+    def _propose(self, frame: RGBDFrame, plane: Plane, pts: np.ndarray, vs: np.ndarray, us: np.ndarray,
+                 region: Box | None = None) -> tuple[list[Pose], float]:
         """Poses at the best footprint matches of both rankings (geometry; geometry x colour), and the height
-        map's cell (mm)."""
+        map's cell (mm); within ``region`` (pixels) when given."""
         from twinspect.detect.topview import colour_likelihood, footprints, grid_peaks, height_map, match_footprint
         from twinspect.pose.placement import align_z
         from twinspect.pose.scores import rot_z
@@ -274,8 +294,8 @@ class ClutterDetector:
         if self._local is None:  # the model's surface, and which of it is don't-care
             sample = m.sample_surface(cfg.surface_samples, cfg.seed)[0]
             self._dont_care = np.zeros(len(sample), bool)
-            for region in m.ignore_regions:
-                self._dont_care |= region.contains(sample)
+            for ignore in m.ignore_regions:
+                self._dont_care |= ignore.contains(sample)
             self._local = sample - self._base
         period = 360.0 / max(int(m.symmetry_order), 1)
         geo, col, yaw = [], [], []
@@ -285,10 +305,13 @@ class ClutterDetector:
             col.append(g * (1.0 - cfg.colour_weight + cfg.colour_weight * like_map))
             yaw.append(fp.yaw_deg)
         radius = int(0.25 * d / cell)
+        inside = None if region is None else _cells_in(hmap, frame.intrinsics, region, 0.5 * self._height)
         poses: list[Pose] = []
         seen: set[tuple[int, int, int]] = set()
         for stack in (np.stack(col), np.stack(geo)):
             best, arg = stack.max(0), stack.argmax(0)
+            if inside is not None:
+                best = np.where(inside, best, 0.0)
             for r, c in grid_peaks(best, radius, 0.05, cfg.proposals):
                 key = (r, c, int(arg[r, c]))
                 if key in seen:

@@ -229,6 +229,9 @@ class InspectConfig:
         its best, several things of the model's size stand on the plane and its size match cannot tell them
         apart; the clutter detector (shape, colour, render-and-compare) then goes first and the plane detector's
         best box is tried after it.
+    trained_box_margin : float or None
+        A trained detector's box (a box without a pose) is first made into a pose by the clutter detector
+        searching the box grown by this fraction of its longer side, then tried as a box; None: the box alone.
     detect : PlaneDetectorConfig
         Settings of the support-plane detector (ignored by a trained one).
     clutter : ClutterDetectorConfig
@@ -267,6 +270,7 @@ class InspectConfig:
     renderer: str = "moderngl"
     detector: str = "auto"
     auto_rival: float = 0.5
+    trained_box_margin: float | None = 0.1
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
     clutter: ClutterDetectorConfig = field(default_factory=ClutterDetectorConfig)
     initial: InitialPoseConfig = field(default_factory=InitialPoseConfig)
@@ -292,6 +296,9 @@ class InspectConfig:
         check_choice(self, "method", ("twinspect", "paper"))
         check_ints(self, "search_max_pixels", "close_icp_scales")
         check_fractions(self, "auto_rival")
+        if self.trained_box_margin is not None and not 0.0 <= self.trained_box_margin <= 1.0:
+            raise ConfigError(f"InspectConfig.trained_box_margin must be None or a fraction of the box in [0, 1], got "
+                              f"{self.trained_box_margin!r}")
         if not isinstance(self.window, bool):
             raise ConfigError(f"InspectConfig.window must be true or false, got {self.window!r}")
         if not isinstance(self.detector, str):

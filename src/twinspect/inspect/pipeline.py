@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from twinspect.compare.comparison import Comparison
     from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
+    from twinspect.detect.clutter import ClutterDetector
     from twinspect.inspect.station import Station
     from twinspect.pose.local import LocalFit
     from twinspect.pose.refine import RefineResult
@@ -94,7 +95,7 @@ class Inspector:
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
         self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
-        self._clutter: Detector | None = None
+        self._clutter: ClutterDetector | None = None
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -150,7 +151,7 @@ class Inspector:
                 self._search = (self.model, self.renderer)
         return self._search
 
-    def clutter_detector(self) -> Detector:
+    def clutter_detector(self) -> ClutterDetector:
         """The training-free clutter detector (:class:`~twinspect.detect.clutter.ClutterDetector`) on the search
         model's renderer, made once."""
         if self._clutter is None:
@@ -211,10 +212,29 @@ class Inspector:
         for detector, dets in self._detection_rounds(small, timings):
             tries = dets[: self.config.clutter.keep] if detector is self._clutter else dets[:1]
             for det in tries:
-                out = self._pose_from(frame, small, stride, det, timings)
-                if out.status == "ok" or out.status == "ambiguous":
-                    return out
+                for cand in self._posed(small, det, detector, timings):
+                    out = self._pose_from(frame, small, stride, cand, timings)
+                    if out.status == "ok" or out.status == "ambiguous":
+                        return out
         return out
+
+    def _posed(self, small: RGBDFrame, det: Detection, detector: Detector, timings: dict[str, float]
+               ) -> Iterator[Detection]:
+        """The detections to start a pose from: a trained detector's box (no pose of its own) first as the clutter
+        detector's best pose within the box grown by ``config.trained_box_margin`` (neighbours inside a box do
+        not mislead it), then the box itself; any other detection as it is."""
+        from twinspect.detect.plane import PlaneDetector
+
+        margin = self.config.trained_box_margin
+        if det.pose_hint is None and not isinstance(detector, PlaneDetector) and margin is not None:
+            x0, y0, x1, y1 = det.bbox_xyxy
+            g = int(np.ceil(margin * max(x1 - x0, y1 - y0)))
+            t0 = time.perf_counter()
+            found = self.clutter_detector().detect(small, region=(x0 - g, y0 - g, x1 + g, y1 + g))
+            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
+            if found:
+                yield found[0]
+        yield det
 
     def _pose_from(self, frame: RGBDFrame, small: RGBDFrame, stride: int, det: Detection, timings: dict[str, float]
                    ) -> _Outcome:

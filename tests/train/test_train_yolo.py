@@ -47,6 +47,8 @@ def test_train_config_validation():
         TrainConfig(architecture="yolov8n.pt")
     with pytest.raises(TwinspectError, match="epochs"):
         TrainConfig(epochs=0)
+    with pytest.raises(TwinspectError, match="init_weights .*nothere.pt: file not found"):
+        TrainConfig(init_weights="nothere.pt")
     assert TrainConfig(epochs=12).effective_close_mosaic == 3
     assert TrainConfig(epochs=2).effective_close_mosaic == 0
 

@@ -20,6 +20,8 @@ def train_detector(
     seed: int = typer.Option(0, help="Seed of the renders and of training."),
     batch: int = typer.Option(16, min=1, help="Batch size."),
     architecture: str = typer.Option("yolov8n.yaml", help="ultralytics model YAML, trained from scratch."),
+    init: Path | None = typer.Option(None, help="Start from an earlier run's weights (OUT/runs/train/weights/best.pt) "
+                                               "instead of from scratch: train longer or on new images."),
     workers: int = typer.Option(2, min=0, help="Dataloader worker processes."),
     render_workers: int = typer.Option(2, min=1, help="Processes rendering the synthetic images."),
     device: str = typer.Option("cpu", help="Training device: cpu, or a CUDA index such as 0."),
@@ -53,6 +55,7 @@ def train_detector(
     except ValueError:
         fail(f"--object-size must be LO,HI (two fractions of the image's short side), got {object_size!r}")
     cfg = TrainConfig(images=images, epochs=epochs, imgsz=imgsz, batch=batch, seed=seed, architecture=architecture,
+                      init_weights=None if init is None else str(init),
                       workers=workers, render_workers=render_workers, device=device,
                       time_limit_h=None if time_limit_min is None else time_limit_min / 60.0,
                       randomization=RandomizationConfig(object_size=(lo, hi)))

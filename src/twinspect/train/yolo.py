@@ -55,6 +55,10 @@ class TrainConfig:
         Seeds the renders and ultralytics.
     architecture : str
         An ultralytics model YAML (``yolov8n.yaml``, ``yolo11n.yaml``, ...); trained from scratch.
+    init_weights : str or None
+        Start from these weights instead of from scratch: an earlier ``train-detector`` run's
+        ``runs/train/weights/best.pt`` (or ``last.pt``), to train it longer or on new images. Its architecture
+        replaces ``architecture``; with other classes its head is trained anew.
     val_fraction : float
         Share of the images held out for ultralytics' validation.
     workers : int
@@ -86,6 +90,7 @@ class TrainConfig:
     batch: int = 16
     seed: int = 0
     architecture: str = "yolov8n.yaml"
+    init_weights: str | None = None
     val_fraction: float = 0.05
     workers: int = 2
     device: str = "cpu"
@@ -115,6 +120,9 @@ class TrainConfig:
                 f"architecture must be an ultralytics model YAML such as 'yolov8n.yaml' (training starts from "
                 f"scratch, no pretrained weights), got {self.architecture!r}"
             )
+        if self.init_weights is not None and not Path(self.init_weights).is_file():
+            raise TwinspectError(f"init_weights {self.init_weights}: file not found (expected an earlier run's "
+                                 f"runs/train/weights/best.pt)")
 
     @property
     def effective_close_mosaic(self) -> int:
@@ -212,13 +220,14 @@ def _fit_and_export(job: dict, report) -> dict:
 
     if job["threads"]:
         torch.set_num_threads(job["threads"])
-    yolo = YOLO(cfg.architecture, task="detect")
+    yolo = YOLO(cfg.init_weights or cfg.architecture, task="detect")
     yolo.add_callback("on_fit_epoch_end", lambda tr: report("train", min(tr.epoch + 1, tr.epochs), tr.epochs))
     t0 = time.perf_counter()
     yolo.train(
         data=job["data_yaml"], epochs=cfg.epochs, imgsz=cfg.imgsz, batch=cfg.batch, workers=cfg.workers,
         device=cfg.device, project=str(out / "runs"), name="train", exist_ok=True, seed=cfg.seed,
-        deterministic=True, pretrained=False, amp=False, plots=False, cache="ram" if cfg.cache else False,
+        deterministic=True, pretrained=cfg.init_weights is not None, amp=False, plots=False,
+        cache="ram" if cfg.cache else False,
         close_mosaic=cfg.effective_close_mosaic, warmup_epochs=cfg.warmup_epochs, single_cls=job["n_classes"] == 1,
         verbose=job["verbose"], patience=max(cfg.epochs, 10), time=cfg.time_limit_h,
     )

@@ -84,7 +84,7 @@ def test_tiny_training_run_exports_a_working_onnx(tmp_path):
                       randomization=RandomizationConfig(width=320, height=240))
     seen = []
     res = train_detector(motor, tmp_path / "det", cfg, progress=lambda *a: seen.append(a), verbose=False)
-    assert res.onnx_path.is_file() and res.detector_json.is_file()
+    assert res.onnx_path.is_file() and res.detector_json.is_file() and res.epochs_run == 1
     assert ("render", 24, 24) in seen and ("train", 1, 1) in seen
     doc = json.loads(res.detector_json.read_text())
     assert doc["imgsz"] == 160 and doc["class_names"] == [motor.name] and doc["model"] == "detector.onnx"

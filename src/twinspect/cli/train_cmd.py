@@ -64,7 +64,7 @@ def train_detector(
     summary: dict[str, Any] = {
         "classes": [t.name for t in twins],
         "onnx": str(res.onnx_path), "detector_json": str(res.detector_json), "dataset": str(res.dataset.root),
-        "images": images, "epochs": epochs, "imgsz": imgsz,
+        "images": images, "epochs": res.epochs_run, "epochs_planned": epochs, "imgsz": imgsz,
         "seconds": {"render": round(res.render_s, 1), "train": round(res.train_s, 1),
                     "export": round(res.export_s, 1),
                     "total": round(res.render_s + res.train_s + res.export_s, 1)},
@@ -75,7 +75,7 @@ def train_detector(
     elif not quiet:
         s = summary["seconds"]
         console.print(f"wrote [bold]{res.onnx_path}[/] and {res.detector_json.name}: rendered {images} images in "
-                      f"{s['render']} s, trained {epochs} epochs in {s['train']} s, exported in {s['export']} s")
+                      f"{s['render']} s, trained {res.epochs_run} epochs in {s['train']} s, exported in {s['export']} s")
 
 
 def bench_detect(

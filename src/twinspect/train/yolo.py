@@ -141,6 +141,7 @@ class TrainResult:
     train_s: float
     export_s: float
     val_metrics: dict
+    epochs_run: int = 0
 
 
 def _import_ultralytics(config_dir: Path, verbose: bool = True):
@@ -238,6 +239,7 @@ def _fit_and_export(job: dict, report) -> dict:
     t0 = time.perf_counter()
     onnx_file = export_onnx(weights, cfg.imgsz, cfg.opset)
     return {"weights": str(weights), "onnx": str(onnx_file), "train_s": train_s,
+            "epochs_run": int(getattr(trainer, "epoch", cfg.epochs - 1)) + 1,
             "export_s": time.perf_counter() - t0, "val_metrics": metrics,
             "ultralytics_version": ultralytics.__version__, "torch_version": torch.__version__}
 
@@ -353,11 +355,12 @@ def train_detector(model: TwinModel | Sequence[TwinModel], out_dir: str | os.Pat
         "wall_time_s": {"render": round(dataset.render_s, 1), "train": round(fit["train_s"], 1),
                         "export": round(fit["export_s"], 1)},
         "synthetic_val_metrics": fit["val_metrics"],
+        "epochs_run": fit["epochs_run"],
         "weights": fit["weights"],
     })
     OnnxDetector(onnx_path)  # raises a DetectionError if the export does not match detector.json
     return TrainResult(onnx_path, det_json, dataset, Path(fit["weights"]), dataset.render_s, fit["train_s"],
-                       fit["export_s"], fit["val_metrics"])
+                       fit["export_s"], fit["val_metrics"], fit["epochs_run"])
 
 
 def _check_train_extra() -> None:

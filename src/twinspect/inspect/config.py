@@ -226,9 +226,9 @@ class InspectConfig:
         ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
     auto_rival : float
         With ``detector="auto"``: when the support-plane detector's second candidate scores at least this share of
-        its best, several things of the model's size stand on the plane and its size match cannot tell them
-        apart; the clutter detector (shape, colour, render-and-compare) then goes first and the plane detector's
-        best box is tried after it.
+        its best (a rival, as for the clutter detector's ``rival``), several things of the model's size stand on
+        the plane and its size match cannot tell them apart; the clutter detector (shape, colour,
+        render-and-compare) then goes first and the plane detector's best box is tried after it.
     trained_box_margin : float or None
         A trained detector's box (a box without a pose) is first made into a pose by the clutter detector
         searching the box grown by this fraction of its longer side, then tried as a box; None: the box alone.
@@ -269,7 +269,7 @@ class InspectConfig:
     method: str = "twinspect"
     renderer: str = "moderngl"
     detector: str = "auto"
-    auto_rival: float = 0.5
+    auto_rival: float = 0.8
     trained_box_margin: float | None = 0.1
     detect: PlaneDetectorConfig = field(default_factory=PlaneDetectorConfig)
     clutter: ClutterDetectorConfig = field(default_factory=ClutterDetectorConfig)

@@ -203,20 +203,24 @@ class Inspector:
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
         """Detect, then the initial pose from the best detection, detector by detector
         (:meth:`_detection_rounds`): the best box of the plane detector (or a trained one), the best ``keep``
-        of the clutter detector, until a pose fits."""
+        of the clutter detector, until a pose fits; "ambiguous" (symmetric twins the colours cannot tell apart)
+        only when no other start gives a pose."""
         from twinspect.inspect.window import decimate_frame, search_stride
 
         stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
         small = decimate_frame(frame, stride)  # the frame itself at VGA
         out = _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
+        ambiguous: _Outcome | None = None
         for detector, dets in self._detection_rounds(small, timings):
             tries = dets[: self.config.clutter.keep] if detector is self._clutter else dets[:1]
             for det in tries:
                 for cand in self._posed(small, det, detector, timings):
                     out = self._pose_from(frame, small, stride, cand, timings)
-                    if out.status == "ok" or out.status == "ambiguous":
+                    if out.status == "ok":
                         return out
-        return out
+                    if out.status == "ambiguous" and ambiguous is None:
+                        ambiguous = out  # the answer unless another start gives a pose the colours decide
+        return ambiguous or out
 
     def _posed(self, small: RGBDFrame, det: Detection, detector: Detector, timings: dict[str, float]
                ) -> Iterator[Detection]:

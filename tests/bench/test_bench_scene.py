@@ -99,10 +99,11 @@ def test_detect_scene_scores_each_object(bop_scene):
     assert all(r["seconds"] > 0 for r in rows.values())
 
 
-def test_initial_pose_scene_scores_each_object(bop_scene):
+@pytest.mark.parametrize("detector", ["clutter", "oracle"])
+def test_initial_pose_scene_scores_each_object(bop_scene, detector):
     from twinspect.bench.scene import bench_initial_scene
 
-    rep = bench_initial_scene(bop_scene, "clutter", min_visible=0.0)
+    rep = bench_initial_scene(bop_scene, detector, min_visible=0.0)
     rows = {r["obj_id"]: r for r in rep["objects"]}
     assert rows[1]["metric"] == "ADD" and rows[2]["metric"] == "ADD-S"
     assert rows[1]["posed"] and rows[1]["error_mm"] < rows[1]["limit_mm"], rows[1]

@@ -217,13 +217,31 @@ def bench_detect_scene(scene: str | os.PathLike[str], detector: str = "clutter",
     return report
 
 
+class _BoxDetector:
+    """A fixed box as a trained detector reports it (no pose): the ``oracle`` detector."""
+
+    name = "oracle"
+
+    def __init__(self, box: tuple[int, int, int, int], label: str) -> None:
+        self.box, self.label = box, label
+
+    def detect(self, frame: RGBDFrame) -> list:
+        from twinspect.core.geometry import box_mask
+        from twinspect.detect.base import Detection
+
+        return [Detection(self.box, 1.0, box_mask(self.box, frame.depth_mm.shape), self.label)]
+
+
 def bench_initial_scene(scene: str | os.PathLike[str], detector: str = "auto", min_visible: float = 0.9,
                         models_dir: str | os.PathLike[str] | None = None, images: list[int] | None = None,
                         verdicts: bool = True, progress=None) -> dict:
     """The whole first frame from scratch per object (detect, initial pose, refine, judge) with
     :class:`~twinspect.inspect.Inspector` and the CLI's defaults; ADD (ADD-S for a symmetric object) against the
     ground truth, success within 10 % of the diameter, seconds, and with ``verdicts`` whether the verdicts
-    equal those of the ground-truth pose."""
+    equal those of the ground-truth pose.
+
+    ``detector="oracle"`` gives each object its ``bbox_visib`` as a trained detector's box (BOP's "pose with
+    ground-truth detections"): the initial pose alone, apart from detection."""
     from twinspect.evaluate.pose_metrics import add, adds
     from twinspect.inspect import InspectConfig, Inspector
 
@@ -234,7 +252,8 @@ def bench_initial_scene(scene: str | os.PathLike[str], detector: str = "auto", m
         for obj in img.objects:
             model = _load(obj)
             pts = model.sample_surface(2000, 0)[0]
-            with Inspector(model, InspectConfig(detector=detector)) as ins:
+            given = _BoxDetector(obj.box, model.name) if detector == "oracle" else None
+            with Inspector(model, InspectConfig(detector="auto" if given else detector), detector=given) as ins:
                 t0 = time.perf_counter()
                 res = ins.inspect(img.frame)
                 seconds = time.perf_counter() - t0

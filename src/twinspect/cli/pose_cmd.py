@@ -19,7 +19,8 @@ def pose(
                                                 "with --initial global a BOP scene folder of several objects "
                                                 "(DATASET/test/NNNNNN): each object from scratch against its GT."),
     detector: str = typer.Option("auto", help="With --scene PATH: the detector of the first frame (auto, clutter, "
-                                              "plane or onnx:PATH), as for inspect."),
+                                              "plane or onnx:PATH, as for inspect; oracle: each object's "
+                                              "bbox_visib as a trained detector's box)."),
     min_visible: float = typer.Option(0.9, min=0.0, max=1.0, help="With --scene PATH: objects at least this "
                                                                   "visible (BOP visib_fract)."),
     initial: str = typer.Option("perturb",

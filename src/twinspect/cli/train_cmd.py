@@ -75,7 +75,8 @@ def train_detector(
     elif not quiet:
         s = summary["seconds"]
         console.print(f"wrote [bold]{res.onnx_path}[/] and {res.detector_json.name}: rendered {images} images in "
-                      f"{s['render']} s, trained {res.epochs_run} epochs in {s['train']} s, exported in {s['export']} s")
+                      f"{s['render']} s, trained {res.epochs_run} epochs in {s['train']} s, exported in "
+                      f"{s['export']} s")
 
 
 def bench_detect(

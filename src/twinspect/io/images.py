@@ -242,7 +242,8 @@ def _as_depth_mm(raw: np.ndarray, depth_scale: float, where: str, intrinsics: Ca
             f"{intrinsics.width}x{intrinsics.height}"
         )
     depth = (raw.astype(np.float64) * float(depth_scale)).astype(np.float32)
-    depth[~np.isfinite(depth)] = 0
+    if raw.dtype != np.uint16 or float(depth_scale) * 65535.0 > float(np.finfo(np.float32).max):
+        depth[~np.isfinite(depth)] = 0  # 16-bit units times a scale that fits in float32 are finite
     return depth
 
 

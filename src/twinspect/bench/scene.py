@@ -165,7 +165,7 @@ def bench_detect_scene(scene: str | os.PathLike[str], detector: str = "clutter",
     -------
     dict
         Per object: IoU, score, found (IoU >= :data:`FOUND_IOU`), seconds; a summary; for an ONNX detector the
-        boxes at ``conf_threshold`` lying on no object (:data:`FALSE_BOX_COVER`) and the classes confused.
+        boxes at ``conf_threshold`` lying on no object (:data:`FALSE_BOX_COVER`).
     """
     from twinspect.detect.onnx import OnnxDetector, OnnxDetectorConfig
     from twinspect.inspect import InspectConfig, Inspector
@@ -208,8 +208,8 @@ def bench_detect_scene(scene: str | os.PathLike[str], detector: str = "clutter",
                 progress("objects", len(rows), total)
     summary = _summary(rows, "found")
     report: dict = {"benchmark": "detect_scene", "scene": str(Path(scene)), "detector": detector,
-              "gt_box": "BOP bbox_visib", "min_visible": min_visible, "found_iou": FOUND_IOU,
-              "summary": summary, "objects": rows}
+                    "gt_box": "BOP bbox_visib", "min_visible": min_visible, "found_iou": FOUND_IOU,
+                    "summary": summary, "objects": rows}
     if onnx is not None:
         report["conf_threshold"] = conf_threshold
         report["false_boxes"] = false_boxes

@@ -75,7 +75,10 @@ class ClutterDetectorConfig:
     min_visible : float
         A pose needs at least this share of its rendered pixels confirmed by the depth for a full score.
     min_score : float
-        Detections scoring less are dropped.
+        Detections scoring less are dropped: the score is a product of agreements (depth support, confirmed
+        share, colour factor), and below one half the pose explains less of its own render than it leaves
+        unexplained. (Found objects score 0.73-0.77 on LM-O and 0.89 on the synthetic clutter scenes, 55 %
+        hidden; a picture frame taken for the LM-O can 0.40, wrong places 0.17-0.18.)
     """
 
     plane_distance_mm: float = 4.0
@@ -97,7 +100,7 @@ class ClutterDetectorConfig:
     colour_scale: float = 20.0
     max_channel_gain: float = 1.5
     min_visible: float = 0.3
-    min_score: float = 0.15
+    min_score: float = 0.5
     surface_samples: int = 20_000
     seed: int = 0
 

@@ -152,10 +152,7 @@ def _cells_in(hmap, intr, region: Box, height_mm: float) -> np.ndarray:
     """(H, W) bool: the height map's cells whose point ``height_mm`` above the plane projects into ``region``."""
     rows, cols = hmap.height_mm.shape
     r, c = np.mgrid[0:rows, 0:cols]
-    u = hmap.origin_uv_mm[0] + (c.ravel() + 0.5) * hmap.cell_mm
-    v = hmap.origin_uv_mm[1] + (r.ravel() + 0.5) * hmap.cell_mm
-    p = (np.outer(u, hmap.axes[:, 0]) + np.outer(v, hmap.axes[:, 1]) - hmap.plane.d_mm * hmap.plane.normal
-         + height_mm * hmap.axes[:, 2])
+    p = (hmap.cell_point(r, c) + height_mm * hmap.axes[:, 2]).reshape(-1, 3)
     ok = p[:, 2] > 1e-6
     uv = np.full((len(p), 2), -1.0)
     uv[ok] = intr.project(p[ok])

@@ -49,11 +49,12 @@ class HeightMap:
     origin_uv_mm: np.ndarray
     cell_mm: float
 
-    def cell_point(self, row: float, col: float) -> np.ndarray:
-        """(3,) camera-frame point on the plane at the centre of cell (row, col), mm."""
-        u = self.origin_uv_mm[0] + (col + 0.5) * self.cell_mm
-        v = self.origin_uv_mm[1] + (row + 0.5) * self.cell_mm
-        return u * self.axes[:, 0] + v * self.axes[:, 1] - self.plane.d_mm * self.plane.normal
+    def cell_point(self, row, col) -> np.ndarray:
+        """(3,) camera-frame point on the plane at the centre of cell (row, col), mm; (..., 3) for arrays of
+        rows and columns."""
+        u = self.origin_uv_mm[0] + (np.asarray(col, np.float64) + 0.5) * self.cell_mm
+        v = self.origin_uv_mm[1] + (np.asarray(row, np.float64) + 0.5) * self.cell_mm
+        return u[..., None] * self.axes[:, 0] + v[..., None] * self.axes[:, 1] - self.plane.d_mm * self.plane.normal
 
     def cell_of(self, point_mm: np.ndarray) -> tuple[float, float]:
         """(row, col) of a camera-frame point (fractional)."""

@@ -161,14 +161,19 @@ class Inspector:
             self._clutter = ClutterDetector(light, renderer, self.config.clutter)
         return self._clutter
 
+    def _search_frame(self, frame: RGBDFrame) -> tuple[RGBDFrame, int]:
+        """The frame detection and the from-scratch pose run on (decimated by the stride that keeps it within
+        ``config.search_max_pixels``; the frame itself at VGA) and that stride."""
+        from twinspect.inspect.window import decimate_frame, search_stride
+
+        stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
+        return decimate_frame(frame, stride), stride
+
     def detect(self, frame: RGBDFrame) -> list[Detection]:
         """The detections the first frame starts from, best first, at ``frame``'s resolution: the configured
         detector's on the search frame (with ``detector="auto"``, the first of :meth:`_detection_rounds` that
         finds something)."""
-        from twinspect.inspect.window import decimate_frame, search_stride
-
-        stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
-        small = decimate_frame(frame, stride)
+        small, stride = self._search_frame(frame)
         for _, dets in self._detection_rounds(small, {}):
             if dets:
                 return [d if stride == 1 else _full_resolution(d, stride, frame.intrinsics.shape) for d in dets]
@@ -205,10 +210,7 @@ class Inspector:
         (:meth:`_detection_rounds`): the best box of the plane detector (or a trained one), the best ``keep``
         of the clutter detector, until a pose fits; "ambiguous" (symmetric twins the colours cannot tell apart)
         only when no other start gives a pose."""
-        from twinspect.inspect.window import decimate_frame, search_stride
-
-        stride = search_stride(frame.intrinsics, self.config.search_max_pixels)
-        small = decimate_frame(frame, stride)  # the frame itself at VGA
+        small, stride = self._search_frame(frame)
         out = _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
         ambiguous: _Outcome | None = None
         for detector, dets in self._detection_rounds(small, timings):

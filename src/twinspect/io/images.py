@@ -86,17 +86,18 @@ def _captured_stderr() -> Iterator[list[bytes]]:
             got.append(sink.read())
 
 
-def _decode(data: bytes, flags: int, where: Path | str, capture: bool = True) -> np.ndarray:
+def _decode(data: bytes, flags: int, where: Path | str, capture: bool = True, checked: bool = False) -> np.ndarray:
     """Decode encoded image bytes (``flags`` as for ``cv2.imread``); ``where`` names them in errors.
 
     ``capture=False`` decodes a PNG without redirecting stderr (which is process-wide and so serialises decoders
-    running in threads): its chunk structure and CRCs are checked first, so libpng has nothing left to complain
-    about but a corrupt stream, which fails the decode. Other formats are always captured.
+    running in threads): its chunk structure and CRCs are checked first (unless ``checked``: done already), so
+    libpng has nothing left to complain about but a corrupt stream, which fails the decode. Other formats are
+    always captured.
     """
     if not data:
         raise DataFormatError(f"{where}: image file is empty")
     png = data.startswith(_PNG_SIGNATURE)
-    if png:
+    if png and not checked:
         _check_png(where, data)
     if png and not capture:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
@@ -135,12 +136,13 @@ def _fast_png(data: bytes) -> np.ndarray | None:
 
 def _load(data: bytes, flags: int, where: Path | str, capture: bool = True) -> tuple[np.ndarray, bool]:
     """Decode image bytes; the image and whether its channels are in RGB order (a fast PNG) or OpenCV's BGR."""
-    if data.startswith(_PNG_SIGNATURE):
+    png = data.startswith(_PNG_SIGNATURE)
+    if png:
         _check_png(where, data)
         img = _fast_png(data)
         if img is not None:
             return img, True
-    return _decode(data, flags, where, capture), False
+    return _decode(data, flags, where, capture, checked=png), False
 
 
 def _read_bytes(path: Path) -> bytes:

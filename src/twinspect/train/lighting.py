@@ -16,10 +16,10 @@ from twinspect.train.textures import value_noise
 if TYPE_CHECKING:
     from twinspect.train.randomize import RandomizationConfig
 
-__all__ = ["shade", "cast_shadow", "depth_normals"]
+__all__ = ["shade", "cast_shadow"]
 
 
-def depth_normals(depth: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _normals(depth: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera-facing unit normals (H, W, 3) float32 from central differences of the point map, and their validity."""
     P = rays * depth[..., None]
     du = np.zeros_like(P)
@@ -47,7 +47,7 @@ def shade(rng: np.random.Generator, albedo: np.ndarray, depth: np.ndarray, label
     vectors towards the camera. Returns the (H, W, 3) uint8 image.
     """
     h, w = depth.shape
-    normals, valid = depth_normals(depth, rays)
+    normals, valid = _normals(depth, rays)
     if w2c is not None:  # a light above the support plane, given in the camera frame
         el, az = np.deg2rad(rng.uniform(25, 90)), rng.uniform(0, 2 * np.pi)
         light = w2c.R @ np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])

@@ -83,3 +83,42 @@ def test_fit_plane_finds_the_table_under_clutter():
     again = fit_plane(pts, 2.0, 300, 6000, seed=1)
     assert np.array_equal(again.normal, plane.normal)  # seeded
     assert fit_plane(np.zeros((5, 3))) is None
+
+
+def test_pending_color_frame_loads_once_and_keeps_crops_pending(small_camera):
+    from twinspect.core.frame import PendingColorFrame
+    from twinspect.inspect.window import crop_frame, decimate_frame
+
+    rgb = np.arange(48 * 64 * 3, dtype=np.uint32).reshape(48, 64, 3).astype(np.uint8)
+    calls = []
+
+    def load():
+        calls.append(1)
+        return rgb
+
+    f = PendingColorFrame(load, np.ones((48, 64), np.float32), small_camera)
+    assert isinstance(f, RGBDFrame) and f.valid.all() and not calls  # the depth is there, the colour not asked
+    crop = decimate_frame(crop_frame(f, (8, 4, 40, 36)), 2)
+    assert isinstance(crop, PendingColorFrame) and crop.depth_mm.shape == (16, 16) and not calls
+    np.testing.assert_array_equal(crop.rgb, rgb[4:36:2, 8:40:2])
+    np.testing.assert_array_equal(f.rgb, rgb)
+    assert calls == [1]
+    assert type(crop_frame(f, (0, 0, 8, 8))) is RGBDFrame  # a frame whose colour came is cropped as any frame
+
+
+def test_pending_color_frame_checks_the_colour_when_it_comes(small_camera):
+    from twinspect.core.frame import PendingColorFrame
+
+    with pytest.raises(FrameError, match="depth_mm contains NaN"):  # the depth is checked at once
+        PendingColorFrame(lambda: None, np.full((48, 64), np.nan, np.float32), small_camera)
+    f = PendingColorFrame(lambda: np.zeros((40, 64, 3), np.uint8), np.ones((48, 64), np.float32), small_camera)
+    for _ in range(2):  # every read says so
+        with pytest.raises(FrameError, match="rgb is 64x40 but depth is 64x48"):
+            _ = f.rgb
+
+    def broken():
+        raise FrameError("rgb: not a readable image")
+
+    g = PendingColorFrame(broken, np.ones((48, 64), np.float32), small_camera)
+    with pytest.raises(FrameError, match="not a readable image"):
+        _ = g.rgb

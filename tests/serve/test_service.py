@@ -27,7 +27,7 @@ def test_answer_store_images_and_resend(service, station_data):
     assert answer["id"] == "frame-a" and answer["pose_status"] == "ok" and answer["pose_source"] == "external"
     assert answer["banner"] == "FAIL" and len(answer["verdicts"]) == 13
     assert [x["part_name"] for x in answer["verdicts"] if x["verdict"] == "position"] == ["coil_04"]
-    assert set(answer["service_ms"]) == {"upload", "wait_for_worker", "decode", "worker"}
+    assert set(answer["service_ms"]) == {"upload", "wait_for_worker", "decode", "decode_color_overlapped", "worker"}
     assert "twinspect-resent" not in headers
     c = service.client()
     try:

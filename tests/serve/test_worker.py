@@ -36,3 +36,28 @@ def test_bad_images_are_4xx(station_data):
     small = encode_png(np.zeros((100, 120), np.uint16))
     out = run_job(_Failing(), PARTS, INTR, _job(v["rgb"], small))
     assert out.status == 422 and "depth: depth image is 120x100 px but the camera is 640x480" in out.message
+
+
+class _DepthOnly:
+    """A pipeline that never reads the colour image (as the pose stages do not)."""
+
+    def inspect(self, frame, initial_pose=None, pose_source="external"):
+        from twinspect.serve.worker import unknown_result
+
+        assert frame.depth_mm.shape == (480, 640)
+        return unknown_result(PARTS, "depth only")
+
+
+def test_colour_decoded_beside_the_pipeline(station_data):
+    """With a thread pool the colour image is decoded while the pipeline starts on the depth; a colour image that
+    does not decode is still the upload's 4xx, even when the pipeline never read it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    v = station_data["views"][0]
+    with ThreadPoolExecutor(1) as pool:
+        out = run_job(_DepthOnly(), PARTS, INTR, _job(v["rgb"], v["depth"]), pool)
+        assert out.status == 200 and out.frame.rgb.shape == (480, 640, 3) and out.decode_color_ms > 0
+        out = run_job(_DepthOnly(), PARTS, INTR, _job(encode_png(np.zeros((100, 120, 3), np.uint8)), v["depth"]), pool)
+        assert out.status == 422 and "rgb: colour image is 120x100 px but the camera is 640x480" in out.message
+        out = run_job(_Failing(), PARTS, INTR, _job(b"\x89PNG\r\n\x1a\n" + b"garbage" * 10, v["depth"]), pool)
+        assert out.status == 400 and "rgb: corrupt PNG" in out.message

@@ -94,13 +94,13 @@ def _latency(frames: list[_Frame], ins: Any, svc: Any, pose: str, repeats: int, 
             f = frames[i % len(frames)]
             initial = f.pose if pose == "given" else None
             for step in ((0, 1) if i % 2 == 0 else (1, 0)):
+                svc.wait_idle()  # neither run shares the machine with the service writing the last frame's images
                 if step == 0:
                     t0 = time.perf_counter()
                     res = ins.inspect(f.decoded, initial_pose=initial)
                     local.append((time.perf_counter() - t0) * 1000)
                     mine = [v.verdict for v in res.verdicts]
                 else:
-                    svc.wait_idle()
                     body_fields = {"frame_id": uuid.uuid4().hex, **_pose_field(f, pose)}
                     cpu0 = sum(main.cpu_times()[:2])
                     t0 = time.perf_counter()

@@ -77,8 +77,8 @@ def crop_intrinsics(intrinsics: CameraIntrinsics, box: Box) -> CameraIntrinsics:
 def crop_frame(frame: RGBDFrame, box: Box) -> RGBDFrame:
     """``frame`` cropped to ``box`` (contiguous copies), with the crop's camera."""
     x0, y0, x1, y1 = box
-    return RGBDFrame(np.ascontiguousarray(frame.rgb[y0:y1, x0:x1]),
-                     np.ascontiguousarray(frame.depth_mm[y0:y1, x0:x1]), crop_intrinsics(frame.intrinsics, box))
+    return frame.derived(lambda rgb: np.ascontiguousarray(rgb[y0:y1, x0:x1]),
+                         np.ascontiguousarray(frame.depth_mm[y0:y1, x0:x1]), crop_intrinsics(frame.intrinsics, box))
 
 
 def search_stride(intrinsics: CameraIntrinsics, max_pixels: int) -> int:
@@ -94,8 +94,8 @@ def decimate_frame(frame: RGBDFrame, stride: int) -> RGBDFrame:
     for the OpenCV convention of pixel centres at integers (focal lengths and principal point divided)."""
     if stride <= 1:
         return frame
-    return RGBDFrame(np.ascontiguousarray(frame.rgb[::stride, ::stride]),
-                     np.ascontiguousarray(frame.depth_mm[::stride, ::stride]), frame.intrinsics.decimated(stride))
+    return frame.derived(lambda rgb: np.ascontiguousarray(rgb[::stride, ::stride]),
+                         np.ascontiguousarray(frame.depth_mm[::stride, ::stride]), frame.intrinsics.decimated(stride))
 
 
 def _paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.ndarray:

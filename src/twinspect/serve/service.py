@@ -149,7 +149,9 @@ class Service:
                 raise BadRequest(msg[3], msg[2])
             record = msg[2]
             record["service_ms"] = {"upload": round(upload_ms, 3), "wait_for_worker": round(wait_ms, 3),
-                                    "decode": round(msg[3], 3), "worker": round(run_ms, 3)}
+                                    "decode": round(msg[3]["decode"], 3),
+                                    "decode_color_overlapped": round(msg[3]["decode_color"], 3),
+                                    "worker": round(run_ms, 3)}
         record["links"] = self._links(frame_id, record.get("images", {}))
         self._commit(record, received_at, up, model_to_world)
         return record

@@ -2,8 +2,9 @@
 the process that uses it, inspecting one frame at a time.
 
 Protocol on its pipe (pickled tuples): the worker sends ``("ready", info)`` once, then for every :class:`Job` it
-receives ``("result", id, record, decode_ms)`` or ``("bad", id, status, message)`` as soon as the verdicts are
-known, and is ready for the next frame; a thread writes the frame's images meanwhile and then sends
+receives ``("result", id, record, decode)`` (``decode``: ``{"decode": ms before the pipeline could start,
+"decode_color": the colour image's own ms, decoded meanwhile}``) or ``("bad", id, status, message)`` as soon as
+the verdicts are known, and is ready for the next frame; a thread writes the frame's images meanwhile and then sends
 ``("images", id, names)``. ``None`` (or the pipe closing: the service died) ends it.
 """
 
@@ -80,7 +81,8 @@ class Outcome:
     message: str = ""
     result: InspectionResult | None = None
     frame: RGBDFrame | None = None
-    decode_ms: float = 0.0
+    decode_ms: float = 0.0  # before the pipeline could start: the depth (and the colour, without a thread pool)
+    decode_color_ms: float = 0.0  # the colour image's own decoding (overlapping the depth-only stages with a pool)
 
 
 def unknown_result(parts: tuple[tuple[int, str, str], ...], reason: str, timings: dict[str, float] | None = None
@@ -95,28 +97,43 @@ def unknown_result(parts: tuple[tuple[int, str, str], ...], reason: str, timings
                             dict(timings or {"total": 0.0}))
 
 
-def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -> RGBDFrame:
-    """The frame from the uploaded bytes, decoded as the CLI reads files (both images at once when ``pool``)."""
-    from twinspect.core.frame import RGBDFrame
+def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -> tuple[RGBDFrame, list[float]]:
+    """The frame from the uploaded bytes, decoded as the CLI reads files, and the ms the colour image took.
+
+    With ``pool`` the colour image is decoded on its thread while the pipeline's depth-only stages (sensor, pose
+    refinement) run: the frame is a :class:`~twinspect.core.frame.PendingColorFrame`, and the list gets the
+    colour's ms once it is decoded. Without, both are decoded here, one after the other.
+    """
+    from twinspect.core.frame import PendingColorFrame, RGBDFrame
     from twinspect.io.images import decode_depth, decode_rgb
 
-    if pool is None:
-        rgb, depth = decode_rgb(job.rgb, intr, "rgb"), decode_depth(job.depth, job.depth_scale, intr, "depth")
-    else:
-        f_rgb = pool.submit(decode_rgb, job.rgb, intr, "rgb")  # the larger one on the other thread
+    color_ms: list[float] = []
+
+    def color() -> np.ndarray:
+        t0 = time.perf_counter()
         try:
-            depth = decode_depth(job.depth, job.depth_scale, intr, "depth")
+            return decode_rgb(job.rgb, intr, "rgb")
         finally:
-            rgb = f_rgb.result()
-    return RGBDFrame(rgb, depth, intr)
+            color_ms.append((time.perf_counter() - t0) * 1000)
+
+    if pool is None:
+        rgb = color()
+        return RGBDFrame(rgb, decode_depth(job.depth, job.depth_scale, intr, "depth"), intr), color_ms
+    pending = pool.submit(color)
+    try:
+        depth = decode_depth(job.depth, job.depth_scale, intr, "depth")
+    except BaseException:
+        pending.cancel()
+        raise
+    return PendingColorFrame(pending.result, depth, intr), color_ms
 
 
 def image_links(res: InspectionResult, rgb_ext: str) -> dict[str, Any]:
     """The images a frame gets (names in its folder): camera image, overlay, render, heatmaps, defect crops."""
     names: dict[str, Any] = {"rgb": f"rgb.{rgb_ext}", "overlay": "overlay.png"}
-    if res.render is not None:
+    if res.window_render is not None:  # not res.render: that pastes the full-frame maps (the image writer's work)
         names["render"] = "render.png"
-    if res.comparison is not None:
+    if res.window_comparison is not None:
         names["depth_dev"], names["color_dev"] = "depth_dev.png", "color_dev.png"
     crops = {v.part_name: f"crop_{v.part_name}_{v.verdict}.png" for v in res.defects
              if v.mask is not None and v.mask.size and v.mask.any()}
@@ -134,22 +151,34 @@ def run_job(inspector: Inspector, parts: tuple[tuple[int, str, str], ...], intr:
 
     t0 = time.perf_counter()
     try:
-        frame = _decode(job, intr, pool)
-    except TwinspectError as exc:  # the wrong size is 422, an unreadable image 400
-        return Outcome(422 if isinstance(exc, FrameError) else 400, message=str(exc))
+        frame, color_ms = _decode(job, intr, pool)
+    except TwinspectError as exc:
+        return _bad_image(exc)
     decode_ms = (time.perf_counter() - t0) * 1000
     initial = None if job.initial_pose is None else Pose(np.reshape(job.initial_pose[0], (3, 3)),
                                                          np.asarray(job.initial_pose[1], float))
     try:
         res = inspector.inspect(frame, initial_pose=initial, pose_source=job.pose_source)
     except Exception as exc:  # a frame the pipeline cannot judge is answered, with unknown verdicts
-        log.exception("frame %s: the pipeline failed", job.id)
-        res = unknown_result(parts, f"the pipeline failed on this frame: {type(exc).__name__}: {exc}",
+        res = None
+        failure = exc
+    try:  # a colour image that did not decode is the upload's fault, whatever the pipeline made of it
+        _ = frame.rgb
+    except TwinspectError as exc:
+        return _bad_image(exc)
+    if res is None:
+        log.error("frame %s: the pipeline failed", job.id, exc_info=failure)
+        res = unknown_result(parts, f"the pipeline failed on this frame: {type(failure).__name__}: {failure}",
                              {"total": (time.perf_counter() - t0) * 1000 - decode_ms})
     record = result_record(res, job.extra)
     record["banner"] = banner(record["verdicts"])
     record["images"] = image_links(res, job.rgb_ext) if job.images else {}
-    return Outcome(200, record, result=res, frame=frame, decode_ms=decode_ms)
+    return Outcome(200, record, result=res, frame=frame, decode_ms=decode_ms, decode_color_ms=sum(color_ms))
+
+
+def _bad_image(exc: TwinspectError) -> Outcome:
+    """An image that does not decode: the wrong size is 422, an unreadable image 400."""
+    return Outcome(422 if isinstance(exc, FrameError) else 400, message=str(exc))
 
 
 def write_images(out: Outcome, job: Job, folder: Path) -> list[str]:
@@ -202,22 +231,17 @@ def _build(settings_dict: dict[str, Any]) -> tuple[Inspector, tuple[tuple[int, s
 def _warm_up(ins: Inspector, intr: CameraIntrinsics, pool: ThreadPoolExecutor) -> None:
     """Inspect the twin's own render once (with and without a pose), so the first real frame finds every stage
     imported and every buffer made: the service answers it as fast as the next."""
-    from twinspect.core.frame import RGBDFrame
     from twinspect.core.pose import Pose
-    from twinspect.io.images import decode_depth, decode_rgb, encode_png
+    from twinspect.io.images import encode_png
 
     try:
         dist = max(500.0, 3.0 * float(np.ptp(ins.model.vertices_mm, axis=0).max()))
         pose = Pose(np.diag([1.0, -1.0, -1.0]), np.array([0.0, 0.0, dist]))
         render = ins.renderer.render(pose, intr)
         depth = np.where(render.mask, render.depth_mm, 0).astype(np.float32)
-        rgb_png, depth_png = encode_png(render.rgb), encode_png(np.rint(depth * 10).astype(np.uint16))
-        f_rgb = pool.submit(decode_rgb, rgb_png, intr)  # the decoding thread, and this one
-        decode_depth(depth_png, 0.1, intr)
-        rgb = f_rgb.result()
-        frame = RGBDFrame(rgb, depth, intr)
-        ins.inspect(frame, initial_pose=pose)
-        ins.inspect(frame)
+        job = Job("warm-up", encode_png(render.rgb), encode_png(np.rint(depth * 10).astype(np.uint16)), 0.1)
+        ins.inspect(_decode(job, intr, pool)[0], initial_pose=pose)  # as a frame comes: the colour on its thread
+        ins.inspect(_decode(job, intr, pool)[0])
     except Exception:  # a warm-up is only a warm-up
         log.debug("warm-up inspection failed", exc_info=True)
 
@@ -307,7 +331,8 @@ def worker_main(conn: Any, settings_dict: dict[str, Any], shared: str | None = N
             if out.record is None:
                 ok = send(("bad", job.id, out.status, out.message))
             else:
-                ok = send(("result", job.id, out.record, out.decode_ms))
+                decode = {"decode": out.decode_ms, "decode_color": out.decode_color_ms}
+                ok = send(("result", job.id, out.record, decode))
                 if job.images:
                     images.put(out, job)
             if not ok:

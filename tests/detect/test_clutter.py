@@ -177,11 +177,26 @@ def test_auto_puts_the_clutter_detector_first_among_rivals():
                                      _box((70, 50, 60), (60, 170, 30), (60, 160, 60))])
     with Inspector(model, InspectConfig(detector="auto")) as ins:
         plane = ins.detector.detect(frame)
-        assert len(plane) > 1 and plane[1].score >= ins.config.auto_rival * plane[0].score, [d.score for d in plane]
+        from twinspect.detect.base import rivals
+
+        assert rivals(plane, ins.config.auto_rival), [(d.bbox_xyxy, d.score) for d in plane]
         dets = ins.detect(frame)
         assert dets and dets[0].pose_hint is not None
         res = ins.inspect(frame)
     assert res.pose_status == "ok" and _add(model, res.pose, gt) < 2.0, res.reason
+
+
+def test_rivals_are_elsewhere():
+    """A candidate that is a piece of the best box (a part a dropout cut off, the best with a piece more) is the
+    same thing; one at another place scoring at least the share is a rival."""
+    from twinspect.detect.base import Detection, rivals
+
+    best = Detection((100, 100, 200, 200), 0.9)
+    piece, more = Detection((100, 150, 200, 200), 0.95), Detection((90, 100, 200, 210), 0.8)
+    other, weak = Detection((300, 100, 380, 190), 0.75), Detection((400, 300, 480, 390), 0.5)
+    assert rivals([best, piece, more, weak], 0.8) == []
+    assert rivals([best, piece, other, weak], 0.8) == [other]
+    assert rivals([best, other], 0.9) == [] and rivals([best], 0.1) == []
 
 
 def test_auto_keeps_the_plane_box_for_an_object_standing_alone():

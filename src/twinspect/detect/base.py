@@ -12,7 +12,7 @@ from twinspect.core.errors import DetectionError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
 
-__all__ = ["Detection", "Detector", "create_detector"]
+__all__ = ["rivals", "Detection", "Detector", "create_detector"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +51,25 @@ class Detection:
             if m.ndim != 2:
                 raise DetectionError(f"mask must be (H, W) bool, got shape {m.shape}")
             object.__setattr__(self, "mask", m.astype(bool, copy=False))
+
+
+def rivals(dets: list[Detection], share: float, same_place: float = 0.5) -> list[Detection]:
+    """The detections after the best (``dets`` best first) that score at least ``share`` of it somewhere else:
+    their boxes share less than ``same_place`` of the smaller one's area with the best box (a candidate that is
+    a piece of the best, or the best with a piece more, is the same thing, not a rival)."""
+    if len(dets) < 2:
+        return []
+    bx0, by0, bx1, by1 = dets[0].bbox_xyxy
+    out = []
+    for d in dets[1:]:
+        if d.score < share * dets[0].score:
+            continue
+        x0, y0, x1, y1 = d.bbox_xyxy
+        inter = max(min(x1, bx1) - max(x0, bx0), 0) * max(min(y1, by1) - max(y0, by0), 0)
+        smaller = min((x1 - x0) * (y1 - y0), (bx1 - bx0) * (by1 - by0))
+        if inter < same_place * smaller:
+            out.append(d)
+    return out
 
 
 @runtime_checkable

@@ -225,8 +225,9 @@ class InspectConfig:
         ``"clutter"`` (training-free, for objects among others: :mod:`~twinspect.detect.clutter`) or
         ``"onnx:PATH"`` (:func:`~twinspect.detect.create_detector`).
     auto_rival : float
-        With ``detector="auto"``: when the support-plane detector's second candidate scores at least this share of
-        its best (a rival, as for the clutter detector's ``rival``), several things of the model's size stand on
+        With ``detector="auto"``: when a candidate of the support-plane detector at another place (not a piece of
+        its best box, :func:`~twinspect.detect.base.rivals`) scores at least this share of its best (a rival, as
+        for the clutter detector's ``rival``), several things of the model's size stand on
         the plane and its size match cannot tell them apart; the clutter detector (shape, colour,
         render-and-compare) then goes first and the plane detector's best box is tried after it.
     trained_box_margin : float or None

@@ -184,8 +184,10 @@ class Inspector:
         """The detectors in the order they are tried, each with its detections on ``small`` (run when reached).
 
         One round, the configured detector, unless ``detector="auto"``: then the support-plane detector and the
-        clutter detector, the clutter detector first when the plane detector's candidates are rivals (its second
+        clutter detector, the clutter detector first when the plane detector's candidates are rivals (one elsewhere
         scores at least ``config.auto_rival`` of its best: several things of the model's size on the plane)."""
+        from twinspect.detect.base import rivals as elsewhere
+
 
         def run(detector: Detector) -> list[Detection]:
             t0 = time.perf_counter()
@@ -197,7 +199,7 @@ class Inspector:
         if self.config.detector != "auto" or self._given_detector is not None:
             yield self.detector, first
             return
-        rivals = len(first) > 1 and first[1].score >= self.config.auto_rival * first[0].score
+        rivals = bool(elsewhere(first, self.config.auto_rival))
         if not rivals:
             yield self.detector, first
         clutter = self.clutter_detector()

@@ -96,6 +96,22 @@ def test_iter_views_matches_inspect_views(motor, inspectors):
     for r, s in zip(listed, streamed, strict=True):
         assert [v.verdict for v in r.verdicts] == [v.verdict for v in s.verdicts]
         assert np.allclose(r.pose.matrix, s.pose.matrix)
+    loads = []
+
+    def lazily(n):  # as inspect --dataset reads a scene: each view when it is its turn
+        for k in range(n):
+            loads.append(k)
+            yield frame
+
+    views = win.iter_views(lazily(2), [eye, eye], initial_pose=pose)
+    first = next(views)
+    assert loads == [0] and first.pose_source == "external"
+    assert [r.pose_source for r in views] == ["carried"] and loads == [0, 1]
+    from twinspect.core.errors import RegistrationError
+
+    for n, poses in ((3, [eye, eye]), (1, [eye, eye])):
+        with pytest.raises(RegistrationError, match="camera poses"):
+            list(win.iter_views(lazily(n), poses, initial_pose=pose))
 
 
 def test_pose_search_on_a_decimated_frame(motor):

@@ -87,17 +87,24 @@ def _inspect_scene(scene_dir: Path, out_scene: Path, inspector: Inspector, base,
     gt = read_scene_gt(scene_dir / "scene_gt.json") if (scene_dir / "scene_gt.json").is_file() else {}
     gt_labels = _ground_truth_labels(scene_dir, tree)
     ids = sorted(cams)
-    frames = []
-    for k in ids:
-        rgb = read_rgb(image_path(scene_dir, "rgb", k), cams[k].intrinsics)
-        depth = read_depth(image_path(scene_dir, "depth", k), cams[k].depth_scale, cams[k].intrinsics)
-        frames.append(RGBDFrame(rgb, depth, cams[k].intrinsics))
+    loaded: dict[int, RGBDFrame] = {}
+
+    def frames() -> Iterator[RGBDFrame]:
+        """Each view read when it is its turn (and dropped after its results are written)."""
+        for k in ids:
+            loaded.clear()
+            rgb = read_rgb(image_path(scene_dir, "rgb", k), cams[k].intrinsics)
+            depth = read_depth(image_path(scene_dir, "depth", k), cams[k].depth_scale, cams[k].intrinsics)
+            loaded[k] = RGBDFrame(rgb, depth, cams[k].intrinsics)
+            yield loaded[k]
+
     w2c = [cams[k].world_to_camera if multiview else None for k in ids]
     written: list[Path] = []
     image_entries: list[dict[str, Any]] = []
     anns: list[DefectAnnotation] = []
     # one result at a time: its full-frame maps are written and dropped before the next view is inspected
-    for k, frame, res in zip(ids, frames, inspector.iter_views(frames, w2c), strict=True):
+    for k, res in zip(ids, inspector.iter_views(frames(), w2c), strict=True):
+        frame = loaded[k]
         extra = {"scene_id": int(scene_dir.name), "im_id": k, "ground_truth": gt_labels.get(k, [])}
         if res.pose is not None and k in gt and gt[k]:
             extra["add_mm"] = float(add(res.pose, gt[k][0].pose, pts))
@@ -107,7 +114,8 @@ def _inspect_scene(scene_dir: Path, out_scene: Path, inspector: Inspector, base,
         anns += verdicts_to_annotations(res.verdicts, image_id=k, start_id=len(anns) + 1, model=inspector.model)
         if images:
             written += write_frame_images(res, frame, out_scene / "images", f"{k:06d}", masks=False)
-        del res
+        del res, frame
+    loaded.clear()
     written.append(write_defects(out_scene / "defects.json", new_defect_file(image_entries, anns, tree)))
     return written
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sized
 from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -483,13 +483,18 @@ class Inspector:
         """
         return list(self.iter_views(frames, world_to_camera, initial_pose))
 
-    def iter_views(self, frames: list[RGBDFrame], world_to_camera: list[Pose | None],
+    def iter_views(self, frames: Iterable[RGBDFrame], world_to_camera: list[Pose | None],
                    initial_pose: Pose | None = None) -> Iterator[InspectionResult]:
-        """:meth:`inspect_views`, each view's result yielded as soon as it is inspected."""
-        if len(frames) != len(world_to_camera):
+        """:meth:`inspect_views`, each view's result yielded as soon as it is inspected; ``frames`` may be an
+        iterator that loads each view when it is its turn (a scene's views need not all be in memory)."""
+        if isinstance(frames, Sized) and len(frames) != len(world_to_camera):
             raise RegistrationError(f"{len(frames)} frames but {len(world_to_camera)} camera poses")
         model_to_world = None
-        for k, (frame, w2c) in enumerate(zip(frames, world_to_camera, strict=True)):
+        n = 0
+        for k, frame in enumerate(frames):
+            if k >= len(world_to_camera):
+                raise RegistrationError(f"more frames than the {len(world_to_camera)} camera poses")
+            w2c, n = world_to_camera[k], k + 1
             if model_to_world is not None and w2c is not None:
                 res = self.inspect(frame, w2c @ model_to_world, pose_source="carried")
             elif k == 0 and initial_pose is not None:
@@ -498,5 +503,8 @@ class Inspector:
                 res = self.inspect(frame)
             if res.pose is not None and w2c is not None and model_to_world is None:
                 model_to_world = w2c.inverse() @ res.pose
+            del frame
             yield res
             del res  # not held while the next view is inspected
+        if n != len(world_to_camera):
+            raise RegistrationError(f"{n} frames but {len(world_to_camera)} camera poses")

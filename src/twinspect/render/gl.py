@@ -114,7 +114,7 @@ class ModernGLRenderer:
             attributes = [(self._vbo_pos, "3f", "in_pos"), (self._vbo_col, "3f1", "in_color"),
                           (self._vbo_part, "1f", "in_part")]
             self._vao = ctx.vertex_array(self._prog, attributes, index_buffer=self._ibo, index_element_size=4)
-        self._fbos: dict[tuple[int, int], object] = {}
+        self._fbos: dict[tuple[int, int], object] = {}  # one framebuffer, keyed by its size
 
     @staticmethod
     def _create_context(egl: bool = True):
@@ -135,14 +135,28 @@ class ModernGLRenderer:
         cls._create_context().release()
 
     def _fbo(self, w: int, h: int):
-        key = (w, h)
-        if key not in self._fbos:
-            ctx = self._ctx
-            color = ctx.renderbuffer((w, h), components=4, dtype="f1")
-            zp = ctx.renderbuffer((w, h), components=2, dtype="f4")
-            depth = ctx.depth_renderbuffer((w, h))
-            self._fbos[key] = ctx.framebuffer(color_attachments=[color, zp], depth_attachment=depth)
-        return self._fbos[key]
+        """A framebuffer of at least ``w`` x ``h``: one, grown to the largest size asked so far (a render uses its
+        lower-left ``w`` x ``h`` through the viewport, rasterised exactly as in a buffer of that size). One buffer
+        per size would hold tens of them at 2 MP, where the part's window takes many sizes."""
+        (have_w, have_h), fbo = next(iter(self._fbos.items()), ((0, 0), None))
+        if fbo is not None and w <= have_w and h <= have_h:
+            return fbo
+        w, h = max(w, have_w), max(h, have_h)
+        self._release_fbos()
+        ctx = self._ctx
+        color = ctx.renderbuffer((w, h), components=4, dtype="f1")
+        zp = ctx.renderbuffer((w, h), components=2, dtype="f4")
+        depth = ctx.depth_renderbuffer((w, h))
+        fbo = self._fbos[(w, h)] = ctx.framebuffer(color_attachments=[color, zp], depth_attachment=depth)
+        return fbo
+
+    def _release_fbos(self) -> None:
+        for fbo in self._fbos.values():
+            for att in (*fbo.color_attachments, fbo.depth_attachment):  # type: ignore[attr-defined]
+                if att is not None:
+                    att.release()
+            fbo.release()  # type: ignore[attr-defined]
+        self._fbos = {}
 
     def _setup(self, pose: Pose, intrinsics: CameraIntrinsics):
         """The projected box and a framebuffer-sized projection for it; None when the model is out of view."""
@@ -240,14 +254,9 @@ class ModernGLRenderer:
         if self._ctx is None:
             return
         with self._ctx:
-            for fbo in self._fbos.values():
-                for att in (*fbo.color_attachments, fbo.depth_attachment):  # type: ignore[attr-defined]
-                    if att is not None:
-                        att.release()
-                fbo.release()  # type: ignore[attr-defined]
+            self._release_fbos()
             for obj in (self._vao, self._vbo_pos, self._vbo_col, self._vbo_part, self._ibo, self._prog):
                 obj.release()
-        self._fbos = {}
         self._ctx = None
 
     def __enter__(self):

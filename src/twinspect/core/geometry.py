@@ -315,13 +315,36 @@ def _plane_normals(zs: np.ndarray, full: np.ndarray, intrinsics: CameraIntrinsic
     fv_ = np.zeros((h + 2 * s, w + 2 * s), bool)
     fv_[s:s + h, s:s + w] = full
 
+    hs, ws = sampled.shape
+    normals = np.empty((hs, ws, 3), np.float32)
+    inner = np.empty((hs, ws), bool)
+    # in bands of sample rows: the same element-wise products, on a working set of ~64k samples instead of the
+    # whole window (~30 arrays of it at 2 MP: 100 MB)
+    band = max(1, _NORMALS_BAND // max(ws, 1))
+    for i0 in range(0, hs, band):
+        i1 = min(i0 + band, hs)
+        normals[i0:i1], inner[i0:i1] = _normals_band(zp, fv_, ur, vr, s, st, w, i0, i1, sampled[i0:i1],
+                                                     max_jump_mm, max_bend_deg)
+    return normals, inner
+
+
+_NORMALS_BAND = 1 << 16  # samples per band of _plane_normals
+
+
+def _normals_band(zp: np.ndarray, fv_: np.ndarray, ur: np.ndarray, vr: np.ndarray, s: int, st: int, w: int,
+                  i0: int, i1: int, sampled: np.ndarray, max_jump_mm: float, max_bend_deg: float | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_plane_normals` for the sample rows ``i0:i1`` (padded planes ``zp``, ``fv_``; coordinates ``ur``,
+    ``vr``)."""
+    r0, r1 = i0 * st, (i1 - 1) * st + 1  # the crop's rows of these samples
+
     def at(dy: int, dx: int, arr: np.ndarray) -> np.ndarray:
-        return arr[s + dy:s + dy + h:st, s + dx:s + dx + w:st]
+        return arr[s + dy + r0:s + dy + r1:st, s + dx:s + dx + w:st]
 
     def xyz(dy: int, dx: int) -> list[np.ndarray]:
         """The x, y, z coordinates of the samples' neighbours (dy, dx) pixels away."""
         z = at(dy, dx, zp)
-        return [z * ur[s + dx:s + dx + w:st][None, :], z * vr[s + dy:s + dy + h:st][:, None], z]
+        return [z * ur[s + dx:s + dx + w:st][None, :], z * vr[s + dy + r0:s + dy + r1:st][:, None], z]
 
     c = xyz(0, 0)
     right, left, down, up = xyz(0, s), xyz(0, -s), xyz(s, 0), xyz(-s, 0)

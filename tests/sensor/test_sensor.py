@@ -26,6 +26,18 @@ def test_measured_noise_and_step(rng, sigma, step):
     assert s.dropout_fraction == 0.0 and s.source == "measured"
 
 
+@pytest.mark.parametrize(("sigma", "step"), [(0.2, 0.1), (1.0, 1.0)])
+def test_a_large_box_is_measured_on_row_triplets(rng, sigma, step):
+    """Over the pixel budget (a part's window at 2 MP) the same estimators run on row triplets spread over the
+    box: the same figures within their sampling spread, on a fraction of the pixels."""
+    f = _plane_frame(800.0, sigma, step, rng)
+    full, sparse = measure_sensor(f), measure_sensor(f, max_pixels=20_000)
+    assert sparse.noise_at(800.0) == pytest.approx(full.noise_at(800.0), rel=0.05)
+    assert sparse.step_at(800.0) == pytest.approx(full.step_at(800.0), rel=0.05)
+    assert sparse.ref_mm == pytest.approx(full.ref_mm, abs=2 * step) and sparse.dropout_fraction == 0.0
+    assert measure_sensor(f, max_pixels=f.depth_mm.size).to_dict() == full.to_dict()  # within the budget: all
+
+
 def test_noise_grows_with_range(rng):
     intr = CameraIntrinsics(570.0, 570.0, 159.5, 119.5, 320, 240)
     z = np.linspace(600.0, 1200.0, intr.width)[None, :] + np.zeros((intr.height, 1))

@@ -26,6 +26,9 @@ _TRIM = 0.9
 _TRIMMED_RMS_90 = 0.7449
 _MIN_SAMPLES = 200
 _MAD_TO_SIGMA = 1.4826
+# pixels of the measured box up to which every pixel is used (a whole VGA frame); a larger box (a part's window
+# at 2 MP) is measured on row triplets spread over it: the same estimators on about this many samples
+MAX_PIXELS = 320_000
 
 
 def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -37,6 +40,30 @@ def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cs.append(c[ok])
         ds.append((a - 2.0 * c + b)[ok])
     return np.concatenate(cs), np.concatenate(ds)
+
+
+def _row_triplets(z: np.ndarray, max_pixels: int) -> np.ndarray:
+    """``z`` itself, or when it holds more than ``max_pixels`` pixels, every k-th group of three consecutive rows
+    (k the smallest that brings it within the budget), stacked: the second differences within each triplet (along
+    its rows and down its columns) are those of the full frame there."""
+    h = z.shape[0]
+    if z.size <= max_pixels or h < 6:
+        return z
+    k = math.ceil(z.size / max_pixels)
+    starts = np.arange(0, h - 2, 3 * k)
+    return z[(starts[:, None] + np.arange(3)[None, :]).reshape(-1)]
+
+
+def _triplet_differences(z3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_second_differences` of stacked row triplets: along every row, and down the columns only within a
+    triplet (its middle row the centre)."""
+    valid = z3 > 0
+    c, a, b = z3[:, 1:-1], z3[:, :-2], z3[:, 2:]
+    ok = valid[:, 1:-1] & valid[:, :-2] & valid[:, 2:]
+    t, tv = z3.reshape(-1, 3, z3.shape[1]), valid.reshape(-1, 3, z3.shape[1])
+    okv = tv[:, 0] & tv[:, 1] & tv[:, 2]
+    return (np.concatenate([c[ok], t[:, 1][okv]]),
+            np.concatenate([(a - 2.0 * c + b)[ok], (t[:, 0] - 2.0 * t[:, 1] + t[:, 2])[okv]]))
 
 
 def _band(sorted_values: np.ndarray, d2: np.ndarray, z_lo: float, z_hi: float, gate_mm: float | None
@@ -109,7 +136,8 @@ def _power_law(z: np.ndarray, v: np.ndarray, w: np.ndarray, ref: float, default_
     return a, p
 
 
-def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -> SensorModel:
+def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6, max_pixels: int = MAX_PIXELS
+                   ) -> SensorModel:
     """Measure the depth sensor on ``frame`` (inside ``mask``, when given): noise and quantisation step as power
     laws of the range, and the dropout fraction.
 
@@ -121,6 +149,9 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
         as dropouts.
     bands : int
         Range bands (equal pixel counts) to measure in.
+    max_pixels : int
+        A box (of ``mask``) of more pixels is measured on row triplets spread over it, about this many pixels
+        (:data:`MAX_PIXELS`: a whole VGA frame is measured on every pixel).
 
     Returns
     -------
@@ -140,8 +171,9 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
     if len(ys) == 0:
         return SensorModel(noise_mm=0.0, ref_mm=1000.0, dropout_fraction=1.0, range_mm=(1000.0, 1000.0))
     win = (slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))  # everything below works on the mask's box
-    region = region[win]
-    z = np.where(region, depth[win], np.float32(0))
+    region = _row_triplets(region[win], max_pixels)
+    z = np.where(region, _row_triplets(depth[win], max_pixels), np.float32(0))
+    triplets = z.shape[0] != win[0].stop - win[0].start
     valid = z[z > 0]
     dropout = 1.0 - len(valid) / max(int(np.count_nonzero(region)), 1)
     if len(valid) < _MIN_SAMPLES:
@@ -149,7 +181,7 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6) -
         return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
     valid_sorted = np.sort(valid)
     edges = np.unique(_sorted_quantiles(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
-    centres, d2 = _second_differences(z)  # one pass for all bands
+    centres, d2 = _triplet_differences(z) if triplets else _second_differences(z)  # one pass for all bands
     rows = []
     for lo, hi, d2_band in zip(edges[:-1], edges[1:], _band_split(centres, d2, edges), strict=True):
         noise, step, n = _band(valid_sorted, d2_band, float(lo), float(hi), None)

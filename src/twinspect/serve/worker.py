@@ -100,9 +100,10 @@ def unknown_result(parts: tuple[tuple[int, str, str], ...], reason: str, timings
 def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -> tuple[RGBDFrame, list[float]]:
     """The frame from the uploaded bytes, decoded as the CLI reads files, and the ms the colour image took.
 
-    With ``pool`` the colour image is decoded on its thread while the pipeline's depth-only stages (sensor, pose
-    refinement) run: the frame is a :class:`~twinspect.core.frame.PendingColorFrame`, and the list gets the
-    colour's ms once it is decoded. Without, both are decoded here, one after the other.
+    With ``pool`` the depth is decoded first, alone (two decodes at once slow each other on a small machine), then
+    the colour image on its thread while the pipeline's depth-only stages (sensor, pose refinement) run: the frame
+    is a :class:`~twinspect.core.frame.PendingColorFrame`, and the list gets the colour's ms once it is decoded.
+    Without, both are decoded here, one after the other.
     """
     from twinspect.core.frame import PendingColorFrame, RGBDFrame
     from twinspect.io.images import decode_depth, decode_rgb
@@ -119,12 +120,8 @@ def _decode(job: Job, intr: CameraIntrinsics, pool: ThreadPoolExecutor | None) -
     if pool is None:
         rgb = color()
         return RGBDFrame(rgb, decode_depth(job.depth, job.depth_scale, intr, "depth"), intr), color_ms
+    depth = decode_depth(job.depth, job.depth_scale, intr, "depth")  # alone: the two decodes share the cores
     pending = pool.submit(color)
-    try:
-        depth = decode_depth(job.depth, job.depth_scale, intr, "depth")
-    except BaseException:
-        pending.cancel()
-        raise
     return PendingColorFrame(pending.result, depth, intr), color_ms
 
 

@@ -79,3 +79,43 @@ def test_the_real_refit_keeps_a_true_shift_and_finds_good_coils_in_place(model, 
     assert vs[MOVED].evidence["refit_offset_mm"] > 2.0
     good = refit(3)
     assert good is not None and good.ok and good.offset_mm < 1.0, good
+
+
+def _turn_about_centre(coil: int, deg: float) -> np.ndarray:
+    """The camera-frame motion of coil ``coil`` turned by ``deg`` about its own centre and the plate normal."""
+    pose = scenes.camera_pose()
+    a = np.deg2rad(deg)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    c = scenes.coil_center(coil)
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = Rz, c - Rz @ c  # in the model frame
+    return pose.matrix @ m @ pose.inverse().matrix
+
+
+def test_a_part_turned_in_place_is_a_position_when_its_refit_measures_the_turn(model, twin):
+    """Farther surface on a part and no displaced copy beside it (a turn whose rim stays in the silhouette band):
+    the refit decides. A turn beyond the least the frame resolves is ``position``, its mask where the part should
+    be and where it is; a refit that finds it in place, or a few farther pixels, leave it alone."""
+    from twinspect.compare import compare_frame
+    from twinspect.inspect.config import VerdictConfig
+    from twinspect.inspect.judging import JudgeState
+    from twinspect.inspect.logical import _least_turn_deg, _moved_mask, _turned
+
+    frame = scenes.simulate_frame(scenes.scene_model(Mods()), np.random.default_rng(3))
+    sensor = measure_sensor(frame)
+    st = JudgeState(twin, frame, model, compare_frame(twin, frame, sensor=sensor), VerdictConfig(), sensor)
+    p = 4  # coil 3
+    least = _least_turn_deg(st, p)
+    assert 1.0 < least < 20.0
+    turned = dataclasses.replace(_fit(p, 0.5, rotation_deg=2 * least), camera_delta=_turn_about_centre(3, 2 * least))
+    st.refit = lambda q: turned if q == p else _fit(q, 0.0)
+    many = int(4 * st.area_px(st.cfg.position_min_area_mm2, p)) + 1
+    assert _turned(st, p, many, {}) is turned
+    assert _turned(st, p, 2, {}) is None  # a few farther pixels: no refit asked
+    st.refit = lambda q: _fit(q, 0.1, rotation_deg=0.5 * least)
+    assert _turned(st, p, many, {}) is None
+    moved = _moved_mask(st, p, dataclasses.replace(turned, camera_delta=_turn_about_centre(3, 15.0)))
+    exp = st.expected[p]
+    inter = np.count_nonzero(moved & exp)
+    assert 0.5 * exp.sum() < inter < 0.9 * exp.sum() and 0.8 < moved.sum() / exp.sum() < 1.2  # turned, not lost
+    assert not _moved_mask(st, p, _fit(p, 0.0)).any()  # no motion measured: no place

@@ -84,19 +84,66 @@ def _in_place(st: JudgeState, p: int, evidence: dict[str, Any]) -> bool:
 
     The refit underestimates a lateral shift that only the part's silhouette holds (a flat top whose walls along
     the shift are hidden: 6 mm reads about 3 on the test motor), hence the margin of half the resolved offset."""
-    if st.refit is None:
+    fit, lim = _refit(st, p, evidence), st.limits[p]
+    if fit is None or lim is None:
         return False
+    return fit.offset_mm < 0.5 * lim.offset_mm and fit.rotation_deg < _least_turn_deg(st, p)
+
+
+def _refit(st: JudgeState, p: int, evidence: dict[str, Any]) -> LocalFit | None:
+    """The local best-fit of part ``p`` when the pipeline offers one and it found the part's surface (None
+    otherwise); its figures go into ``evidence`` and the part's evidence (kept whichever rule decides it)."""
+    if st.refit is None or st.limits[p] is None:
+        return None
     fit = st.refit(p)
-    lim = st.limits[p]
-    if fit is None or not fit.ok or lim is None:
-        return False
+    if fit is None or not fit.ok:
+        return None
     figures = {"refit_offset_mm": round(fit.offset_mm, 3), "refit_rotation_deg": round(fit.rotation_deg, 3),
                "refit_fitness": round(fit.fitness, 3)}
     evidence.update(figures)
-    st.evidence[p].update(figures)  # kept whichever rule decides the part
+    st.evidence[p].update(figures)
+    return fit
+
+
+def _moved_mask(st: JudgeState, p: int, fit: LocalFit) -> np.ndarray:
+    """(H, W) bool: where part ``p`` is seen after the motion its local best-fit measured: its twin pixels,
+    back-projected with the twin's depth, moved (``fit.camera_delta``) and projected again, small gaps closed."""
+    import cv2
+
+    out = np.zeros(st.shape, bool)
+    if fit.camera_delta is None:
+        return out
+    ys, xs = np.nonzero(st.expected[p])
+    k = st.frame.intrinsics
+    z = st.render.depth_mm[ys, xs].astype(np.float64)
+    pts = np.stack([(xs - k.cx) / k.fx * z, (ys - k.cy) / k.fy * z, z], axis=1)
+    moved = pts @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
+    front = moved[:, 2] > 0
+    u = np.rint(moved[front, 0] / moved[front, 2] * k.fx + k.cx).astype(np.int64)
+    v = np.rint(moved[front, 1] / moved[front, 2] * k.fy + k.cy).astype(np.int64)
+    inside = (u >= 0) & (u < st.shape[1]) & (v >= 0) & (v < st.shape[0])
+    out[v[inside], u[inside]] = True
+    return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def _least_turn_deg(st: JudgeState, p: int) -> float:
+    """The turn of part ``p`` in place that moves its rim by half the offset the frame resolves."""
+    lim = st.limits[p]
+    assert lim is not None  # the callers check
     radius_mm = 0.5 * float(np.sqrt(np.count_nonzero(st.expected[p]))) / max(st.px_per_mm[p], 1e-9)
-    least_turn_deg = float(np.degrees(0.5 * lim.offset_mm / max(radius_mm, 1e-9)))
-    return fit.offset_mm < 0.5 * lim.offset_mm and fit.rotation_deg < least_turn_deg
+    return float(np.degrees(0.5 * lim.offset_mm / max(radius_mm, 1e-9)))
+
+
+def _turned(st: JudgeState, p: int, n_far: int, evidence: dict[str, Any]) -> LocalFit | None:
+    """A part turned in place: some farther surface on it (twice the position rule's least area) but no
+    displaced copy beside it, the turn's rim moving inside the silhouette band that hides it; the local
+    best-fit (refit) measures a turn beyond :func:`_least_turn_deg`, the mirror of :func:`_in_place`."""
+    if n_far < 2 * max(st.area_px(st.cfg.position_min_area_mm2, p), 1.0):
+        return None
+    fit = _refit(st, p, evidence)
+    if fit is None or fit.rotation_deg < _least_turn_deg(st, p):
+        return None
+    return fit
 
 
 def _standing_still(st: JudgeState, movers: list[int]) -> np.ndarray:
@@ -218,6 +265,13 @@ def judge_missing_or_moved(st: JudgeState) -> None:
             full[win] = exp
             st.decide(p, "position", 0.5, full, **common, width_mm=st.width_mm(far, p),
                       reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")
+        elif (fit := _turned(st, p, n_far, common)) is not None:
+            full[win] = exp | _moved_mask(st, p, fit)[win]
+            least = _least_turn_deg(st, p)
+            st.decide(p, "position", ramp(fit.rotation_deg / least, 1.0, 2.0), full, offset_mm=fit.offset_mm,
+                      rotation_deg=fit.rotation_deg, **common,
+                      reason=f"turned by {fit.rotation_deg:.1f} deg in place (its local best-fit; the frame "
+                             f"resolves {least:.1f} deg), farther on {far_frac:.0%} of its pixels")
         if p in st.verdict:
             st.explained[win] |= far | own
 

@@ -85,6 +85,9 @@ class LocalFit:
     tolerance_mm, tolerance_deg : float
         The part's tolerance.
     reason : str
+    camera_delta : (4, 4) ndarray or None
+        The same motion in the camera frame (``pose @ delta @ pose^-1``): where a point of the part seen at its
+        CAD place is seen now.
     """
 
     part: int
@@ -98,6 +101,7 @@ class LocalFit:
     tolerance_mm: float
     tolerance_deg: float
     reason: str = ""
+    camera_delta: np.ndarray | None = None
 
     def describe(self, name: str) -> str:
         """One line in words, e.g. ``coil_08 is 6.5 mm from its place (tolerance 2 mm)``."""
@@ -183,7 +187,7 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     ok = not reason
     within = ok and offset <= tol.position_mm and rotation <= tol.rotation_deg
     return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
-                    tol.rotation_deg, reason)
+                    tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok else None)
 
 
 def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,

@@ -137,13 +137,21 @@ def _least_turn_deg(st: JudgeState, p: int) -> float:
 def _turned(st: JudgeState, p: int, n_far: int, evidence: dict[str, Any]) -> LocalFit | None:
     """A part turned in place: some farther surface on it (twice the position rule's least area) but no
     displaced copy beside it, the turn's rim moving inside the silhouette band that hides it; the local
-    best-fit (refit) measures a turn beyond :func:`_least_turn_deg`, the mirror of :func:`_in_place`."""
-    if n_far < 2 * max(st.area_px(st.cfg.position_min_area_mm2, p), 1.0):
+    best-fit (refit) measures a turn beyond :func:`_turn_limit_deg`, the mirror of :func:`_in_place`. Only a
+    part of several has a place of its own: a model of one part is where its pose puts it."""
+    if st.n < 2 or n_far < 2 * max(st.area_px(st.cfg.position_min_area_mm2, p), 1.0):
         return None
     fit = _refit(st, p, evidence)
-    if fit is None or fit.rotation_deg < _least_turn_deg(st, p):
+    if fit is None or fit.rotation_deg < _turn_limit_deg(st, p):
         return None
     return fit
+
+
+def _turn_limit_deg(st: JudgeState, p: int) -> float:
+    """The least turn in place that is a position defect: what the frame resolves, or the part's declared
+    rotation tolerance when that is larger."""
+    tol = st.model.parts[p].tolerance
+    return max(_least_turn_deg(st, p), 0.0 if tol is None else tol.rotation_deg)
 
 
 def _standing_still(st: JudgeState, movers: list[int]) -> np.ndarray:
@@ -267,11 +275,11 @@ def judge_missing_or_moved(st: JudgeState) -> None:
                       reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")
         elif (fit := _turned(st, p, n_far, common)) is not None:
             full[win] = exp | _moved_mask(st, p, fit)[win]
-            least = _least_turn_deg(st, p)
+            least = _turn_limit_deg(st, p)
             st.decide(p, "position", ramp(fit.rotation_deg / least, 1.0, 2.0), full, offset_mm=fit.offset_mm,
                       rotation_deg=fit.rotation_deg, **common,
-                      reason=f"turned by {fit.rotation_deg:.1f} deg in place (its local best-fit; the frame "
-                             f"resolves {least:.1f} deg), farther on {far_frac:.0%} of its pixels")
+                      reason=f"turned by {fit.rotation_deg:.1f} deg in place (its local best-fit; the least "
+                             f"turn judged {least:.1f} deg), farther on {far_frac:.0%} of its pixels")
         if p in st.verdict:
             st.explained[win] |= far | own
 

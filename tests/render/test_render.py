@@ -140,6 +140,24 @@ def test_many_poses_and_sizes_reuse_one_context(cube):
     r.close()
 
 
+def test_one_grown_framebuffer_renders_as_a_fresh_renderer():
+    """One framebuffer grown to the largest size asked: a small render after a large one (drawn in the buffer's
+    corner) equals a fresh renderer's, bit for bit, and the renderer holds one buffer."""
+    from twinspect.synth.scenes import motor_like_model
+
+    model = motor_like_model()
+    intr = CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480)
+    poses = [Pose.from_rotvec([2.6, 0.3, 0.1], [10.0, -5.0, z]) for z in (300.0, 900.0, 450.0, 1500.0)]
+    with create_renderer(model, "moderngl") as r:
+        outs = [r.render(p, intr) for p in poses]
+        assert len(r._fbos) == 1
+    for p, out in zip(poses, outs, strict=True):
+        with create_renderer(model, "moderngl") as fresh:
+            ref = fresh.render(p, intr)
+        for a, b in ((out.rgb, ref.rgb), (out.depth_mm, ref.depth_mm), (out.part_id, ref.part_id)):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_out_of_view_and_unknown_backend(cube, vga_camera):
     r = create_renderer(cube, "moderngl")
     out = r.render(Pose(np.eye(3), [5000.0, 0, 300.0]), vga_camera)

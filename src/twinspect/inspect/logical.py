@@ -276,7 +276,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         elif (fit := _turned(st, p, n_far, common)) is not None:
             full[win] = exp | _moved_mask(st, p, fit)[win]
             least = _turn_limit_deg(st, p)
-            st.decide(p, "position", ramp(fit.rotation_deg / least, 1.0, 2.0), full, offset_mm=fit.offset_mm,
+            st.decide(p, "position", ramp(fit.rotation_deg / max(least, 1e-9), 1.0, 2.0), full, offset_mm=fit.offset_mm,
                       rotation_deg=fit.rotation_deg, **common,
                       reason=f"turned by {fit.rotation_deg:.1f} deg in place (its local best-fit; the least "
                              f"turn judged {least:.1f} deg), farther on {far_frac:.0%} of its pixels")

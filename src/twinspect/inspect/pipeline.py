@@ -188,7 +188,6 @@ class Inspector:
         scores at least ``config.auto_rival`` of its best: several things of the model's size on the plane)."""
         from twinspect.detect.base import rivals as elsewhere
 
-
         def run(detector: Detector) -> list[Detection]:
             t0 = time.perf_counter()
             dets = detector.detect(small)

@@ -94,8 +94,9 @@ def _turn_about_centre(coil: int, deg: float) -> np.ndarray:
 
 def test_a_part_turned_in_place_is_a_position_when_its_refit_measures_the_turn(model, twin):
     """Farther surface on a part and no displaced copy beside it (a turn whose rim stays in the silhouette band):
-    the refit decides. A turn beyond the least the frame resolves is ``position``, its mask where the part should
-    be and where it is; a refit that finds it in place, or a few farther pixels, leave it alone."""
+    the refit decides. A turn beyond the least the frame resolves that explains the farther surface (where the
+    turn vacates the part's place) is ``position``, with where the part is now; a refit that finds it in place,
+    a few farther pixels, or farther pixels inside the part (a crack's groove) leave it to the other rules."""
     from twinspect.compare import compare_frame
     from twinspect.inspect.config import VerdictConfig
     from twinspect.inspect.judging import JudgeState
@@ -107,15 +108,25 @@ def test_a_part_turned_in_place_is_a_position_when_its_refit_measures_the_turn(m
     p = 4  # coil 3
     least = _least_turn_deg(st, p)
     assert 1.0 < least < 20.0
-    turned = dataclasses.replace(_fit(p, 0.5, rotation_deg=2 * least), camera_delta=_turn_about_centre(3, 2 * least))
+    deg = max(15.0, 2 * least)
+    turned = dataclasses.replace(_fit(p, 0.5, rotation_deg=deg), camera_delta=_turn_about_centre(3, deg))
     st.refit = lambda q: turned if q == p else _fit(q, 0.0)
-    many = int(4 * st.area_px(st.cfg.position_min_area_mm2, p)) + 1
-    assert _turned(st, p, many, {}) is turned
-    assert _turned(st, p, 2, {}) is None  # a few farther pixels: no refit asked
-    st.refit = lambda q: _fit(q, 0.1, rotation_deg=0.5 * least)
-    assert _turned(st, p, many, {}) is None
-    moved = _moved_mask(st, p, dataclasses.replace(turned, camera_delta=_turn_about_centre(3, 15.0)))
-    exp = st.expected[p]
-    inter = np.count_nonzero(moved & exp)
+    win = st.window(p, 4)
+    exp = st.expected[p][win]
+    moved = _moved_mask(st, p, turned)
+    inter = np.count_nonzero(moved & st.expected[p])
     assert 0.5 * exp.sum() < inter < 0.9 * exp.sum() and 0.8 < moved.sum() / exp.sum() < 1.2  # turned, not lost
+    vacated = exp & ~moved[win]
+    found = _turned(st, p, win, vacated, {})
+    assert found is not None and found[0] is turned and found[1].sum() == moved.sum()
+    ys, xs = np.nonzero(exp)
+    groove = np.zeros_like(exp)
+    groove[int(np.median(ys)) - 1:int(np.median(ys)) + 1, xs.min() + 3:xs.max() - 3] = True  # across the middle
+    evidence = {}
+    assert _turned(st, p, win, groove & exp, evidence) is None and evidence["turn_explains_farther"] < 0.5
+    few = np.zeros_like(exp)
+    few[ys[0], xs[0]] = True
+    assert _turned(st, p, win, few, {}) is None  # a few farther pixels: no refit asked
+    st.refit = lambda q: _fit(q, 0.1, rotation_deg=0.5 * least)
+    assert _turned(st, p, win, vacated, {}) is None  # found in place
     assert not _moved_mask(st, p, _fit(p, 0.0)).any()  # no motion measured: no place

@@ -134,17 +134,27 @@ def _least_turn_deg(st: JudgeState, p: int) -> float:
     return float(np.degrees(0.5 * lim.offset_mm / max(radius_mm, 1e-9)))
 
 
-def _turned(st: JudgeState, p: int, n_far: int, evidence: dict[str, Any]) -> LocalFit | None:
-    """A part turned in place: some farther surface on it (twice the position rule's least area) but no
-    displaced copy beside it, the turn's rim moving inside the silhouette band that hides it; the local
-    best-fit (refit) measures a turn beyond :func:`_turn_limit_deg`, the mirror of :func:`_in_place`. Only a
-    part of several has a place of its own: a model of one part is where its pose puts it."""
+def _turned(st: JudgeState, p: int, win: tuple[slice, slice], far: np.ndarray, evidence: dict[str, Any]
+            ) -> tuple[LocalFit, np.ndarray] | None:
+    """A part turned in place and where it is now: some farther surface on it (twice the position rule's least
+    area) but no displaced copy beside it, the turn's rim moving inside the silhouette band that hides it. The
+    local best-fit (refit) must measure a turn beyond :func:`_turn_limit_deg` (the mirror of :func:`_in_place`)
+    that explains the farther surface: most of it where the turn vacates the part's place (within the band), not
+    inside it (a crack's groove). Only a part of several has a place of its own: a model of one part is where its
+    pose puts it. ``far``: the part's farther pixels in the window ``win``."""
+    n_far = int(np.count_nonzero(far))
     if st.n < 2 or n_far < 2 * max(st.area_px(st.cfg.position_min_area_mm2, p), 1.0):
         return None
     fit = _refit(st, p, evidence)
     if fit is None or fit.rotation_deg < _turn_limit_deg(st, p):
         return None
-    return fit
+    moved = _moved_mask(st, p, fit)
+    vacated = dilate(st.expected[p][win] & ~moved[win], st.cmp.silhouette_band_px + 1)
+    explained = np.count_nonzero(far & vacated) / n_far
+    evidence["turn_explains_farther"] = round(explained, 3)
+    if explained < 0.5:
+        return None
+    return fit, moved
 
 
 def _turn_limit_deg(st: JudgeState, p: int) -> float:
@@ -273,8 +283,9 @@ def judge_missing_or_moved(st: JudgeState) -> None:
             full[win] = exp
             st.decide(p, "position", 0.5, full, **common, width_mm=st.width_mm(far, p),
                       reason=f"farther on {far_frac:.0%} in a wide band; the displaced part is not seen")
-        elif (fit := _turned(st, p, n_far, common)) is not None:
-            full[win] = exp | _moved_mask(st, p, fit)[win]
+        elif (turn := _turned(st, p, win, far, common)) is not None:
+            fit, moved_to = turn
+            full[win] = exp | moved_to[win]
             least = _turn_limit_deg(st, p)
             st.decide(p, "position", ramp(fit.rotation_deg / max(least, 1e-9), 1.0, 2.0), full, offset_mm=fit.offset_mm,
                       rotation_deg=fit.rotation_deg, **common,

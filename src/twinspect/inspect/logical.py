@@ -110,19 +110,17 @@ def _moved_mask(st: JudgeState, p: int, fit: LocalFit) -> np.ndarray:
     back-projected with the twin's depth, moved (``fit.camera_delta``) and projected again, small gaps closed."""
     import cv2
 
+    from twinspect.core.geometry import backproject_pixels
+
     out = np.zeros(st.shape, bool)
     if fit.camera_delta is None:
         return out
     ys, xs = np.nonzero(st.expected[p])
     k = st.frame.intrinsics
-    z = st.render.depth_mm[ys, xs].astype(np.float64)
-    pts = np.stack([(xs - k.cx) / k.fx * z, (ys - k.cy) / k.fy * z, z], axis=1)
-    moved = pts @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
-    front = moved[:, 2] > 0
-    u = np.rint(moved[front, 0] / moved[front, 2] * k.fx + k.cx).astype(np.int64)
-    v = np.rint(moved[front, 1] / moved[front, 2] * k.fy + k.cy).astype(np.int64)
-    inside = (u >= 0) & (u < st.shape[1]) & (v >= 0) & (v < st.shape[0])
-    out[v[inside], u[inside]] = True
+    moved = backproject_pixels(st.render.depth_mm, k, ys, xs) @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
+    uv = np.rint(k.project(moved[moved[:, 2] > 0])).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < st.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < st.shape[0])
+    out[uv[inside, 1], uv[inside, 0]] = True
     return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
 
 

@@ -43,16 +43,6 @@ __all__ = ["InspectConfig", "InspectionResult", "Inspector"]
 log = logging.getLogger(__name__)
 
 
-def _full_resolution(det: Detection, stride: int, shape: tuple[int, int]) -> Detection:
-    """A detection on the frame decimated by ``stride``, in the full frame's pixels (its mask dropped)."""
-    from twinspect.detect.base import Detection
-
-    h, w = shape
-    x0, y0, x1, y1 = det.bbox_xyxy
-    box = (x0 * stride, y0 * stride, min(x1 * stride, w), min(y1 * stride, h))
-    return Detection(box, det.score, None, det.label)
-
-
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -173,51 +163,38 @@ class Inspector:
         """The detections the first frame starts from, best first, at ``frame``'s resolution: the configured
         detector's on the search frame (with ``detector="auto"``, the first of :meth:`_detection_rounds` that
         finds something)."""
+        from twinspect.inspect.search import full_resolution
+
         small, stride = self._search_frame(frame)
         for _, dets in self._detection_rounds(small, {}):
             if dets:
-                return [d if stride == 1 else _full_resolution(d, stride, frame.intrinsics.shape) for d in dets]
+                return [d if stride == 1 else full_resolution(d, stride, frame.intrinsics.shape) for d in dets]
         return []
 
     def _detection_rounds(self, small: RGBDFrame, timings: dict[str, float]
                           ) -> Iterator[tuple[Detector, list[Detection]]]:
-        """The detectors in the order they are tried, each with its detections on ``small`` (run when reached).
+        """:func:`~twinspect.inspect.search.detection_rounds` of this inspector's detectors."""
+        from twinspect.inspect.search import detection_rounds
 
-        One round, the configured detector, unless ``detector="auto"``: then the support-plane detector and the
-        clutter detector, the clutter detector first when the plane detector's candidates are rivals (one elsewhere
-        scores at least ``config.auto_rival`` of its best: several things of the model's size on the plane)."""
-        from twinspect.detect.base import rivals as elsewhere
-
-        def run(detector: Detector) -> list[Detection]:
-            t0 = time.perf_counter()
-            dets = detector.detect(small)
-            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
-            return dets
-
-        first = run(self.detector)
-        if self.config.detector != "auto" or self._given_detector is not None:
-            yield self.detector, first
-            return
-        rivals = bool(elsewhere(first, self.config.auto_rival))
-        if not rivals:
-            yield self.detector, first
-        clutter = self.clutter_detector()
-        yield clutter, run(clutter)
-        if rivals:
-            yield self.detector, first
+        auto = self.config.detector == "auto" and self._given_detector is None
+        return detection_rounds(small, self.detector, self.clutter_detector if auto else None,
+                                self.config.auto_rival, timings)
 
     def _from_scratch(self, frame: RGBDFrame, timings: dict[str, float]) -> _Outcome:
         """Detect, then the initial pose from the best detection, detector by detector
         (:meth:`_detection_rounds`): the best box of the plane detector (or a trained one), the best ``keep``
         of the clutter detector, until a pose fits; "ambiguous" (symmetric twins the colours cannot tell apart)
         only when no other start gives a pose."""
+        from twinspect.inspect.search import starts
+
         small, stride = self._search_frame(frame)
         out = _Outcome(None, None, None, "no detection: the object was not found in the frame", None)
         ambiguous: _Outcome | None = None
         for detector, dets in self._detection_rounds(small, timings):
             tries = dets[: self.config.clutter.keep] if detector is self._clutter else dets[:1]
             for det in tries:
-                for cand in self._posed(small, det, detector, timings):
+                for cand in starts(small, det, detector, self.clutter_detector, self.config.trained_box_margin,
+                                   timings):
                     out = self._pose_from(frame, small, stride, cand, timings)
                     if out.status == "ok":
                         return out
@@ -225,28 +202,11 @@ class Inspector:
                         ambiguous = out  # the answer unless another start gives a pose the colours decide
         return ambiguous or out
 
-    def _posed(self, small: RGBDFrame, det: Detection, detector: Detector, timings: dict[str, float]
-               ) -> Iterator[Detection]:
-        """The detections to start a pose from: a trained detector's box (no pose of its own) first as the clutter
-        detector's best pose within the box grown by ``config.trained_box_margin`` (neighbours inside a box do
-        not mislead it), then the box itself; any other detection as it is."""
-        from twinspect.detect.plane import PlaneDetector
-
-        margin = self.config.trained_box_margin
-        if det.pose_hint is None and not isinstance(detector, PlaneDetector) and margin is not None:
-            x0, y0, x1, y1 = det.bbox_xyxy
-            g = int(np.ceil(margin * max(x1 - x0, y1 - y0)))
-            t0 = time.perf_counter()
-            found = self.clutter_detector().detect(small, region=(x0 - g, y0 - g, x1 + g, y1 + g))
-            timings["detect"] = timings.get("detect", 0.0) + (time.perf_counter() - t0) * 1000
-            if found:
-                yield found[0]
-        yield det
-
     def _pose_from(self, frame: RGBDFrame, small: RGBDFrame, stride: int, det: Detection, timings: dict[str, float]
                    ) -> _Outcome:
         """The initial pose from one detection on the search frame ``small`` (``frame`` decimated by ``stride``),
         refined at full resolution when decimated."""
+        from twinspect.inspect.search import full_resolution
         from twinspect.pose import estimate_initial_pose
 
         t0 = time.perf_counter()
@@ -254,7 +214,7 @@ class Inspector:
         init = estimate_initial_pose(small, self.model, self.renderer, det, self.config.initial, sensor=sensor,
                                      search=self.search_model())
         timings["initial_pose"] = timings.get("initial_pose", 0.0) + (time.perf_counter() - t0) * 1000
-        full = det if stride == 1 else _full_resolution(det, stride, frame.intrinsics.shape)
+        full = det if stride == 1 else full_resolution(det, stride, frame.intrinsics.shape)
         if init.failed or init.pose is None:
             return _Outcome(None, full, init.refine, f"initial pose failed: {init.reason}", sensor,
                             "ambiguous" if init.ambiguous else "failed")

@@ -42,16 +42,16 @@ def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(cs), np.concatenate(ds)
 
 
-def _row_triplets(z: np.ndarray, max_pixels: int) -> np.ndarray:
-    """``z`` itself, or when it holds more than ``max_pixels`` pixels, every k-th group of three consecutive rows
-    (k the smallest that brings it within the budget), stacked: the second differences within each triplet (along
-    its rows and down its columns) are those of the full frame there."""
-    h = z.shape[0]
-    if z.size <= max_pixels or h < 6:
-        return z
-    k = math.ceil(z.size / max_pixels)
+def _triplet_rows(h: int, w: int, max_pixels: int) -> np.ndarray | None:
+    """The rows to measure an ``h`` x ``w`` box on when it holds more than ``max_pixels`` pixels: every k-th group
+    of three consecutive rows (k the smallest that brings it within the budget), in order; None: every row. The
+    second differences within each triplet (along its rows and down its columns) are those of the full frame
+    there."""
+    if h * w <= max_pixels or h < 6:
+        return None
+    k = math.ceil(h * w / max_pixels)
     starts = np.arange(0, h - 2, 3 * k)
-    return z[(starts[:, None] + np.arange(3)[None, :]).reshape(-1)]
+    return (starts[:, None] + np.arange(3)[None, :]).reshape(-1)
 
 
 def _triplet_differences(z3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,9 +171,11 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6, m
     if len(ys) == 0:
         return SensorModel(noise_mm=0.0, ref_mm=1000.0, dropout_fraction=1.0, range_mm=(1000.0, 1000.0))
     win = (slice(ys[0], ys[-1] + 1), slice(xs[0], xs[-1] + 1))  # everything below works on the mask's box
-    region = _row_triplets(region[win], max_pixels)
-    z = np.where(region, _row_triplets(depth[win], max_pixels), np.float32(0))
-    triplets = z.shape[0] != win[0].stop - win[0].start
+    region, box_depth = region[win], depth[win]
+    picked = _triplet_rows(region.shape[0], region.shape[1], max_pixels)
+    if picked is not None:
+        region, box_depth = region[picked], box_depth[picked]
+    z = np.where(region, box_depth, np.float32(0))
     valid = z[z > 0]
     dropout = 1.0 - len(valid) / max(int(np.count_nonzero(region)), 1)
     if len(valid) < _MIN_SAMPLES:
@@ -181,7 +183,7 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6, m
         return SensorModel(noise_mm=0.0, ref_mm=ref, dropout_fraction=dropout, range_mm=(ref, ref))
     valid_sorted = np.sort(valid)
     edges = np.unique(_sorted_quantiles(valid_sorted, np.linspace(0.02, 0.98, bands + 1)))
-    centres, d2 = _triplet_differences(z) if triplets else _second_differences(z)  # one pass for all bands
+    centres, d2 = _second_differences(z) if picked is None else _triplet_differences(z)  # one pass for all bands
     rows = []
     for lo, hi, d2_band in zip(edges[:-1], edges[1:], _band_split(centres, d2, edges), strict=True):
         noise, step, n = _band(valid_sorted, d2_band, float(lo), float(hi), None)

@@ -46,3 +46,16 @@ def test_store_of_another_model_is_refused(tmp_path):
     Store(tmp_path, "motor").close()
     with pytest.raises(DataFormatError, match="holds results of model 'motor'"):
         Store(tmp_path, "pump")
+
+
+@pytest.mark.parametrize("fsync, level", [(False, 1), (True, 2)])
+def test_fsync_chooses_the_commit_durability(tmp_path, fsync, level):
+    """Without fsync a commit is the operating system's (a crash of the service keeps it: tests/serve/test_kill.py);
+    with it, each commit waits for the disk (SQLite synchronous NORMAL = 1, FULL = 2)."""
+    st = Store(tmp_path, "motor", fsync=fsync)
+    try:
+        assert st._db.execute("PRAGMA synchronous").fetchone()[0] == level
+        r = _record("f0")
+        assert st.put(r, _parts(r), 1.0) == (1, True)
+    finally:
+        st.close()

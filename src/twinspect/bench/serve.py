@@ -168,7 +168,7 @@ def _dataset(dataset: Path | None, root: Path, n: int, progress: Callable | None
 
 def bench_serve(dataset: str | os.PathLike[str] | None = None, frames: int = 20, repeats: int = 1,
                 workers: tuple[int, ...] = (1, 2), clients: int = 4, per_client: int = 6, pose: str = "global",
-                progress: Callable | None = None) -> dict[str, Any]:
+                progress: Callable | None = None, fsync: bool = False) -> dict[str, Any]:
     """Latency of ``POST /inspect`` against the in-process ``Inspector.inspect`` and throughput per worker count.
 
     Parameters
@@ -184,6 +184,8 @@ def bench_serve(dataset: str | os.PathLike[str] | None = None, frames: int = 20,
     pose : {"global", "given"}
         ``global``: the service estimates the pose (as a station without a robot pose); ``given``: the
         ground-truth pose is sent as the ``pose`` field (as a robot or an external estimator would).
+    fsync : bool
+        Start the services with ``--fsync`` (every commit waits for the disk).
     """
     from twinspect.cad import load_model
     from twinspect.inspect import Inspector
@@ -195,12 +197,12 @@ def bench_serve(dataset: str | os.PathLike[str] | None = None, frames: int = 20,
         ds = _dataset(None if dataset is None else Path(dataset), root, frames, progress)
         sample = _frames(ds, frames)
         model_path = ds / "models" / "assembly.json"
-        args = ["--model", str(model_path), "--camera", str(ds / "camera.json")]
+        args = ["--model", str(model_path), "--camera", str(ds / "camera.json"), "--fsync" if fsync else "--no-fsync"]
         report: dict[str, Any] = {"dataset": str(dataset) if dataset else "synthetic (small preset, VGA)",
                                   "frames": len(sample), "repeats": repeats, "pose": pose,
                                   "resolution": f"{sample[0].decoded.intrinsics.width}x"
                                                 f"{sample[0].decoded.intrinsics.height}",
-                                  "cpus": os.cpu_count()}
+                                  "cpus": os.cpu_count(), "fsync": fsync}
         with Inspector(load_model(model_path)) as ins, \
                 ServiceProcess([*args, "--out", str(root / "lat"), "--workers", "1"]) as svc:
             report["latency"] = _latency(sample, ins, svc, pose, repeats, progress)

@@ -74,6 +74,7 @@ def serve(
     per_client: int = typer.Option(6, min=1, help="Frames each client posts in a throughput run."),
     pose: str = typer.Option("global", help="global (the service estimates the pose) or given (the ground-truth "
                                             "pose is sent with each frame)."),
+    fsync: bool = typer.Option(False, help="Start the services with --fsync (every commit waits for the disk)."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON on stdout."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -85,7 +86,8 @@ def serve(
     if dataset is not None and not (dataset / "camera.json").is_file():
         fail(f"--dataset {dataset}: no camera.json (expected a BOP-layout dataset)")
     with progress_bar(quiet or json_out) as update:
-        report = bench_serve(dataset, frames, repeats, tuple(workers or (1, 2)), clients, per_client, pose, update)
+        report = bench_serve(dataset, frames, repeats, tuple(workers or (1, 2)), clients, per_client, pose, update,
+                             fsync)
     if json_out:
         print_json(report)
         return

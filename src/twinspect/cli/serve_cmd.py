@@ -23,6 +23,8 @@ def serve(
     queue: int = typer.Option(8, min=0, help="Frames that may wait for a worker; more are answered 503."),
     recent: int = typer.Option(10, min=1, help="Parts listed on the live page."),
     images: bool = typer.Option(True, help="Write overlay, heatmaps and defect crops of every frame."),
+    fsync: bool = typer.Option(False, help="Wait for the disk on every answer's commit: answered frames survive a "
+                               "power loss too (1-5 ms per frame). Without, they survive a crash of the service."),
 ) -> None:
     """Serve inspections over HTTP: POST /inspect, GET /results, /health, and a live station page at /."""
     from twinspect.serve import ServeSettings
@@ -30,4 +32,5 @@ def serve(
 
     run_service(ServeSettings(model=model, camera=camera, out=out, station=station, detector=detector,
                               renderer=renderer, method=method, mesh_unit=mesh_unit, host=host, port=port,
-                              workers=workers, queue=queue, recent=recent, images=images))
+                              workers=workers, queue=queue, recent=recent, images=images,
+                              fsync=fsync))

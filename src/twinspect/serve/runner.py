@@ -38,7 +38,7 @@ def run(settings: ServeSettings) -> None:
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     info = load_info(settings)
-    store = Store(settings.out, info.model_name)
+    store = Store(settings.out, info.model_name, fsync=settings.fsync)
     sock = _socket(settings.host, settings.port)
     pool = WorkerPool(settings)
     try:

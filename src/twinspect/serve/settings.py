@@ -37,6 +37,9 @@ class ServeSettings:
         Write the overlay, heatmaps and defect crops of each frame (after its answer).
     frame_timeout_s : float
         A worker still inspecting a frame after this long is stopped (the frame is answered 503, then unknown).
+    fsync : bool
+        Each answer's commit waits for the disk: answered frames survive a power loss too (1-5 ms per frame);
+        without, they survive a crash of the service (see :class:`~twinspect.serve.store.Store`).
     """
 
     model: Path
@@ -54,6 +57,7 @@ class ServeSettings:
     recent: int = 10
     images: bool = True
     frame_timeout_s: float = 120.0
+    fsync: bool = False
 
     def __post_init__(self) -> None:
         for name, p in (("--model", self.model), ("--camera", self.camera), ("--station", self.station)):

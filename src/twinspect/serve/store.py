@@ -3,8 +3,10 @@
 ``DIR/results.sqlite`` holds every answered frame (the answer's JSON as sent), its parts (verdict, score, the
 evidence and the evidence in words, for queries such as "every misplaced coil_08 this week"), and the object's
 place in the world per scene (so the next view of a scene starts from it, also after a restart). A frame is
-committed before its answer is sent (``synchronous=FULL``: an answered frame survives a crash of the service and
-of the machine); a frame id is stored once (``UNIQUE``). Images lie beside it in ``DIR/images/<frame id>/``.
+committed before its answer is sent: an answered frame survives a crash of the service (WAL,
+``synchronous=NORMAL``: the commit is in the operating system's hands when the answer goes out), and with ``fsync``
+(``synchronous=FULL``: each commit waits for the disk, 1-5 ms) also a crash of the machine or a power loss; a frame id
+is stored once (``UNIQUE``). Images lie beside it in ``DIR/images/<frame id>/``.
 """
 
 from __future__ import annotations
@@ -53,8 +55,8 @@ CREATE TABLE IF NOT EXISTS scenes (scene TEXT PRIMARY KEY, model_to_world TEXT N
 
 
 class Store:
-    """The SQLite store; thread-safe. Writes go through one connection behind a lock (a commit waits for the disk,
-    about 2 ms); reads use a second connection (WAL readers do not wait for the writer).
+    """The SQLite store; thread-safe. Writes go through one connection behind a lock; reads use a second
+    connection (WAL readers do not wait for the writer).
 
     Parameters
     ----------
@@ -62,16 +64,20 @@ class Store:
         The service's folder; ``results.sqlite`` is created there.
     model_name : str
         The assembly served; a store written for another model is refused.
+    fsync : bool
+        Wait for the disk on every commit (``synchronous=FULL``): an answered frame also survives a power loss.
+        Without (``synchronous=NORMAL``) it survives a crash of the service, not one of the machine.
     """
 
-    def __init__(self, out: Path, model_name: str) -> None:
+    def __init__(self, out: Path, model_name: str, fsync: bool = False) -> None:
+        self.fsync = bool(fsync)
         self.path = Path(out) / "results.sqlite"
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock, self._read_lock = threading.Lock(), threading.Lock()
         try:
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute(f"PRAGMA synchronous={'FULL' if self.fsync else 'NORMAL'}")
             self._db.execute("PRAGMA foreign_keys=ON")
             self._db.executescript(_SCHEMA)
             self._reader = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)

@@ -259,3 +259,30 @@ def test_linear_colour_space_judges_colours_too(case, model, twin):
     mods, expected = CASES[case]
     vs = judge_parts(twin, _frame(mods, seed=40 + len(case)), model, VerdictConfig(color_space="linear"))
     assert _verdicts(vs) == expected
+
+
+def test_slot_the_sensor_cannot_see_into_is_a_crack(model, twin):
+    """A deep narrow slot is mostly dropout (the sensor does not reach its bottom): with a few deep pixels left it
+    is a crack whose mask is where the depth was lost; the same dropouts with no deep pixel, or on a sound coil,
+    are not."""
+    frame = _frame(Mods(slot_coil=0), seed=11)
+    coil = twin.part_id == 1
+    slot = coil & (frame.depth_mm > twin.depth_mm + 2.0)
+    assert slot.sum() > 60
+    keep = np.zeros_like(slot)
+    ys, xs = np.nonzero(slot)
+    keep[ys[::len(ys) // 4][:4], xs[::len(xs) // 4][:4]] = True  # 4 deep pixels spread along the slot
+    lost = slot & ~keep
+
+    def with_dropout(f: RGBDFrame, where: np.ndarray) -> RGBDFrame:
+        return RGBDFrame(f.rgb, np.where(where, 0, f.depth_mm).astype(np.float32), f.intrinsics)
+
+    vs = judge_parts(twin, with_dropout(frame, lost), model)
+    assert _verdicts(vs) == {1: "crack"}
+    assert (vs[1].mask & lost).sum() >= 0.8 * lost.sum() and not (vs[1].mask & ~coil).any()
+    import cv2
+
+    walls = coil & cv2.dilate(slot.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert _verdicts(judge_parts(twin, with_dropout(frame, walls), model)) == {}  # nothing deep: no evidence
+    sound = _frame(Mods(), seed=11)
+    assert _verdicts(judge_parts(twin, with_dropout(sound, lost), model)) == {}

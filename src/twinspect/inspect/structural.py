@@ -142,8 +142,10 @@ def judge_cracks(st: JudgeState) -> None:
     Works on the uncleaned farther mask (a 2 mm slot is 2-3 px wide at 450 mm). Farther pixels connect through
     dropouts (a deep slot's edges lose depth); a component needs ``crack_min_area_mm2`` of farther pixels in
     the part's judged interior (a shifted silhouette only leaves thin lines along it) and a mean depth of
-    ``crack_min_depth_mm``. It is grown into its walls (farther by more than ``crack_grow_mm``) and the
-    dropouts next to it, within the part.
+    ``crack_min_depth_mm``. A slot too deep and narrow for the sensor to see into is mostly dropout, its few
+    farther pixels deep: :func:`_slots` counts its dropouts in the interior as its area, and they are its mask.
+    A crack is grown into its walls (farther by more than ``crack_grow_mm``) and the dropouts next to it, within the
+    part.
     """
     import cv2
 
@@ -155,20 +157,25 @@ def judge_cracks(st: JudgeState) -> None:
         exp = st.expected[p][win]
         seeds = exp & cmp.farther_raw[win] & ~st.explained[win]
         min_px = max(st.area_px(cfg.crack_min_area_mm2, p), 1.0)
-        if np.count_nonzero(seeds) < min_px:
+        if np.count_nonzero(seeds) < _SLOT_MIN_FAR_PX:
             continue
+        drop = exp & st.dropout[win]
         # far pixels of one crack connect through the dropouts along a deep slot's edges
-        n, labels = cv2.connectedComponents((seeds | (exp & st.dropout[win])).astype(np.uint8), connectivity=8)
+        n, labels = cv2.connectedComponents((seeds | drop).astype(np.uint8), connectivity=8)
         signed = st.signed[win]
         # counted inside the judged interior: a shifted silhouette leaves thin farther lines along it
-        inner = seeds & st.judged[p][win]
+        judged = st.judged[p][win]
+        inner = seeds & judged
         far_px = np.bincount(labels[inner], minlength=n)
         depth_sum = np.bincount(labels[seeds], weights=signed[seeds], minlength=n)
         far_px[0] = 0
         with np.errstate(invalid="ignore", divide="ignore"):
             mean_depth = depth_sum / far_px
-        keep = (far_px >= min_px) & (mean_depth >= cfg.crack_min_depth_mm)
-        keep = _resolved(st, p, keep, labels, seeds)
+        deep = mean_depth >= cfg.crack_min_depth_mm
+        slots = _slots(labels, n, far_px, drop & judged, min_px) & (far_px < min_px) & deep
+        if slots.any():  # counted again without the dropouts that are the sensor's shadow of an edge
+            slots &= _slots(labels, n, far_px, drop & judged & _off_edges(st, win), min_px)
+        keep = _resolved(st, p, ((far_px >= min_px) & deep) | slots, labels, seeds)
         if not keep.any():
             continue
         depth = float(mean_depth[keep].max())
@@ -177,8 +184,8 @@ def judge_cracks(st: JudgeState) -> None:
         low_mm, steps = _growth(st, p, cfg.crack_grow_mm)
         with np.errstate(invalid="ignore"):
             walls = exp & cmp.usable[win] & (signed > low_mm)
-        region = grow(core, walls, steps)
-        region |= grow(region, exp & st.dropout[win], 1)
+        region = grow(core, walls, steps) | ((keep & slots)[labels] & drop)  # a slot: where the sensor lost it
+        region |= grow(region, drop, 1)
         mask = np.zeros(st.shape, bool)
         mask[win] = region
         st.explained |= mask
@@ -187,3 +194,29 @@ def judge_cracks(st: JudgeState) -> None:
             score *= 0.7
         st.decide(p, "crack", score, mask, depth_mm=depth, width_mm=width, region_px=int(region.sum()),
                   reason=f"missing material {depth:.1f} mm deep, {width:.1f} mm wide")
+
+
+_SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth
+_SHADOW_PX = 2  # a sensor's shadow beside a depth step of the twin (its projector or second camera hidden)
+_SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a crack's measured area
+
+
+def _off_edges(st: JudgeState, win: tuple[slice, slice]) -> np.ndarray:
+    """The window's pixels farther than the edge band plus :data:`_SHADOW_PX` from the twin's depth edges: where a
+    dropout is not the sensor's shadow of an edge."""
+    from twinspect.compare.comparison import CompareConfig
+    from twinspect.compare.regions import silhouette_distance_px
+
+    dist = silhouette_distance_px(st.render.depth_mm[win], CompareConfig.silhouette_jump_mm)
+    return dist > max(float(st.cmp.silhouette_band_px), 0.0) + _SHADOW_PX
+
+
+def _slots(labels: np.ndarray, n: int, far_px: np.ndarray, inner_drop: np.ndarray, min_px: float) -> np.ndarray:
+    """Per component: a slot the sensor cannot see into. Its area in the part's judged interior is mostly dropout
+    (the projector or the second camera does not reach its bottom), and the few pixels it measures lie deep:
+    at least :data:`_SLOT_MIN_FAR_PX` farther pixels, no more than its dropouts. Lost depth is weaker evidence than
+    measured depth (every sensor loses some, in holes next to stray deep pixels): the area must be
+    :data:`_SLOT_AREA_FACTOR` times a crack's."""
+    drop_px = np.bincount(labels[inner_drop], minlength=n)
+    drop_px[0] = 0
+    return (far_px >= _SLOT_MIN_FAR_PX) & (drop_px >= far_px) & (far_px + drop_px >= _SLOT_AREA_FACTOR * min_px)

@@ -24,7 +24,7 @@ def serve(
     recent: int = typer.Option(10, min=1, help="Parts listed on the live page."),
     images: bool = typer.Option(True, help="Write overlay, heatmaps and defect crops of every frame."),
     fsync: bool = typer.Option(False, help="Wait for the disk on every answer's commit: answered frames survive a "
-                               "power loss too (1-5 ms per frame). Without, they survive a crash of the service."),
+                               "power loss too (a few ms per frame). Without, they survive a crash of the service."),
 ) -> None:
     """Serve inspections over HTTP: POST /inspect, GET /results, /health, and a live station page at /."""
     from twinspect.serve import ServeSettings

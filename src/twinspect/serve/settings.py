@@ -38,7 +38,7 @@ class ServeSettings:
     frame_timeout_s : float
         A worker still inspecting a frame after this long is stopped (the frame is answered 503, then unknown).
     fsync : bool
-        Each answer's commit waits for the disk: answered frames survive a power loss too (1-5 ms per frame);
+        Each answer's commit waits for the disk: answered frames survive a power loss too (a few ms per frame);
         without, they survive a crash of the service (see :class:`~twinspect.serve.store.Store`).
     """
 

@@ -5,7 +5,7 @@ evidence and the evidence in words, for queries such as "every misplaced coil_08
 place in the world per scene (so the next view of a scene starts from it, also after a restart). A frame is
 committed before its answer is sent: an answered frame survives a crash of the service (WAL,
 ``synchronous=NORMAL``: the commit is in the operating system's hands when the answer goes out), and with ``fsync``
-(``synchronous=FULL``: each commit waits for the disk, 1-5 ms) also a crash of the machine or a power loss; a frame id
+(``synchronous=FULL``: each commit waits for the disk, a few ms) also a crash of the machine or a power loss; a frame id
 is stored once (``UNIQUE``). Images lie beside it in ``DIR/images/<frame id>/``.
 """
 

@@ -280,6 +280,8 @@ def test_slot_the_sensor_cannot_see_into_is_a_crack(model, twin):
     vs = judge_parts(twin, with_dropout(frame, lost), model)
     assert _verdicts(vs) == {1: "crack"}
     assert (vs[1].mask & lost).sum() >= 0.8 * lost.sum() and not (vs[1].mask & ~coil).any()
+    assert vs[1].evidence["lost_depth_px"] >= 0.8 * lost.sum() and "without depth" in vs[1].evidence["reason"]
+    assert vs[1].evidence["width_mm"] >= 1.5  # the slot's width, not that of the few pixels measured in it
     import cv2
 
     walls = coil & cv2.dilate(slot.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)

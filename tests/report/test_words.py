@@ -53,6 +53,9 @@ def test_every_verdict_has_a_sentence_without_key_value_pairs():
     assert words[7] == "coil_07 has missing material (a crack): 2.5 mm deep, 1.2 mm wide"
     assert words[8] == "coil_08 cannot be judged: 12 judged pixels in view"
     assert words[9] == "coil_09 is as the twin: depth agrees on 98 % of its 600 visible pixels"
+    slot = evidence_words(_v(8, "coil_07", "crack", depth_mm=9.0, width_mm=2.1, lost_depth_px=60))
+    assert slot == ("coil_07 has missing material (a crack): 9.0 mm deep, 2.1 mm wide (too deep and narrow for the "
+                    "sensor to see into)")
     assert all("=" not in w and w.startswith(c["part_name"]) for w, c in zip(words, cases, strict=True))
 
 

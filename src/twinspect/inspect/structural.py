@@ -180,11 +180,12 @@ def judge_cracks(st: JudgeState) -> None:
             continue
         depth = float(mean_depth[keep].max())
         core = keep[labels] & seeds
-        width = st.width_mm(core, p)
+        lost = (keep & slots)[labels] & drop  # a slot: where the sensor lost its depth
+        width = st.width_mm(core | lost, p)
         low_mm, steps = _growth(st, p, cfg.crack_grow_mm)
         with np.errstate(invalid="ignore"):
             walls = exp & cmp.usable[win] & (signed > low_mm)
-        region = grow(core, walls, steps) | ((keep & slots)[labels] & drop)  # a slot: where the sensor lost it
+        region = grow(core, walls, steps) | lost
         region |= grow(region, drop, 1)
         mask = np.zeros(st.shape, bool)
         mask[win] = region
@@ -192,8 +193,11 @@ def judge_cracks(st: JudgeState) -> None:
         score = ramp(depth, cfg.crack_min_depth_mm, 3 * cfg.crack_min_depth_mm)
         if width > cfg.crack_max_width_mm:
             score *= 0.7
-        st.decide(p, "crack", score, mask, depth_mm=depth, width_mm=width, region_px=int(region.sum()),
-                  reason=f"missing material {depth:.1f} mm deep, {width:.1f} mm wide")
+        n_lost = int(lost.sum())
+        slot = {"lost_depth_px": n_lost} if n_lost else {}
+        seen = f", {n_lost} px of it without depth (too deep and narrow to see into)" if n_lost else ""
+        st.decide(p, "crack", score, mask, depth_mm=depth, width_mm=width, region_px=int(region.sum()), **slot,
+                  reason=f"missing material {depth:.1f} mm deep, {width:.1f} mm wide{seen}")
 
 
 _SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth

@@ -179,8 +179,9 @@ def evidence_words(v: Mapping[str, Any]) -> str:
         return (f"{name} has extra material: {'?' if vol is None else f'{vol:.2f}'} cm³, standing up to "
                 f"{_mm(ev.get('height_mm'))} out")
     if verdict == "crack":
+        lost = " (too deep and narrow for the sensor to see into)" if ev.get("lost_depth_px") else ""
         return (f"{name} has missing material (a crack): {_mm(ev.get('depth_mm'))} deep, "
-                f"{_mm(ev.get('width_mm'))} wide")
+                f"{_mm(ev.get('width_mm'))} wide{lost}")
     if verdict == "unknown":
         reason = str(ev.get("reason", "")).strip()
         return f"{name} cannot be judged" + (f": {reason}" if reason and reason != "unknown" else "")

@@ -171,6 +171,8 @@ class Comparison:
     nearer_unbanded : (H, W) bool or None
         ``nearer_raw`` before the band was dropped (None when there is no band): a displaced part's copy next to
         its place lies in the band (a missing part has nothing there to bleed).
+    silhouette_jump_mm : float
+        The depth step between neighbours that was an edge of the twin for the band (``CompareConfig``'s).
     """
 
     depth: DepthDeviation
@@ -193,6 +195,7 @@ class Comparison:
     silhouette_band_px: int = 0
     edge_band: np.ndarray | None = None
     nearer_unbanded: np.ndarray | None = None
+    silhouette_jump_mm: float = CompareConfig.silhouette_jump_mm
 
     @property
     def depth_judgeable(self) -> np.ndarray:
@@ -286,6 +289,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         silhouette_band_px=dc.band_px,
         edge_band=dc.bleed,
         nearer_unbanded=dc.nearer_unbanded if dc.bleed is not None else None,
+        silhouette_jump_mm=float(cfg.silhouette_jump_mm),
     )
 
 

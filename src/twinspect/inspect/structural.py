@@ -207,11 +207,10 @@ _SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a
 
 def _off_edges(st: JudgeState, win: tuple[slice, slice]) -> np.ndarray:
     """The window's pixels farther than the edge band plus :data:`_SHADOW_PX` from the twin's depth edges: where a
-    dropout is not the sensor's shadow of an edge."""
-    from twinspect.compare.comparison import CompareConfig
+    dropout is not the sensor's shadow of an edge (the edges as the comparison's band found them)."""
     from twinspect.compare.regions import silhouette_distance_px
 
-    dist = silhouette_distance_px(st.render.depth_mm[win], CompareConfig.silhouette_jump_mm)
+    dist = silhouette_distance_px(st.render.depth_mm[win], st.cmp.silhouette_jump_mm)
     return dist > max(float(st.cmp.silhouette_band_px), 0.0) + _SHADOW_PX
 
 

@@ -206,7 +206,7 @@ class Service:
         from twinspect.report.words import evidence_words
 
         parts = [{**v, "words": evidence_words(v)} for v in record["verdicts"]]
-        # on the loop: a commit waits ~2 ms for the disk, less than handing it to a thread and back under load
+        # on the loop: a commit takes well under a ms (several with --fsync), less than a thread's round trip
         try:
             seq, _ = self.store.put(record, parts, received_at)
         except sqlite3.Error as exc:  # never an answer that is not stored

@@ -71,11 +71,16 @@ def overlay_png(rgb: np.ndarray, regions: Sequence[tuple[np.ndarray, str, str]],
 
     from twinspect.io.images import write_rgb
 
-    out: np.ndarray = rgb.astype(np.float32).copy()
+    out = np.array(rgb, np.uint8)  # tinted box by box: no float copy of the whole frame
+    regions = [(np.asarray(mask, bool), verdict, name) for mask, verdict, name in regions]
     for mask, verdict, _ in regions:
+        ys, xs = np.nonzero(np.any(mask, axis=1))[0], np.nonzero(np.any(mask, axis=0))[0]
+        if ys.size == 0:
+            continue
+        box = (slice(int(ys[0]), int(ys[-1]) + 1), slice(int(xs[0]), int(xs[-1]) + 1))
+        sub, m = out[box], mask[box]
         tint = np.array(VERDICT_COLORS.get(verdict, (255, 255, 255)), np.float32)
-        out[mask] = 0.45 * out[mask] + 0.55 * tint
-    out = out.astype(np.uint8)
+        sub[m] = (0.45 * sub[m].astype(np.float32) + 0.55 * tint).astype(np.uint8)
     for mask, verdict, name in regions:
         if not mask.any():
             continue
@@ -132,22 +137,38 @@ def _colour_bar(height: int, vmax: float, label: str, cmap: int) -> np.ndarray:
     return bar
 
 
+# the background of a heatmap: the camera image at 35 %, as ``(rgb.astype(float32) * 0.35).astype(uint8)``
+_DIM = (np.arange(256, dtype=np.float32) * np.float32(0.35)).astype(np.uint8)
+
+
 def heatmap_fast_png(values: np.ndarray, path: str | os.PathLike[str], label: str, vmax: float,
-                     background: np.ndarray | None = None, cmap: str = "inferno", title: str | None = None) -> Path:
+                     background: np.ndarray | None = None, cmap: str = "inferno", title: str | None = None,
+                     window: tuple[int, int, int, int] | None = None) -> Path:
     """:func:`heatmap_png` drawn with OpenCV in milliseconds (for the station service): the same colour maps,
-    NaN shown as the dimmed background, a colour bar in the unit of ``label`` (ASCII only)."""
+    NaN shown as the dimmed background, a colour bar in the unit of ``label`` (ASCII only).
+
+    ``window`` ``(x0, y0, x1, y1)``: ``values`` covers only that box of ``background`` (H, W, 3), the rest of the
+    image is the dimmed background, as if ``values`` were NaN there (no full-frame float map is made).
+    """
     import cv2
 
     from twinspect.io.images import write_rgb
 
     cv_map = {"inferno": cv2.COLORMAP_INFERNO, "viridis": cv2.COLORMAP_VIRIDIS}.get(cmap, cv2.COLORMAP_INFERNO)
     vmax = max(float(vmax), 1e-6)
+    if window is not None and background is None:
+        raise ValueError("heatmap_fast_png: a window needs the background it lies in")
+    x0, y0, x1, y1 = window if window is not None else (0, 0, values.shape[1], values.shape[0])
+    if values.shape[:2] != (y1 - y0, x1 - x0):
+        raise ValueError(f"heatmap_fast_png: values of shape {values.shape[:2]} do not fill the window "
+                         f"{(x0, y0, x1, y1)}")
     finite = np.isfinite(values)
     scaled = np.clip(np.where(finite, values, 0.0) / vmax * 255.0, 0, 255).astype(np.uint8)
     img = cv2.cvtColor(cv2.applyColorMap(scaled, cv_map), cv2.COLOR_BGR2RGB)
-    base = (background.astype(np.float32) * 0.35).astype(np.uint8) if background is not None \
-        else np.zeros_like(img)
-    img = np.where(finite[..., None], img, base)
+    base = _DIM[background] if background is not None else np.zeros_like(img)  # a fresh uint8 image
+    crop = base[y0:y1, x0:x1]
+    crop[...] = np.where(finite[..., None], img, crop)
+    img = base
     if title:
         cv2.putText(img, title, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     out = np.concatenate([img, _colour_bar(img.shape[0], vmax, label, cv_map)], axis=1)

@@ -181,9 +181,10 @@ def _bad_image(exc: TwinspectError) -> Outcome:
 def write_images(out: Outcome, job: Job, folder: Path) -> list[str]:
     """Write the frame's images (atomically) into ``folder``: the upload as sent, overlay, render, fast heatmaps
     with colour bars, a zoomed crop of each defect. Returns the names written."""
+    from twinspect.inspect.outputs import twin_rgb, write_heatmaps
     from twinspect.io.atomic import atomic_write_bytes
     from twinspect.io.images import write_rgb
-    from twinspect.report.figures import defect_crop_png, heatmap_fast_png, overlay_png
+    from twinspect.report.figures import defect_crop_png, overlay_png
 
     res, frame = out.result, out.frame
     assert res is not None and frame is not None and out.record is not None  # only for answered frames
@@ -192,15 +193,11 @@ def write_images(out: Outcome, job: Job, folder: Path) -> list[str]:
     regions = [(v.mask, v.verdict, v.part_name) for v in res.defects if v.mask is not None and v.mask.size]
     overlay_png(frame.rgb, regions, folder / names["overlay"],
                 title=None if res.pose is not None else f"pose failed: {res.reason}")
-    if res.render is not None:
-        write_rgb(folder / names["render"], res.render.rgb)
-    c = res.comparison
-    if c is not None:
-        depth = np.where(c.usable, c.depth.abs_mm, np.nan)
-        heatmap_fast_png(depth, folder / names["depth_dev"], "|dz| mm", max(3 * float(c.depth_threshold_mm), 3.0),
-                         frame.rgb, title=f"depth deviation, threshold {c.depth_threshold_mm:.2f} mm")
-        heatmap_fast_png(c.delta_e, folder / names["color_dev"], "dE", max(2 * float(c.delta_e_threshold), 20.0),
-                         frame.rgb, cmap="viridis", title=f"colour deviation, threshold dE {c.delta_e_threshold:.1f}")
+    render_rgb = twin_rgb(res)
+    if render_rgb is not None:
+        write_rgb(folder / names["render"], render_rgb)
+    if res.window_comparison is not None:
+        write_heatmaps(res, frame, folder / names["depth_dev"], folder / names["color_dev"])
     for v in res.defects:
         if v.part_name in names.get("crops", {}):
             defect_crop_png(frame.rgb, np.asarray(v.mask, bool), v.verdict, folder / names["crops"][v.part_name])

@@ -123,17 +123,40 @@ def test_pose_search_on_a_decimated_frame(motor):
     assert s.shape == (240, 320) and (s.fx, s.cx) == (k.fx / 2, k.cx / 2)
     assert small.depth_mm[10, 20] == frame.depth_mm[20, 40]  # pixel (i, j) is the frame's (2i, 2j)
     assert search_stride(k, 100_000) == 2 and search_stride(k, 0) == 1 and search_stride(k, 10**6) == 1
-    with Inspector(motor, InspectConfig(search_max_pixels=100_000)) as ins:
+    with Inspector(motor, InspectConfig(search_max_pixels=100_000, pose_search_min_px=0)) as ins:
         coarse = ins.inspect(frame)
-    with Inspector(motor) as ins:
+    with Inspector(motor, InspectConfig(pose_search_min_px=0)) as ins:
         fine = ins.inspect(frame)
-    assert coarse.pose_status == "ok" and fine.pose_status == "ok"
-    assert np.abs(coarse.pose.t_mm - fine.pose.t_mm).max() < 0.05
-    assert np.abs(coarse.pose.t_mm - gt.t_mm).max() < 1.0
-    assert [v.verdict for v in coarse.verdicts] == [v.verdict for v in fine.verdicts]
+    with Inspector(motor) as ins:  # detection at full resolution, the pose searched on every second pixel
+        boxed = ins.inspect(frame)
+    for res in (coarse, boxed):
+        assert res.pose_status == "ok" and fine.pose_status == "ok"
+        assert np.abs(res.pose.t_mm - fine.pose.t_mm).max() < 0.05
+        assert np.abs(res.pose.t_mm - gt.t_mm).max() < 1.0
+        assert [v.verdict for v in res.verdicts] == [v.verdict for v in fine.verdicts]
     assert coarse.verdicts[7].verdict == "existence"  # coil 6 is part 7
     x0, y0, x1, y1 = coarse.detection.bbox_xyxy  # reported in the full frame's pixels
     assert x1 <= k.width and y1 <= k.height and coarse.refine is not None and not coarse.refine.failed
+
+
+def test_pose_search_frame_keeps_the_box_at_least_min_px_across():
+    from twinspect.detect.base import Detection
+    from twinspect.inspect.search import pose_search_frame
+
+    frame, _, _, _ = simulate_view(23, SynthConfig())
+    det = Detection((101, 50, 260, 231), 0.9, np.ones((480, 640), bool), "motor")  # 159 x 181 px
+    coarse, cdet, k = pose_search_frame(frame, frame, 1, det, 72)
+    assert k == 2 and coarse.intrinsics.shape == (240, 320)
+    assert cdet.bbox_xyxy == (50, 25, 130, 116) and cdet.mask is None and cdet.label == "motor"
+    assert coarse.depth_mm[12, 40] == frame.depth_mm[24, 80]
+    assert pose_search_frame(frame, frame, 1, det, 80)[2] == 1  # 159 // 80: the frame itself
+    assert pose_search_frame(frame, frame, 1, det, 0)[1] is det
+    # on a search frame decimated by 2 the stride counts the full frame's pixels, and is never below the search's
+    small = decimate_frame(frame, 2)
+    sdet = Detection((50, 25, 130, 116), 0.9)
+    assert pose_search_frame(frame, small, 2, sdet, 72)[0] is small
+    coarse, cdet, k = pose_search_frame(frame, small, 2, sdet, 50)
+    assert k == 3 and cdet.bbox_xyxy == (33, 16, 87, 78) and coarse.intrinsics.shape == (160, 214)
 
 
 def test_window_at_the_image_border(motor, inspectors):

@@ -31,11 +31,12 @@ def test_a_large_box_is_measured_on_row_triplets(rng, sigma, step):
     """Over the pixel budget (a part's window at 2 MP) the same estimators run on row triplets spread over the
     box: the same figures within their sampling spread, on a fraction of the pixels."""
     f = _plane_frame(800.0, sigma, step, rng)
-    full, sparse = measure_sensor(f), measure_sensor(f, max_pixels=20_000)
-    assert sparse.noise_at(800.0) == pytest.approx(full.noise_at(800.0), rel=0.05)
-    assert sparse.step_at(800.0) == pytest.approx(full.step_at(800.0), rel=0.05)
-    assert sparse.ref_mm == pytest.approx(full.ref_mm, abs=2 * step) and sparse.dropout_fraction == 0.0
-    assert measure_sensor(f, max_pixels=f.depth_mm.size).to_dict() == full.to_dict()  # within the budget: all
+    full = measure_sensor(f, max_pixels=f.depth_mm.size)  # within the budget: every pixel
+    for sparse in (measure_sensor(f), measure_sensor(f, max_pixels=20_000)):  # the default budget, and less
+        assert sparse.noise_at(800.0) == pytest.approx(full.noise_at(800.0), rel=0.05)
+        assert sparse.step_at(800.0) == pytest.approx(full.step_at(800.0), rel=0.05)
+        assert sparse.ref_mm == pytest.approx(full.ref_mm, abs=2 * step) and sparse.dropout_fraction == 0.0
+    assert measure_sensor(f, max_pixels=f.depth_mm.size + 1).to_dict() == full.to_dict()
 
 
 def test_noise_grows_with_range(rng):

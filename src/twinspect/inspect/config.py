@@ -261,6 +261,11 @@ class InspectConfig:
         Detection and the from-scratch initial pose run on the frame decimated by the smallest integer stride that
         leaves at most this many pixels (a 2 MP frame: every second pixel); the refinement, the comparison and
         the verdicts then run at full resolution. 0 = always at full resolution. VGA is below it.
+    pose_search_min_px : int
+        The from-scratch pose search runs on the frame decimated by the largest integer stride that keeps the
+        detection box's shorter side at least this many pixels, and at least the search frame's stride (a VGA
+        view of the motor, 150-200 px across: every second pixel; a small or distant part: the search frame
+        itself); the pose is then refined at full resolution as a carried one is. 0 = on the search frame.
     window : bool
         Refine, compare and judge in the part's window only (:mod:`~twinspect.inspect.window`: the frame cropped
         to the twin's projection with room for every stage's reach; the same answers on fewer pixels). False
@@ -284,6 +289,7 @@ class InspectConfig:
     paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
     close_icp_scales: int = 0
     search_max_pixels: int = 500_000
+    pose_search_min_px: int = 72
     window: bool = True
 
     def __post_init__(self) -> None:
@@ -295,7 +301,7 @@ class InspectConfig:
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
-        check_ints(self, "search_max_pixels", "close_icp_scales")
+        check_ints(self, "search_max_pixels", "close_icp_scales", "pose_search_min_px")
         check_fractions(self, "auto_rival")
         if self.trained_box_margin is not None and not 0.0 <= self.trained_box_margin <= 1.0:
             raise ConfigError(f"InspectConfig.trained_box_margin must be None or a fraction of the box in [0, 1], got "

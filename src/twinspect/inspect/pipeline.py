@@ -205,20 +205,22 @@ class Inspector:
     def _pose_from(self, frame: RGBDFrame, small: RGBDFrame, stride: int, det: Detection, timings: dict[str, float]
                    ) -> _Outcome:
         """The initial pose from one detection on the search frame ``small`` (``frame`` decimated by ``stride``),
-        refined at full resolution when decimated."""
-        from twinspect.inspect.search import full_resolution
+        searched on ``small`` decimated further for a large box (:func:`~twinspect.inspect.search.pose_search_frame`)
+        and refined at full resolution when decimated."""
+        from twinspect.inspect.search import full_resolution, pose_search_frame
         from twinspect.pose import estimate_initial_pose
 
         t0 = time.perf_counter()
-        sensor = self.measure_sensor(small, det.bbox_xyxy)
-        init = estimate_initial_pose(small, self.model, self.renderer, det, self.config.initial, sensor=sensor,
+        coarse, cdet, k = pose_search_frame(frame, small, stride, det, self.config.pose_search_min_px)
+        sensor = self.measure_sensor(coarse, cdet.bbox_xyxy)
+        init = estimate_initial_pose(coarse, self.model, self.renderer, cdet, self.config.initial, sensor=sensor,
                                      search=self.search_model())
         timings["initial_pose"] = timings.get("initial_pose", 0.0) + (time.perf_counter() - t0) * 1000
         full = det if stride == 1 else full_resolution(det, stride, frame.intrinsics.shape)
         if init.failed or init.pose is None:
             return _Outcome(None, full, init.refine, f"initial pose failed: {init.reason}", sensor,
                             "ambiguous" if init.ambiguous else "failed")
-        if stride == 1:
+        if k == 1:
             return _Outcome(init.pose, full, init.refine, "", sensor, "ok")
         # found on the decimated frame: refined at full resolution in the part's window, as a carried pose is
         pose, refine, reason, sensor = self._carried_refine(frame, init.pose, timings, close=True)

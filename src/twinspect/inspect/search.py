@@ -19,15 +19,41 @@ from twinspect.detect.base import Detection, Detector, rivals
 if TYPE_CHECKING:
     from twinspect.detect.clutter import ClutterDetector
 
-__all__ = ["full_resolution", "detection_rounds", "starts"]
+__all__ = ["full_resolution", "pose_search_frame", "detection_rounds", "starts"]
 
 
 def full_resolution(det: Detection, stride: int, shape: tuple[int, int]) -> Detection:
-    """A detection on the frame decimated by ``stride``, in the full frame's pixels (its mask dropped)."""
+    """A detection on the frame decimated by ``stride``, in the full frame's pixels (its mask dropped; its pose
+    hint, a pose, kept)."""
     h, w = shape
     x0, y0, x1, y1 = det.bbox_xyxy
     box = (x0 * stride, y0 * stride, min(x1 * stride, w), min(y1 * stride, h))
-    return Detection(box, det.score, None, det.label)
+    return Detection(box, det.score, None, det.label, det.pose_hint)
+
+
+def pose_search_frame(frame: RGBDFrame, small: RGBDFrame, stride: int, det: Detection, min_px: int
+                      ) -> tuple[RGBDFrame, Detection, int]:
+    """The frame the from-scratch pose of ``det`` (a detection on ``small``, ``frame`` decimated by ``stride``) is
+    searched on, ``det`` in its pixels, and its stride over ``frame``.
+
+    The stride is the largest integer that keeps the detection box's shorter side at least ``min_px`` of
+    ``frame``'s pixels apart (a pose hypothesis is scored on the object's pixels, and a few thousand of them tell
+    hypotheses apart as well as all do), and at least ``stride``: a small or distant part is searched on
+    ``small`` itself (returned as it is, with ``det``), a large one on a coarser grid. ``min_px`` 0: ``small``.
+    Pixel ``(i, j)`` of a coarser frame is ``frame``'s ``(k i, k j)`` (:func:`~twinspect.inspect.window
+    .decimate_frame`), so the box's edges map to ``x0 // k`` and ``ceil(x1 / k)``; the mask is dropped.
+    """
+    from twinspect.inspect.window import decimate_frame
+
+    full = det if stride == 1 else full_resolution(det, stride, frame.intrinsics.shape)
+    x0, y0, x1, y1 = full.bbox_xyxy
+    k = max(stride, min(x1 - x0, y1 - y0) // min_px) if min_px > 0 else stride
+    if k == stride:
+        return small, det, stride
+    coarse = decimate_frame(frame, k)
+    h, w = coarse.intrinsics.height, coarse.intrinsics.width
+    box = (x0 // k, y0 // k, min(-(-x1 // k), w), min(-(-y1 // k), h))
+    return coarse, Detection(box, det.score, None, det.label, det.pose_hint), k
 
 
 def _timed(detect: Callable[[], list[Detection]], timings: dict[str, float]) -> list[Detection]:

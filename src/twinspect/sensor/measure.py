@@ -26,9 +26,10 @@ _TRIM = 0.9
 _TRIMMED_RMS_90 = 0.7449
 _MIN_SAMPLES = 200
 _MAD_TO_SIGMA = 1.4826
-# pixels of the measured box up to which every pixel is used (a whole VGA frame); a larger box (a part's window
-# at 2 MP) is measured on row triplets spread over it: the same estimators on about this many samples
-MAX_PIXELS = 320_000
+# pixels of the measured box up to which every pixel is used; a larger box (a part's window at VGA or 2 MP) is
+# measured on row triplets spread over it: the same estimators on about this many pixels (some 10^5 second
+# differences per frame, far more than the noise, the step and the dropout fraction need)
+MAX_PIXELS = 60_000
 
 
 def _second_differences(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -151,7 +152,7 @@ def measure_sensor(frame: RGBDFrame, mask: Mask | None = None, bands: int = 6, m
         Range bands (equal pixel counts) to measure in.
     max_pixels : int
         A box (of ``mask``) of more pixels is measured on row triplets spread over it, about this many pixels
-        (:data:`MAX_PIXELS`: a whole VGA frame is measured on every pixel).
+        (:data:`MAX_PIXELS`).
 
     Returns
     -------

@@ -46,7 +46,9 @@ class ICPTarget:
         if self._tree is None:
             from scipy.spatial import cKDTree
 
-            self._tree = cKDTree(self.points)
+            # built once per frame and queried a few dozen times: the unbalanced, uncompacted tree builds in
+            # half the time and answers the same nearest neighbours as fast
+            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
         return self._tree
 
     def open3d_cloud(self):

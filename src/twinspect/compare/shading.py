@@ -194,20 +194,25 @@ def measure_part_colors(
     saturated = np.zeros((n, 3), bool)
     pixels = np.zeros(n, int)
     sel = np.asarray(mask, bool) & (pid >= 0) & (pid < n)
-    ids = pid[sel]
-    fv, rv = f[sel], r[sel]
-    order = np.argsort(ids, kind="stable")
-    ids, fv, rv = ids[order], fv[order], rv[order]
-    bounds = np.searchsorted(ids, np.arange(n + 1))
-    for p in range(n):
-        lo, hi = bounds[p], bounds[p + 1]
-        pixels[p] = hi - lo
-        if hi - lo < min_pixels:
-            continue
-        fp = fv[lo:hi]
-        observed[p] = median_columns(_to_space(fp, space))
-        albedo[p] = median_columns(_to_space(rv[lo:hi], space))
-        saturated[p] = np.mean(fp >= SATURATED_U8, axis=0) >= 0.5
+    ids = pid[sel].astype(np.intp) * 256
+    pixels[:] = np.bincount(ids // 256, minlength=n)
+    measured = pixels >= min_pixels
+    if measured.any():
+        # per-part medians from 256-bin histograms: the working space is a monotonic function of the byte, so the
+        # median of the converted values is the converted middle byte (the mean of the two middle ones for an even
+        # count, in float32 as core.stats.median), without sorting the pixels
+        table = _to_space(np.arange(256, dtype=np.uint8), space)
+        k = pixels[measured] // 2
+        odd = pixels[measured] % 2 == 1
+        for values, out in ((f[sel], observed), (r[sel], albedo)):
+            for c in range(3):
+                hist = np.bincount(ids + values[:, c], minlength=n * 256).reshape(n, 256)[measured]
+                cum = np.cumsum(hist, axis=1)
+                upper = table[np.argmax(cum > k[:, None], axis=1)]
+                lower = table[np.argmax(cum > (k - 1)[:, None], axis=1)]
+                out[measured, c] = np.where(odd, upper, np.stack([lower, upper], axis=1).mean(axis=1))
+                if out is observed:
+                    saturated[measured, c] = 2 * hist[:, SATURATED_U8:].sum(axis=1) >= pixels[measured]
     return PartColors(observed, albedo, saturated, pixels, space)
 
 

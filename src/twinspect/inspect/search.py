@@ -36,8 +36,8 @@ def pose_search_frame(frame: RGBDFrame, small: RGBDFrame, stride: int, det: Dete
     """The frame the from-scratch pose of ``det`` (a detection on ``small``, ``frame`` decimated by ``stride``) is
     searched on, ``det`` in its pixels, and its stride over ``frame``.
 
-    The stride is the largest integer that keeps the detection box's shorter side at least ``min_px`` of
-    ``frame``'s pixels apart (a pose hypothesis is scored on the object's pixels, and a few thousand of them tell
+    The stride is the largest integer that leaves the detection box's shorter side at least ``min_px`` pixels of
+    the coarser frame (a pose hypothesis is scored on the object's pixels, and a few thousand of them tell
     hypotheses apart as well as all do), and at least ``stride``: a small or distant part is searched on
     ``small`` itself (returned as it is, with ``det``), a large one on a coarser grid. ``min_px`` 0: ``small``.
     Pixel ``(i, j)`` of a coarser frame is ``frame``'s ``(k i, k j)`` (:func:`~twinspect.inspect.window

@@ -259,8 +259,9 @@ class InspectConfig:
         ``icp`` (the projective ones); an external pose and a pose from scratch by all. 0 = always all.
     search_max_pixels : int
         Detection and the from-scratch initial pose run on the frame decimated by the smallest integer stride that
-        leaves at most this many pixels (a 2 MP frame: every second pixel); the refinement, the comparison and
-        the verdicts then run at full resolution. 0 = always at full resolution. VGA is below it.
+        leaves at most this many pixels (about VGA, what the detectors are made for: a 2 MP frame every third
+        pixel); the refinement, the comparison and the verdicts then run at full resolution. 0 = always at full
+        resolution. VGA is below it.
     pose_search_min_px : int
         The from-scratch pose search runs on the frame decimated by the largest integer stride that keeps the
         detection box's shorter side at least this many pixels, and at least the search frame's stride (a VGA
@@ -288,7 +289,7 @@ class InspectConfig:
     refine_external: bool = True
     paper: PaperMethodConfig = field(default_factory=PaperMethodConfig)
     close_icp_scales: int = 0
-    search_max_pixels: int = 500_000
+    search_max_pixels: int = 320_000
     pose_search_min_px: int = 72
     window: bool = True
 

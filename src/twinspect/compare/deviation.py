@@ -18,6 +18,7 @@ import numpy as np
 
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import ConfigError, FrameError
+from twinspect.core.stats import counted_median
 
 __all__ = [
     "DepthDeviation",
@@ -198,39 +199,30 @@ def fit_channel_gain(
         raise FrameError(f"render_rgb is {r.shape} but frame_rgb is {f.shape}")
     m = _check_mask(mask, r.shape[:2], "mask")
     # the ratio of a pixel depends on its (render, frame) byte pair only: the median of the pixels' ratios is the
-    # weighted median of the 65,536 pair ratios, each counted once (no division or partition per pixel)
+    # median of the usable pair ratios, each counted once (no division or partition per pixel)
     codes = ((r.astype(np.uint16) << 8) | f)[m]
-    ratio, order, usable = _GAIN_RATIOS()
+    ratios, pairs = _GAIN_RATIOS()
     gain = np.ones(3)
     for c in range(3):
-        counts = np.bincount(codes[:, c], minlength=65536)
-        counts[~usable] = 0
-        n = int(counts.sum())
-        if n >= min_pixels:
-            cum = np.cumsum(counts[order])
-            upper = ratio[order[np.searchsorted(cum, n // 2, side="right")]]  # the sorted ratios' element n // 2
-            if n % 2:
-                gain[c] = float(upper)
-            else:  # as core.stats.median: the mean (in float32) of the two middle elements
-                lower = ratio[order[np.searchsorted(cum, n // 2 - 1, side="right")]]
-                gain[c] = float(np.array([lower, upper], np.float32).mean())
+        counts = np.bincount(codes[:, c], minlength=65536)[pairs]
+        if int(counts.sum()) >= min_pixels:
+            gain[c] = float(counted_median(ratios, counts))
     return gain
 
 
 @functools.cache
-def _GAIN_RATIOS() -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # noqa: N802 (constants, made on first use)
-    """The gain ratio ``linear(frame) / linear(render)`` (float32) of every byte pair ``render * 256 + frame``,
-    the pairs' order by ratio, and which pairs a gain is fitted on (render channel not near black, frame channel
-    not saturated)."""
+def _GAIN_RATIOS() -> tuple[np.ndarray, np.ndarray]:  # noqa: N802 (constants, made on first use)
+    """The gain ratios ``linear(frame) / linear(render)`` (float32, ascending) of the byte pairs a gain is fitted
+    on (render channel not near black, frame channel not saturated), and those pairs as ``render * 256 + frame``."""
     lin = _SRGB_U8_TO_LINEAR()
     r, f = np.divmod(np.arange(65536), 256)
-    usable = (lin[r] > _MIN_LINEAR_FOR_GAIN) & (f < _SATURATED_U8)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(usable, lin[f] / lin[r], np.float32(np.inf)).astype(np.float32)
+    usable = np.flatnonzero((lin[r] > _MIN_LINEAR_FOR_GAIN) & (f < _SATURATED_U8))
+    ratio = (lin[f[usable]] / lin[r[usable]]).astype(np.float32)
     order = np.argsort(ratio, kind="stable")
-    for a in (ratio, order, usable):
-        a.setflags(write=False)
-    return ratio, order, usable
+    ratios, pairs = ratio[order], usable[order]
+    ratios.setflags(write=False)
+    pairs.setflags(write=False)
+    return ratios, pairs
 
 
 def color_deviation(

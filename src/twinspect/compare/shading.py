@@ -28,7 +28,7 @@ import numpy as np
 from twinspect.compare.deviation import delta_e, linear_to_srgb, rgb_to_lab, srgb_to_linear
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import ConfigError, FrameError
-from twinspect.core.stats import median, median_columns
+from twinspect.core.stats import counted_median, median, median_columns
 
 __all__ = [
     "ColorSpace",
@@ -194,23 +194,17 @@ def measure_part_colors(
     saturated = np.zeros((n, 3), bool)
     pixels = np.zeros(n, int)
     sel = np.asarray(mask, bool) & (pid >= 0) & (pid < n)
-    ids = pid[sel].astype(np.intp) * 256
-    pixels[:] = np.bincount(ids // 256, minlength=n)
+    part = pid[sel].astype(np.intp)
+    pixels[:] = np.bincount(part, minlength=n)
     measured = pixels >= min_pixels
     if measured.any():
         # per-part medians from 256-bin histograms: the working space is a monotonic function of the byte, so the
-        # median of the converted values is the converted middle byte (the mean of the two middle ones for an even
-        # count, in float32 as core.stats.median), without sorting the pixels
+        # median of the converted values is the median of the converted bytes' histogram (no sorting of pixels)
         table = _to_space(np.arange(256, dtype=np.uint8), space)
-        k = pixels[measured] // 2
-        odd = pixels[measured] % 2 == 1
         for values, out in ((f[sel], observed), (r[sel], albedo)):
             for c in range(3):
-                hist = np.bincount(ids + values[:, c], minlength=n * 256).reshape(n, 256)[measured]
-                cum = np.cumsum(hist, axis=1)
-                upper = table[np.argmax(cum > k[:, None], axis=1)]
-                lower = table[np.argmax(cum > (k - 1)[:, None], axis=1)]
-                out[measured, c] = np.where(odd, upper, np.stack([lower, upper], axis=1).mean(axis=1))
+                hist = np.bincount(part * 256 + values[:, c], minlength=n * 256).reshape(n, 256)[measured]
+                out[measured, c] = counted_median(table, hist)
                 if out is observed:
                     saturated[measured, c] = 2 * hist[:, SATURATED_U8:].sum(axis=1) >= pixels[measured]
     return PartColors(observed, albedo, saturated, pixels, space)

@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 
 from twinspect.core.errors import FrameError
 
-__all__ = ["median", "median_columns"]
+__all__ = ["median", "median_columns", "counted_median"]
 
 
 def median(values: ArrayLike) -> float:
@@ -43,3 +43,29 @@ def median_columns(values: ArrayLike) -> np.ndarray:
         raise FrameError(f"median_columns expects an (n, m) array, got shape {x.shape}")
     dtype = x.dtype if x.dtype.kind == "f" else np.dtype(np.float64)
     return np.array([median(x[:, j]) for j in range(x.shape[1])], dtype)
+
+
+def counted_median(values: np.ndarray, counts: ArrayLike) -> np.ndarray:
+    """Medians of multisets given as counts: row ``r`` holds ``counts[r, i]`` copies of ``values[i]``.
+
+    Equal to :func:`median` of each row's multiset, bit for bit (the middle element, or the float mean of the two
+    middle ones in ``values``' precision; NaN for an empty row), without expanding it: what a histogram of bytes
+    (or of any small set of values) gives in one pass over the pixels.
+
+    Parameters
+    ----------
+    values : (m,) float, ascending
+    counts : (..., m) int
+
+    Returns
+    -------
+    (...) array of ``values``' dtype
+    """
+    v = np.asarray(values)
+    cum = np.cumsum(np.asarray(counts), axis=-1)
+    n = cum[..., -1]
+    k = (n // 2)[..., None]
+    upper = v[np.argmax(cum > k, axis=-1)]
+    lower = v[np.argmax(cum > k - 1, axis=-1)]
+    out = np.where(n % 2 == 1, upper, np.stack([lower, upper], axis=-1).mean(axis=-1))
+    return np.where(n > 0, out, np.nan).astype(v.dtype)

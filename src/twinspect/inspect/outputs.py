@@ -23,13 +23,12 @@ def result_record(res: InspectionResult, extra: dict | None = None) -> dict:
 def twin_rgb(res: InspectionResult) -> np.ndarray | None:
     """The twin's colour render as a full-frame image (H, W, 3) uint8, black where there is no twin, made from the
     window's render (without pasting its depth and part maps), or None without a render."""
+    from twinspect.inspect.window import paste
+
     r = res.window_render
     if r is None or res.window is None or res.frame_shape is None:
         return None if r is None else r.rgb
-    x0, y0, x1, y1 = res.window
-    out = np.zeros((*res.frame_shape, 3), np.uint8)
-    out[y0:y1, x0:x1] = r.rgb
-    return out
+    return paste(r.rgb, res.window, res.frame_shape, 0)
 
 
 def write_heatmaps(res: InspectionResult, frame: RGBDFrame, depth_path: str | os.PathLike[str],

@@ -28,7 +28,7 @@ from twinspect.inspect.verdicts import PartVerdict
 from twinspect.render.base import Render, box_corners, projected_box
 
 __all__ = ["part_window", "crop_frame", "uncrop_render", "uncrop_comparison", "uncrop_verdicts", "search_stride",
-           "decimate_frame"]
+           "decimate_frame", "paste"]
 
 # the reach of the pose stages beyond the twin's projected box, as a fraction of its larger side: the sensor is
 # measured in the box grown by 30 %, the ICP target in the box grown by 15 %
@@ -98,7 +98,8 @@ def decimate_frame(frame: RGBDFrame, stride: int) -> RGBDFrame:
                          np.ascontiguousarray(frame.depth_mm[::stride, ::stride]), frame.intrinsics.decimated(stride))
 
 
-def _paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.ndarray:
+def paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.ndarray:
+    """``arr`` of the crop ``box`` in a new full-frame array of ``shape`` (H, W), ``fill`` elsewhere."""
     x0, y0, x1, y1 = box
     out = np.full(shape + arr.shape[2:], fill, arr.dtype) if fill != 0 else np.zeros(shape + arr.shape[2:],
                                                                                       arr.dtype)
@@ -108,8 +109,8 @@ def _paste(arr: np.ndarray, box: Box, shape: tuple[int, int], fill: Any) -> np.n
 
 def uncrop_render(render: Render, box: Box, shape: tuple[int, int]) -> Render:
     """``render`` of the crop ``box`` as a render of the full frame of ``shape`` (H, W)."""
-    return Render(_paste(render.rgb, box, shape, 0), _paste(render.depth_mm, box, shape, 0),
-                  _paste(render.part_id, box, shape, -1))
+    return Render(paste(render.rgb, box, shape, 0), paste(render.depth_mm, box, shape, 0),
+                  paste(render.part_id, box, shape, -1))
 
 
 # the full frame's values where there is no twin (every map is computed over the twin's pixels)
@@ -121,19 +122,19 @@ def uncrop_comparison(cmp: Comparison, box: Box, shape: tuple[int, int]) -> Comp
     """``cmp`` of the crop ``box`` as the comparison of the full frame of ``shape`` (H, W)."""
     x0, y0 = box[0], box[1]
     d = cmp.depth
-    depth = DepthDeviation(_paste(d.abs_mm, box, shape, np.nan), _paste(d.signed_mm, box, shape, np.nan),
-                           _paste(d.valid, box, shape, False))
+    depth = DepthDeviation(paste(d.abs_mm, box, shape, np.nan), paste(d.signed_mm, box, shape, np.nan),
+                           paste(d.valid, box, shape, False))
     changes: dict[str, Any] = {"depth": depth}
     for f in fields(cmp):
         v = getattr(cmp, f.name)
         if isinstance(v, np.ndarray) and v.ndim == 2 and v.shape == (box[3] - box[1], box[2] - box[0]):
-            changes[f.name] = _paste(v, box, shape, _COMPARISON_FILL.get(f.name, 0))
+            changes[f.name] = paste(v, box, shape, _COMPARISON_FILL.get(f.name, 0))
     changes["regions"] = tuple(
-        replace(r, mask=_paste(r.mask, box, shape, False), bbox=(r.bbox[0] + x0, r.bbox[1] + y0, *r.bbox[2:]))
+        replace(r, mask=paste(r.mask, box, shape, False), bbox=(r.bbox[0] + x0, r.bbox[1] + y0, *r.bbox[2:]))
         for r in cmp.regions)
     return replace(cmp, **changes)
 
 
 def uncrop_verdicts(verdicts: list[PartVerdict], box: Box, shape: tuple[int, int]) -> list[PartVerdict]:
     """The verdicts of the crop ``box`` with their masks in the full frame of ``shape`` (H, W)."""
-    return [replace(v, mask=_paste(v.mask, box, shape, False)) for v in verdicts]
+    return [replace(v, mask=paste(v.mask, box, shape, False)) for v in verdicts]

@@ -196,8 +196,7 @@ def write_images(out: Outcome, job: Job, folder: Path) -> list[str]:
     render_rgb = twin_rgb(res)
     if render_rgb is not None:
         write_rgb(folder / names["render"], render_rgb)
-    if res.window_comparison is not None:
-        write_heatmaps(res, frame, folder / names["depth_dev"], folder / names["color_dev"])
+    write_heatmaps(res, frame, folder / names["depth_dev"], folder / names["color_dev"])  # none without a comparison
     for v in res.defects:
         if v.part_name in names.get("crops", {}):
             defect_crop_png(frame.rgb, np.asarray(v.mask, bool), v.verdict, folder / names["crops"][v.part_name])

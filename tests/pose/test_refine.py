@@ -188,3 +188,29 @@ def test_colour_check_picks_the_right_coil(synth_motor_scene):
         res = refine_pose(sc.frame, model, r, init, box=sc.box)
     assert not twin.failed and add(twin.pose, sc.pose_gt, pts) > 20.0  # geometry alone: the wrong coil
     assert not res.failed and add(res.pose, sc.pose_gt, pts) < 0.1
+
+
+def test_subpixel_projective_association_on_a_decimated_frame(motor, motor_renderer, motor_scene, points):
+    """On a slanted plane the interpolated target point is the plane's point at the exact projection (the nearest
+    pixel's is up to half a pixel off); a pose refined on every second pixel with it is as close as every pixel's."""
+    K = CameraIntrinsics(500.0, 500.0, 40.0, 30.0, 80, 60)
+    u, v = np.meshgrid(np.arange(80.0), np.arange(60.0))
+    depth = (400.0 + 0.8 * (u - 40.0) + 0.3 * (v - 30.0)).astype(np.float32)  # z = a plane in the image
+    frame = RGBDFrame(np.zeros((60, 80, 3), np.uint8), depth, K)
+    p = np.array([[((u0 - 40.0) * z) / 500.0, ((v0 - 30.0) * z) / 500.0, z]
+                  for u0, v0 in [(20.3, 10.7), (50.6, 40.2), (33.5, 22.5)]
+                  for z in [400.0 + 0.8 * (u0 - 40.0) + 0.3 * (v0 - 30.0)]])
+    near = prepare_target(frame, (0, 0, 80, 60))
+    exact = prepare_target(frame, (0, 0, 80, 60), subpixel=True)
+    sel, q, _ = exact.associate(p, 5.0, projective=True)
+    assert sel.tolist() == [0, 1, 2] and np.abs(q - p).max() < 0.01  # the smoothing leaves the plane a plane
+    _, q_near, _ = near.associate(p, 5.0, projective=True)
+    assert np.abs(q_near - p).max() > 0.2  # 0.4 mm
+    sc = motor_scene(3, noise=0.2)
+    small = RGBDFrame(sc.frame.rgb[::2, ::2].copy(), sc.frame.depth_mm[::2, ::2].copy(),
+                      sc.frame.intrinsics.decimated(2))
+    init = perturb_pose(sc.pose_gt, 3.0, 3.0, np.random.default_rng(3))
+    every = refine_pose(sc.frame, motor, motor_renderer, init)
+    second = refine_pose(small, motor, motor_renderer, init, config=ICPConfig(subpixel_association=True))
+    assert not every.failed and not second.failed
+    assert add(second.pose, sc.pose_gt, points) < 0.1  # measured 0.012 mm (every pixel: 0.032)

@@ -260,13 +260,21 @@ class InspectConfig:
     search_max_pixels : int
         Detection and the from-scratch initial pose run on the frame decimated by the smallest integer stride that
         leaves at most this many pixels (about VGA, what the detectors are made for: a 2 MP frame every third
-        pixel); the refinement, the comparison and the verdicts then run at full resolution. 0 = always at full
-        resolution. VGA is below it.
+        pixel); the refinement, the comparison and the verdicts then run on the part's window (see
+        ``window_max_pixels``). 0 = always at full resolution. VGA is below it.
     pose_search_min_px : int
         The from-scratch pose search runs on the frame decimated by the largest integer stride that keeps the
         detection box's shorter side at least this many pixels, and at least the search frame's stride (a VGA
         view of the motor, 150-200 px across: every second pixel; a small or distant part: the search frame
-        itself); the pose is then refined at full resolution as a carried one is. 0 = on the search frame.
+        itself); the pose is then refined in the part's window as a carried one is. 0 = on the search frame.
+    window_max_pixels : int
+        The refinement and the comparison and verdicts each run on the part's window (the whole frame when there
+        is none) decimated by the smallest integer stride that leaves at most this many pixels, and the verdicts'
+        masks are brought back to every pixel of the frame (:func:`~twinspect.inspect.window.upsample_mask`,
+        guided by the twin's full-resolution render of the masks' box and the frame's depth there). About a VGA
+        frame: a 2 MP view of the motor (windows of 0.4-1 million pixels) is refined and judged on every second
+        pixel, which resolves more than VGA does; VGA windows are below it and judged on every pixel. The
+        detection limits in the verdicts' evidence are those of the grid judged. 0 = always every pixel.
     window : bool
         Refine, compare and judge in the part's window only (:mod:`~twinspect.inspect.window`: the frame cropped
         to the twin's projection with room for every stage's reach; the same answers on fewer pixels). False
@@ -291,6 +299,7 @@ class InspectConfig:
     close_icp_scales: int = 0
     search_max_pixels: int = 320_000
     pose_search_min_px: int = 72
+    window_max_pixels: int = 320_000
     window: bool = True
 
     def __post_init__(self) -> None:
@@ -302,7 +311,7 @@ class InspectConfig:
                 raise ConfigError(f"InspectConfig.{name} must be a {kind.__name__}, got "
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
-        check_ints(self, "search_max_pixels", "close_icp_scales", "pose_search_min_px")
+        check_ints(self, "search_max_pixels", "close_icp_scales", "pose_search_min_px", "window_max_pixels")
         check_fractions(self, "auto_rival")
         if self.trained_box_margin is not None and not 0.0 <= self.trained_box_margin <= 1.0:
             raise ConfigError(f"InspectConfig.trained_box_margin must be None or a fraction of the box in [0, 1], got "

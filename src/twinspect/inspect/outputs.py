@@ -23,12 +23,15 @@ def result_record(res: InspectionResult, extra: dict | None = None) -> dict:
 def twin_rgb(res: InspectionResult) -> np.ndarray | None:
     """The twin's colour render as a full-frame image (H, W, 3) uint8, black where there is no twin, made from the
     window's render (without pasting its depth and part maps), or None without a render."""
-    from twinspect.inspect.window import paste
+    from twinspect.inspect.window import paste, upsample_nearest
 
     r = res.window_render
-    if r is None or res.window is None or res.frame_shape is None:
-        return None if r is None else r.rgb
-    return paste(r.rgb, res.window, res.frame_shape, 0)
+    if r is None:
+        return None
+    rgb = r.rgb if (shape := res.window_shape) is None else upsample_nearest(r.rgb, res.window_stride, shape)
+    if res.window is None or res.frame_shape is None:
+        return rgb
+    return paste(rgb, res.window, res.frame_shape, 0)
 
 
 def write_heatmaps(res: InspectionResult, frame: RGBDFrame, depth_path: str | os.PathLike[str],
@@ -36,18 +39,21 @@ def write_heatmaps(res: InspectionResult, frame: RGBDFrame, depth_path: str | os
     """The depth (mm) and colour (ΔE) deviation heatmaps over the dimmed camera image, with the thresholds in
     their titles, drawn from the part's window (no full-frame deviation maps are made); [] without a comparison.
     """
+    from twinspect.inspect.window import upsample_nearest
     from twinspect.report.figures import heatmap_fast_png
 
     c = res.window_comparison
     if c is None:
         return []
     win = res.window  # None: the comparison covers the whole frame
-    depth = np.where(c.usable, c.depth.abs_mm, np.nan)
+    shape = res.window_shape or c.usable.shape
+    depth = upsample_nearest(np.where(c.usable, c.depth.abs_mm, np.nan), res.window_stride, shape)
+    delta_e = upsample_nearest(c.delta_e, res.window_stride, shape)
     # drawn with OpenCV: matplotlib would add ~40 MB and ~0.1 s per figure to every frame
     return [heatmap_fast_png(depth, depth_path, "|dz| mm", vmax=max(3 * float(c.depth_threshold_mm), 3.0),
                              background=frame.rgb, window=win,
                              title=f"depth deviation, threshold {c.depth_threshold_mm:.2f} mm"),
-            heatmap_fast_png(c.delta_e, color_path, "dE Lab", vmax=max(2 * float(c.delta_e_threshold), 20.0),
+            heatmap_fast_png(delta_e, color_path, "dE Lab", vmax=max(2 * float(c.delta_e_threshold), 20.0),
                              background=frame.rgb, cmap="viridis", window=win,
                              title=f"colour deviation, threshold dE {c.delta_e_threshold:.1f}")]
 

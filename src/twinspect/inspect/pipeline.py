@@ -230,16 +230,20 @@ class Inspector:
 
     def _carried_refine(self, frame: RGBDFrame, pose: Pose, timings: dict[str, float], close: bool = False
                         ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
-        """:meth:`_given_pose` on the part's window (with room for the pose stages' reach) of ``frame``."""
-        from twinspect.inspect.window import POSE_REACH, crop_frame
+        """:meth:`_given_pose` on the part's window (with room for the pose stages' reach) of ``frame``, decimated
+        to at most ``config.window_max_pixels`` (then associated at sub-pixel precision)."""
+        from twinspect.inspect.window import POSE_REACH, crop_frame, decimate_frame, search_stride
 
         win = self._window(frame, pose, POSE_REACH)
-        return self._given_pose(frame if win is None else crop_frame(frame, win), pose, timings, close)
+        view = frame if win is None else crop_frame(frame, win)
+        stride = search_stride(view.intrinsics, self.config.window_max_pixels)
+        return self._given_pose(decimate_frame(view, stride), pose, timings, close, subpixel=stride > 1)
 
-    def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float], close: bool = False
-                    ) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
+    def _given_pose(self, frame: RGBDFrame, initial_pose: Pose, timings: dict[str, float], close: bool = False,
+                    subpixel: bool = False) -> tuple[Pose | None, RefineResult | None, str, SensorModel]:
         """An external or carried pose, refined by ICP (``config.refine_external``); ``close``: known to within a
-        few mm (carried, or found on the decimated frame), refined by the last ``config.close_icp_scales``."""
+        few mm (carried, or found on the decimated frame), refined by the last ``config.close_icp_scales``;
+        ``subpixel``: ``frame`` is decimated, associate at the exact projection (``subpixel_association``)."""
         from dataclasses import replace as replaced
 
         from twinspect.pose import refine_pose
@@ -248,6 +252,8 @@ class Inspector:
         icp = self.config.icp
         if close and 0 < self.config.close_icp_scales < len(icp.scales):
             icp = replaced(icp, scales=icp.scales[-self.config.close_icp_scales:])
+        if subpixel and not icp.subpixel_association:
+            icp = replaced(icp, subpixel_association=True)
 
         sensor = self.measure_sensor(frame, projected_box(self.model, initial_pose, frame.intrinsics))
         if not self.config.refine_external:
@@ -279,25 +285,57 @@ class Inspector:
 
     def _judge_in_window(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None,
                          timings: dict[str, float]
-                         ) -> tuple[Render | None, Comparison | None, list[PartVerdict], Box | None]:
-        """:meth:`_judge` on the part's window of ``frame`` (returned; None: the whole frame), the verdicts' masks
-        pasted back into the full frame (the render and comparison stay the window's: see InspectionResult)."""
-        from twinspect.inspect.window import crop_frame, uncrop_verdicts
+                         ) -> tuple[Render | None, Comparison | None, list[PartVerdict], Box | None, int]:
+        """:meth:`_judge` on the part's window of ``frame`` (returned; None: the whole frame), decimated by the
+        returned stride to at most ``config.window_max_pixels``; the verdicts' masks brought back to every pixel
+        and pasted into the full frame (the render and comparison stay the window's grid: see InspectionResult)."""
+        from twinspect.inspect.window import crop_frame, decimate_frame, search_stride, uncrop_verdicts
 
         win = None if pose is None else self._window(frame, pose)
-        if win is None:
-            return (*self._judge(frame, pose, sensor, timings), None)
-        render, comparison, verdicts = self._judge(crop_frame(frame, win), pose, sensor, timings)
+        view = frame if win is None else crop_frame(frame, win)
+        stride = 1 if pose is None else search_stride(view.intrinsics, self.config.window_max_pixels)
+        render, comparison, verdicts, twin = self._judge(decimate_frame(view, stride), pose, sensor, timings)
         t0 = time.perf_counter()
-        verdicts = uncrop_verdicts(verdicts, win, frame.intrinsics.shape)
+        if stride > 1 and pose is not None:
+            verdicts = self._full_resolution_masks(view, pose, twin, comparison, verdicts, stride)
+        if win is not None:
+            verdicts = uncrop_verdicts(verdicts, win, frame.intrinsics.shape)
         timings["compare_and_judge"] = timings.get("compare_and_judge", 0.0) + (time.perf_counter() - t0) * 1000
-        return render, comparison, verdicts, win
+        return render, comparison, verdicts, win, stride
+
+    def _full_resolution_masks(self, view: RGBDFrame, pose: Pose, twin: TwinModel, comparison: Comparison | None,
+                               verdicts: list[PartVerdict], stride: int) -> list[PartVerdict]:
+        """The verdicts judged on ``view`` decimated by ``stride``, their masks on every pixel of ``view``
+        (:func:`~twinspect.inspect.window.upsample_mask`, guided by ``twin`` rendered at full resolution in the
+        masks' box and the depth deviation beyond half the comparison's threshold)."""
+        from twinspect.inspect.window import aligned_box, guide_labels, upsample_mask
+        from twinspect.render.base import render_variant
+
+        shape = view.intrinsics.shape
+        box = aligned_box([v.mask for v in verdicts], stride, shape)
+        if box is None:
+            return [replace(v, mask=np.zeros(shape, bool)) for v in verdicts]
+        x0, y0, x1, y1 = box
+        guide = render_variant(self.renderer, twin, pose, view.intrinsics.cropped(box))
+        depth = view.depth_mm[y0:y1, x0:x1]
+        with np.errstate(invalid="ignore"):
+            signed = np.where((depth > 0) & (guide.depth_mm > 0), depth - guide.depth_mm, np.float32(np.nan))
+        tau = 0.5 * float(comparison.depth_threshold_mm) if comparison is not None else 0.5
+        labels = guide_labels(guide.part_id, signed, tau)
+        out = []
+        for v in verdicts:
+            full = np.zeros(shape, bool)
+            if v.mask.any():
+                full[y0:y1, x0:x1] = upsample_mask(v.mask, labels, stride, (y0, x0))
+            out.append(replace(v, mask=full))
+        return out
 
     def _judge(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None, timings: dict[str, float]
-               ) -> tuple[Render | None, Comparison | None, list[PartVerdict]]:
-        """Render the twin at ``pose``, compare it with the frame and judge every part."""
+               ) -> tuple[Render | None, Comparison | None, list[PartVerdict], TwinModel]:
+        """Render the twin at ``pose``, compare it with the frame and judge every part; the twin compared (the
+        model, or its parts moved by their local fits) last."""
         if pose is None:
-            return None, None, judge_parts(None, frame, self.model, self.config.verdicts)
+            return None, None, judge_parts(None, frame, self.model, self.config.verdicts), self.model
         from twinspect.compare import compare_frame
 
         t0 = time.perf_counter()
@@ -305,10 +343,11 @@ class Inspector:
         timings["render"] = (time.perf_counter() - t0) * 1000
         fits: list[LocalFit] = []
         observed = None
+        twin = self.model
         if sensor is not None and self.config.method != "paper" and any(p.tolerance is not None
                                                                           for p in self.model.parts):
             t0 = time.perf_counter()
-            render, fits, observed = self._local_fits(frame, pose, render, sensor)
+            render, fits, observed, twin = self._local_fits(frame, pose, render, sensor)
             timings["local_fit"] = (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
         ignore = None
@@ -326,7 +365,7 @@ class Inspector:
 
             verdicts = judge_parts_paper(render, frame, self.model, self.config.paper)
             timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
-            return render, comparison, verdicts
+            return render, comparison, verdicts, twin
         colour_tol = None
         if self.station is not None:
             colour_tol = {i: 2.0 * st.delta_e_own for i, p in enumerate(self.model.parts)
@@ -340,7 +379,7 @@ class Inspector:
             verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
                                      self.config.swaps, self._swap_renderers)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
-        return render, comparison, verdicts
+        return render, comparison, verdicts, twin
 
     def _station_twin(self, render: Render, sensor: SensorModel | None) -> tuple[Render, dict[int, float]]:
         """The twin with each taught part's depth shifted by its learnt bias, and the parts' learnt thresholds."""
@@ -375,23 +414,23 @@ class Inspector:
         return refit
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
-                    ) -> tuple[Render, list[LocalFit], Render | None]:
+                    ) -> tuple[Render, list[LocalFit], Render | None, TwinModel]:
         """Local best-fit of the parts with a tolerance: the twin with the parts inside their tolerance moved to
-        where they are seen (what the frame is compared with), the fits, and the twin with every fitted part moved
-        (where the ones beyond their tolerance are), None when there is none."""
+        where they are seen (what the frame is compared with), the fits, the twin with every fitted part moved
+        (where the ones beyond their tolerance are), None when there is none, and the model of the first."""
         from twinspect.pose.local import fit_parts_locally
         from twinspect.render.base import render_variant
 
         intr = frame.intrinsics
         fits = fit_parts_locally(frame, self.model, nominal, pose, sensor, self.config.icp, self.config.local)
         inside = {f.part: f.delta for f in fits if f.within}
-        render = render_variant(self.renderer, self.model.with_part_transforms(inside), pose, intr) if inside \
-            else nominal
+        twin = self.model.with_part_transforms(inside) if inside else self.model
+        render = render_variant(self.renderer, twin, pose, intr) if inside else nominal
         observed = None
         if any(f.ok and not f.within for f in fits):
             moved = self.model.with_part_transforms({f.part: f.delta for f in fits if f.ok})
             observed = render_variant(self.renderer, moved, pose, intr)
-        return render, fits, observed
+        return render, fits, observed, twin
 
     def inspect(self, frame: RGBDFrame, initial_pose: Pose | None = None, pose_source: str = "external"
                 ) -> InspectionResult:
@@ -423,7 +462,7 @@ class Inspector:
                 out, source = self._from_scratch(frame, timings), "global"
         else:
             out = self._from_scratch(frame, timings)
-        render, comparison, verdicts, win = self._judge_in_window(frame, out.pose, out.sensor, timings)
+        render, comparison, verdicts, win, stride = self._judge_in_window(frame, out.pose, out.sensor, timings)
         if out.status == "ambiguous":
             verdicts = [replace(v, evidence=MappingProxyType({**v.evidence, "reason": out.reason})) for v in verdicts]
         sensor: SensorModel | None = out.sensor
@@ -431,7 +470,8 @@ class Inspector:
             sensor = sensor.with_bleed(comparison.silhouette_band_px)
         timings["total"] = (time.perf_counter() - t_start) * 1000
         return InspectionResult(out.pose, out.status, source, out.reason, out.detection, out.refine, render,
-                                comparison, verdicts, timings, _peak_rss_mb(), sensor, win, frame.intrinsics.shape)
+                                comparison, verdicts, timings, _peak_rss_mb(), sensor, win, frame.intrinsics.shape,
+                                stride)
 
     def inspect_views(self, frames: list[RGBDFrame], world_to_camera: list[Pose | None],
                       initial_pose: Pose | None = None) -> list[InspectionResult]:

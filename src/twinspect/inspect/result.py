@@ -61,9 +61,16 @@ class InspectionResult:
         The part's window the render and comparison were made in (:mod:`~twinspect.inspect.window`); None when
         they cover the whole frame.
     window_render, window_comparison : Render, Comparison or None
-        The render and comparison of ``window`` (of the whole frame when it is None): what ``render`` and
-        ``comparison`` are pasted from, when something asks for the full-frame maps (images, the station's
-        calibration), and not before (a dataset run without images never needs them).
+        The render and comparison of ``window`` (of the whole frame when it is None), on its grid decimated by
+        ``window_stride``: what ``render`` and ``comparison`` are made from, when something asks for the
+        full-frame maps (images, the station's calibration), and not before (a dataset run without images never
+        needs them).
+    frame_shape : (int, int) or None
+        The frame's (H, W).
+    window_stride : int
+        The window was judged on every this-many-th pixel (``InspectConfig.window_max_pixels``; 1: every pixel).
+        The verdicts' masks are on every pixel of the frame; ``render`` and ``comparison`` repeat each grid
+        point's value over the pixels up to the next one.
     """
 
     pose: Pose | None
@@ -80,23 +87,37 @@ class InspectionResult:
     sensor: SensorModel | None = None
     window: Box | None = None
     frame_shape: tuple[int, int] | None = None
+    window_stride: int = 1
 
-    def _full_frame(self, value: _T | None, uncrop: Callable[[_T, Box, tuple[int, int]], _T]) -> _T | None:
-        if value is None or self.window is None or self.frame_shape is None:
+    @property
+    def window_shape(self) -> tuple[int, int] | None:
+        """(H, W) of ``window`` in the frame's pixels (the frame's when it is None; None when unknown)."""
+        if self.window is None:
+            return self.frame_shape
+        x0, y0, x1, y1 = self.window
+        return y1 - y0, x1 - x0
+
+    def _full_frame(self, value: _T | None, uncrop: Callable[[_T, Box, tuple[int, int]], _T],
+                    upsample: Callable[[_T, int, tuple[int, int]], _T]) -> _T | None:
+        if value is None:
+            return value
+        if self.window_stride > 1 and (shape := self.window_shape) is not None:
+            value = upsample(value, self.window_stride, shape)
+        if self.window is None or self.frame_shape is None:
             return value
         return uncrop(value, self.window, self.frame_shape)
 
     @cached_property
     def render(self) -> Render | None:
-        from twinspect.inspect.window import uncrop_render
+        from twinspect.inspect.window import uncrop_render, upsample_render
 
-        return self._full_frame(self.window_render, uncrop_render)
+        return self._full_frame(self.window_render, uncrop_render, upsample_render)
 
     @cached_property
     def comparison(self) -> Comparison | None:
-        from twinspect.inspect.window import uncrop_comparison
+        from twinspect.inspect.window import uncrop_comparison, upsample_comparison
 
-        return self._full_frame(self.window_comparison, uncrop_comparison)
+        return self._full_frame(self.window_comparison, uncrop_comparison, upsample_comparison)
 
     @property
     def defects(self) -> list[PartVerdict]:
@@ -122,6 +143,7 @@ class InspectionResult:
                                            "occluded_fraction": None if r.check is None
                                            else r.check.occluded_fraction},
             "sensor": None if self.sensor is None else self.sensor.to_dict(),
+            "window_stride": self.window_stride,
             "thresholds": None if (c := self.window_comparison) is None else {
                 "depth_mm": float(c.depth_threshold_mm),
                 "delta_e": float(c.delta_e_threshold),

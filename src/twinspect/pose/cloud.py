@@ -25,6 +25,8 @@ class ICPTarget:
     ----------
     box : (x0, y0, x1, y1)
         The crop; ``point_map``/``normal_map``/``ok`` are its full-resolution maps (for projective association).
+    subpixel : bool
+        Projective association interpolates ``point_map`` at the exact projection (see :meth:`associate`).
     points, normals : (n, 3) float64
         Every ``kd_stride``-th valid pixel of the crop, for nearest-neighbour association (KD-tree built lazily,
         once, and shared by all scales and iterations).
@@ -38,6 +40,7 @@ class ICPTarget:
     points: np.ndarray
     normals: np.ndarray
     kd_stride: int
+    subpixel: bool = False
     _tree: object = field(default=None, repr=False)
     _o3d: object = field(default=None, repr=False)
 
@@ -64,24 +67,45 @@ class ICPTarget:
         return int(np.count_nonzero(self.ok))
 
     def associate(self, p: np.ndarray, max_corr_mm: float, projective: bool):
-        """Correspondences of camera-space points ``p`` (n, 3): (index into p, target points, target normals)."""
+        """Correspondences of camera-space points ``p`` (n, 3): (index into p, target points, target normals).
+
+        ``projective``: the pixel each point projects to (the nearest; with ``subpixel``, its target point
+        interpolated bilinearly at the exact projection where the four pixels around it are valid), within
+        ``max_corr_mm``; else the nearest target point."""
         if projective:
             i = self.intrinsics
             x0, y0, x1, y1 = self.box
             with np.errstate(divide="ignore", invalid="ignore"):
-                u = np.rint(i.fx * p[:, 0] / p[:, 2] + i.cx - x0)
-                v = np.rint(i.fy * p[:, 1] / p[:, 2] + i.cy - y0)
+                uf = i.fx * p[:, 0] / p[:, 2] + i.cx - x0
+                vf = i.fy * p[:, 1] / p[:, 2] + i.cy - y0
+            u, v = np.rint(uf), np.rint(vf)
             inside = (p[:, 2] > 0) & (u >= 0) & (v >= 0) & (u < x1 - x0) & (v < y1 - y0)
             sel = np.nonzero(inside)[0]
             uu, vv = u[sel].astype(np.int64), v[sel].astype(np.int64)
             good = self.ok[vv, uu]
             sel, uu, vv = sel[good], uu[good], vv[good]
             q = self.point_map[vv, uu].astype(np.float64)
+            if self.subpixel:
+                _interpolate_points(self.point_map, self.ok, uf[sel], vf[sel], q)
             near = np.einsum("ij,ij->i", p[sel] - q, p[sel] - q) < max_corr_mm**2
             return sel[near], q[near], self.normal_map[vv[near], uu[near]].astype(np.float64)
         d, idx = self.tree.query(p, distance_upper_bound=max_corr_mm)
         sel = np.nonzero(np.isfinite(d))[0]
         return sel, self.points[idx[sel]], self.normals[idx[sel]]
+
+
+def _interpolate_points(point_map: np.ndarray, ok: np.ndarray, u: np.ndarray, v: np.ndarray, q: np.ndarray) -> None:
+    """``q`` (n, 3) replaced by ``point_map`` interpolated bilinearly at pixel coordinates ``(u, v)`` (n,) where the
+    four pixels around them are ``ok`` (the others keep their value)."""
+    h, w = ok.shape
+    a, b = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    idx = np.nonzero((a >= 0) & (b >= 0) & (a + 1 < w) & (b + 1 < h))[0]
+    a, b = a[idx], b[idx]
+    four = ok[b, a] & ok[b, a + 1] & ok[b + 1, a] & ok[b + 1, a + 1]
+    idx, a, b = idx[four], a[four], b[four]
+    fu, fv = (u[idx] - a)[:, None], (v[idx] - b)[:, None]
+    q[idx] = ((1 - fv) * ((1 - fu) * point_map[b, a] + fu * point_map[b, a + 1])
+              + fv * ((1 - fu) * point_map[b + 1, a] + fu * point_map[b + 1, a + 1]))
 
 
 def prepare_target(
@@ -92,6 +116,7 @@ def prepare_target(
     max_target_points: int = 12000,
     smooth_px: int = 1,
     max_bend_deg: float | None = None,
+    subpixel: bool = False,
 ) -> ICPTarget:
     """Back-project the frame's depth inside ``box`` into an ICP target with image-space normals.
 
@@ -109,6 +134,8 @@ def prepare_target(
         Budget of the nearest-neighbour set (the full-resolution maps are kept for projective association).
     smooth_px, max_bend_deg
         Box filter before the normals; drop crease pixels (see :func:`depth_normals`).
+    subpixel : bool
+        Projective association at the exact projection (:attr:`ICPTarget.subpixel`).
 
     Raises
     ------
@@ -140,7 +167,7 @@ def prepare_target(
     st = max(1, int(np.ceil(np.sqrt(n_ok / max_target_points))))
     sub = ok[::st, ::st]
     return ICPTarget(box, intr, pts, nrm, ok, pts[::st, ::st][sub].astype(np.float64),
-                     nrm[::st, ::st][sub].astype(np.float64), st)
+                     nrm[::st, ::st][sub].astype(np.float64), st, subpixel)
 
 
 def stride_for(voxel_mm: float, intr: CameraIntrinsics, z_mm: float) -> int:

@@ -193,7 +193,7 @@ def _prepare(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pos
     target = prepare_target(
         frame, crop, (float(zr.min()) - config.depth_margin_mm, float(zr.max()) + config.depth_margin_mm),
         max_target_points=config.max_target_points, smooth_px=config.target_smooth_px,
-        max_bend_deg=config.target_max_bend_deg,
+        max_bend_deg=config.target_max_bend_deg, subpixel=config.subpixel_association,
     )
     return d0, target
 

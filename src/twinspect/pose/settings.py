@@ -69,6 +69,11 @@ class ICPConfig:
         Box filter (px) on the depth before the target's normals (with ``plane="source"`` they only gate pairs).
     target_max_bend_deg : float or None
         Target pixels on creases (bend above this) are dropped; None keeps them.
+    subpixel_association : bool
+        Projective association takes the target point at the source point's exact projection (bilinear between
+        the four pixels around it, where all four are valid) instead of the nearest pixel's. On a frame
+        decimated by ``k`` (a 2 MP window refined on every second pixel) the nearest grid point is up to ``k / 2``
+        of the camera's pixels away; the pipeline turns this on there, and every pixel keeps the nearest.
     converge_rad, converge_mm : float
         The final scale stops when a step rotates and moves less than these.
     converge_scale_power : float
@@ -130,6 +135,7 @@ class ICPConfig:
     max_violation: float = 0.2
     target_smooth_px: int = 1
     target_max_bend_deg: float | None = None
+    subpixel_association: bool = False
     converge_rad: float = 2e-5
     converge_mm: float = 2e-3
     converge_scale_power: float = 2.0

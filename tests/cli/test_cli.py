@@ -44,6 +44,19 @@ def test_inspect_single_frame(frame_files, tmp_path, capsys):
         assert (out / name).is_file(), name
 
 
+def test_inspect_window_max_pixels(frame_files, tmp_path, capsys):
+    """``--window-max-pixels``: a budget below the motor's window judges it on a coarser grid (the same verdicts,
+    the stride in the record); a negative one is a one-line error."""
+    out = tmp_path / "out"
+    assert main(["inspect", *_args(frame_files, out), "--window-max-pixels", "20000", "--json", "-q"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["pose_status"] == "ok" and record["window_stride"] >= 2
+    assert all(v["verdict"] == "ok" for v in record["verdicts"]), record["verdicts"]
+    assert main(["inspect", *_args(frame_files, tmp_path / "bad"), "--window-max-pixels", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--window-max-pixels must be >= 0" in " ".join(err.split()) and "Traceback" not in err
+
+
 def test_inspect_ignore_box(frame_files, tmp_path, capsys):
     """A don't-care box over the whole motor leaves nothing to judge: every part is unknown, none a defect."""
     out = tmp_path / "out"

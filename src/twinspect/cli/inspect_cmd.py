@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import cast
 
@@ -30,7 +31,7 @@ def _ignore_boxes(specs: list[str] | None):
 
 
 def build_inspector(model_path: Path, mesh_unit: str | None, detector: str, renderer: str, ignore=None,
-                    method: str = "twinspect", station: Path | None = None):
+                    method: str = "twinspect", station: Path | None = None, window_max_pixels: int | None = None):
     from twinspect.cad import load_model
     from twinspect.inspect import InspectConfig, Inspector
 
@@ -44,7 +45,12 @@ def build_inspector(model_path: Path, mesh_unit: str | None, detector: str, rend
         from twinspect.inspect.station import read_station
 
         taught = read_station(station)
-    return Inspector(model, InspectConfig(renderer=renderer, detector=detector, method=method), station=taught)
+    cfg = InspectConfig(renderer=renderer, detector=detector, method=method)
+    if window_max_pixels is not None:
+        if window_max_pixels < 0:
+            fail(f"--window-max-pixels must be >= 0 (0: judge every pixel), got {window_max_pixels}")
+        cfg = replace(cfg, window_max_pixels=window_max_pixels)
+    return Inspector(model, cfg, station=taught)
 
 
 def inspect(
@@ -71,6 +77,10 @@ def inspect(
     workers: int = typer.Option(1, min=1, help="Dataset mode with --executor ray: worker processes (CPUs)."),
     ray_address: str | None = typer.Option(None, help="Ray cluster address for --executor ray (default: "
                                                       "RAY_ADDRESS, else a local Ray instance for the run)."),
+    window_max_pixels: int | None = typer.Option(
+        None, help="Refine and judge a part's window of more pixels than this on a coarser grid, masks at full "
+                   "resolution (default 320000, about VGA: a 2 MP view on every second pixel; 0: every pixel, "
+                   "the finest cracks at 3-4x the time)."),
     ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
                                                      "(repeatable; adds to the assembly's ignore_regions)."),
     json_out: bool = typer.Option(False, "--json"),
@@ -79,7 +89,7 @@ def inspect(
     """Inspect one RGB-D frame (--rgb/--depth/--camera/--model) or a whole dataset (--dataset)."""
     if dataset is not None:
         _inspect_dataset(dataset, out, model, mesh_unit, detector, renderer, images, resume, ignore_box, json_out,
-                         quiet, method, station, executor, workers, ray_address)
+                         quiet, method, station, executor, workers, ray_address, window_max_pixels)
         return
     missing = [n for n, v in (("--model", model), ("--camera", camera), ("--rgb", rgb), ("--depth", depth))
                if v is None]
@@ -111,7 +121,8 @@ def inspect(
             fail(f"--pose {pose}: holds no pose; expected {{'R': [9 values], 't_mm': [3 values]}}, a list of "
                  "them, or BOP scene_gt entries")
         initial = poses[0]
-    ins = build_inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box), method, station)
+    ins = build_inspector(model, mesh_unit, detector, renderer, _ignore_boxes(ignore_box), method, station,
+                          window_max_pixels)
     res = ins.inspect(frame, initial_pose=initial, pose_source="external")
     record = _write_frame_outputs(res, frame, ins.model, rgb, depth, out)
     if json_out:
@@ -123,7 +134,8 @@ def inspect(
 def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: str | None, detector: str,
                      renderer: str, images: bool, resume: bool, ignore_box: list[str] | None, json_out: bool,
                      quiet: bool, method: str = "twinspect", station: Path | None = None, executor: str = "local",
-                     workers: int = 1, ray_address: str | None = None) -> None:
+                     workers: int = 1, ray_address: str | None = None,
+                     window_max_pixels: int | None = None) -> None:
     from twinspect.distributed import EXECUTORS
     from twinspect.inspect.dataset import inspect_dataset
     from twinspect.io.atomic import prepare_output_dir
@@ -134,7 +146,7 @@ def _inspect_dataset(dataset: Path, out: Path, model: Path | None, mesh_unit: st
         fail(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
     prepare_output_dir(out)
     ins = build_inspector(model or dataset / "models" / "assembly.json", mesh_unit, detector, renderer,
-                          _ignore_boxes(ignore_box), method, station)
+                          _ignore_boxes(ignore_box), method, station, window_max_pixels)
     with progress_bar(quiet or json_out) as update:
         info = inspect_dataset(dataset, out, ins, images=images, resume=resume, progress=update, executor=executor,
                                workers=workers, address=ray_address)

@@ -4,6 +4,7 @@ pixel by the guided upsampling, the same verdicts as every pixel gives, full-fra
 import numpy as np
 import pytest
 
+from twinspect.core.errors import FrameError
 from twinspect.evaluate.defects import mask_iou
 from twinspect.inspect import InspectConfig, Inspector
 from twinspect.inspect.outputs import write_frame_images
@@ -59,7 +60,7 @@ def test_aligned_box_and_nearest():
     assert aligned_box([m], 2, (20, 23), margin=0) == (8, 6, 23, 20)
     up = upsample_nearest(np.arange(6).reshape(2, 3), 2, (3, 5))
     assert up.tolist() == [[0, 0, 1, 1, 2], [0, 0, 1, 1, 2], [3, 3, 4, 4, 5]]
-    with pytest.raises(ValueError, match="grid point"):
+    with pytest.raises(FrameError, match="grid point"):
         upsample_mask(m, np.zeros((4, 4), np.int32), 2, (1, 0))
 
 

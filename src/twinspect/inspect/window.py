@@ -24,6 +24,7 @@ from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import Comparison
 from twinspect.compare.deviation import DepthDeviation
 from twinspect.core.camera import CameraIntrinsics
+from twinspect.core.errors import FrameError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.geometry import grow_box
 from twinspect.core.pose import Pose
@@ -247,7 +248,7 @@ def upsample_mask(coarse: np.ndarray, labels: np.ndarray, stride: int, origin: t
     """
     y0, x0 = origin
     if y0 % stride or x0 % stride:
-        raise ValueError(f"the box must start on a grid point of stride {stride}, got {origin}")
+        raise FrameError(f"upsample_mask: the box must start on a grid point of stride {stride}, got {origin}")
     h, w = labels.shape
     hc, wc = coarse.shape
     ys, xs = np.arange(y0, y0 + h), np.arange(x0, x0 + w)

@@ -106,3 +106,18 @@ def test_2mp_window_judged_on_every_second_pixel(inspectors, defects, tmp_path):
         h, w = cv2.imread(str(path)).shape[:2]
         wide = path.stem.endswith("_dev")  # the heatmaps carry a colour bar on the right
         assert h == frame.depth_mm.shape[0] and (w > 1600 if wide else w == 1600), path.name
+
+
+@pytest.mark.slow
+def test_2mp_whole_frame_judged_on_every_third_pixel(inspectors):
+    """Without the window (``window=False``) the whole 2 MP frame is the budget's: every third pixel, the same
+    verdicts, the repainted coil's mask at full resolution."""
+    frame, pose, _, _ = simulate_view(17, SynthConfig(resolution="2mp"), defects=CASES[0])
+    every, _ = inspectors
+    with Inspector(every.model, InspectConfig(window=False)) as whole:
+        b = whole.inspect(frame, pose, pose_source="carried")
+    a = every.inspect(frame, pose, pose_source="carried")
+    assert b.window is None and b.window_stride == 3 and b.render.depth_mm.shape == frame.depth_mm.shape
+    assert [v.verdict for v in b.verdicts] == [v.verdict for v in a.verdicts]
+    p = next(v.part_index for v in a.verdicts if v.is_defect)
+    assert mask_iou(b.verdicts[p].mask, a.verdicts[p].mask) > 0.98

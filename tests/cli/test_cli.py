@@ -45,16 +45,24 @@ def test_inspect_single_frame(frame_files, tmp_path, capsys):
 
 
 def test_inspect_window_max_pixels(frame_files, tmp_path, capsys):
-    """``--window-max-pixels``: a budget below the motor's window judges it on a coarser grid (the same verdicts,
-    the stride in the record); a negative one is a one-line error."""
+    """``--window-max-pixels`` reaches the inspector's config; a VGA window is below the default and judged on
+    every pixel (the stride in the record); a negative budget, or one so small that the parts would get too few
+    pixels, is a one-line error. (The coarser grid itself: ``tests/inspect/test_decimated_window.py``.)"""
+    from twinspect.cli.inspect_cmd import build_inspector
+
+    with build_inspector(frame_files["model"], None, "plane", "moderngl", window_max_pixels=150_000) as ins:
+        assert ins.config.window_max_pixels == 150_000
     out = tmp_path / "out"
-    assert main(["inspect", *_args(frame_files, out), "--window-max-pixels", "20000", "--json", "-q"]) == 0
+    assert main(["inspect", *_args(frame_files, out), "--window-max-pixels", "0", "--json", "-q"]) == 0
     record = json.loads(capsys.readouterr().out)
-    assert record["pose_status"] == "ok" and record["window_stride"] >= 2
+    assert record["pose_status"] == "ok" and record["window_stride"] == 1
     assert all(v["verdict"] == "ok" for v in record["verdicts"]), record["verdicts"]
     assert main(["inspect", *_args(frame_files, tmp_path / "bad"), "--window-max-pixels", "-1"]) == 2
     err = capsys.readouterr().err
     assert "--window-max-pixels must be >= 0" in " ".join(err.split()) and "Traceback" not in err
+    assert main(["inspect", *_args(frame_files, tmp_path / "bad"), "--window-max-pixels", "20000"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "must be 0 (every pixel) or at least 100,000, got 20,000" in err and "Traceback" not in err
 
 
 def test_inspect_ignore_box(frame_files, tmp_path, capsys):

@@ -79,8 +79,8 @@ def inspect(
                                                       "RAY_ADDRESS, else a local Ray instance for the run)."),
     window_max_pixels: int | None = typer.Option(
         None, help="Refine and judge a part's window of more pixels than this on a coarser grid, masks at full "
-                   "resolution (default 320000, about VGA: a 2 MP view on every second pixel; 0: every pixel, "
-                   "the finest cracks at 3-4x the time)."),
+                   "resolution (default 320000, about VGA: a 2 MP view on every second pixel; at least 100000; 0: "
+                   "every pixel, the finest cracks at 3-4x the time)."),
     ignore_box: list[str] = typer.Option(None, help="Don't-care box x0,y0,z0,x1,y1,z1 in the model frame, mm "
                                                      "(repeatable; adds to the assembly's ignore_regions)."),
     json_out: bool = typer.Option(False, "--json"),

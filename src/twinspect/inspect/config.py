@@ -208,6 +208,10 @@ class PaperMethodConfig:
         check_ints(self, "min_region_px", minimum=1)
 
 
+# the least budget of InspectConfig.window_max_pixels (a decimated window keeps at least a quarter of it)
+MIN_WINDOW_PIXELS = 100_000
+
+
 @dataclass(frozen=True)
 class InspectConfig:
     """Settings of the whole pipeline, one slot per stage in the order they run.
@@ -312,6 +316,10 @@ class InspectConfig:
                                   f"{type(getattr(self, name)).__name__}")
         check_choice(self, "method", ("twinspect", "paper"))
         check_ints(self, "search_max_pixels", "close_icp_scales", "pose_search_min_px", "window_max_pixels")
+        if 0 < self.window_max_pixels < MIN_WINDOW_PIXELS:
+            raise ConfigError(f"InspectConfig.window_max_pixels must be 0 (every pixel) or at least "
+                              f"{MIN_WINDOW_PIXELS:,}, got {self.window_max_pixels:,}: a coarser grid leaves small "
+                              "parts too few pixels to judge")
         check_fractions(self, "auto_rival")
         if self.trained_box_margin is not None and not 0.0 <= self.trained_box_margin <= 1.0:
             raise ConfigError(f"InspectConfig.trained_box_margin must be None or a fraction of the box in [0, 1], got "

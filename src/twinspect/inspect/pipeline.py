@@ -317,6 +317,8 @@ class Inspector:
             return [replace(v, mask=np.zeros(shape, bool)) for v in verdicts]
         x0, y0, x1, y1 = box
         guide = render_variant(self.renderer, twin, pose, view.intrinsics.cropped(box))
+        if self.station is not None:  # the twin the frame was compared with: each taught part's bias applied
+            guide = self._station_twin(guide, None)[0]
         depth = view.depth_mm[y0:y1, x0:x1]
         with np.errstate(invalid="ignore"):
             signed = np.where((depth > 0) & (guide.depth_mm > 0), depth - guide.depth_mm, np.float32(np.nan))

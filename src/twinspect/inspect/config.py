@@ -278,7 +278,9 @@ class InspectConfig:
         guided by the twin's full-resolution render of the masks' box and the frame's depth there). About a VGA
         frame: a 2 MP view of the motor (windows of 0.4-1 million pixels) is refined and judged on every second
         pixel, which resolves more than VGA does; VGA windows are below it and judged on every pixel. The
-        detection limits in the verdicts' evidence are those of the grid judged. 0 = always every pixel.
+        detection limits in the verdicts' evidence are those of the grid judged. 0 = always every pixel; else at
+        least 100,000 (a decimated window keeps at least a quarter of the budget, and a coarser grid leaves small
+        parts too few pixels to judge).
     window : bool
         Refine, compare and judge in the part's window only (:mod:`~twinspect.inspect.window`: the frame cropped
         to the twin's projection with room for every stage's reach; the same answers on fewer pixels). False

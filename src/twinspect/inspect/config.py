@@ -61,7 +61,8 @@ class VerdictConfig:
         neighbouring pixels whose depths differ by less than this, mm (more is a jump to the background).
     crack_min_area_mm2 : float
         Least area of a farther component to be a crack, mm^2 (a 2 mm wide crack across an 18 mm part:
-        ~36 mm^2 in view; noise and pose error leave single pixels).
+        ~36 mm^2 in view; noise and pose error leave single pixels), and never fewer than 4 pixels (on a coarse
+        grid, a QVGA Kinect-class camera at 2.2 mm per pixel, 4 mm^2 is under one pixel).
     crack_min_depth_mm : float
         Least mean depth of missing material, mm (the paper's cracks: 3 and 10 mm deep).
     crack_max_width_mm : float

@@ -1,5 +1,5 @@
 """A coarse camera (a Kinect-class sensor at QVGA, 2.2 mm per pixel at 0.6 m): the crack rule's least area in
-mm^2 is under two pixels there, and flying pixels at the coils' depth edges must not become cracks."""
+mm^2 is under one pixel there, and flying pixels at the coils' depth edges must not become cracks."""
 
 import numpy as np
 import pytest

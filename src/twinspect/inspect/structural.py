@@ -202,7 +202,7 @@ def judge_cracks(st: JudgeState) -> None:
 
 _SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth
 # the fewest farther pixels of a crack whatever the footprint: noise, flying pixels at depth edges and pose error
-# leave single pixels and pairs (on a coarse grid, such as a QVGA camera, crack_min_area_mm2 is under 2 px)
+# leave single pixels and pairs (on a coarse grid, such as a QVGA camera, crack_min_area_mm2 is under one pixel)
 _CRACK_MIN_PX = 4.0
 _SHADOW_PX = 2  # a sensor's shadow beside a depth step of the twin (its projector or second camera hidden)
 _SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a crack's measured area

@@ -8,7 +8,7 @@ from twinspect.core.errors import FrameError
 from twinspect.evaluate.defects import mask_iou
 from twinspect.inspect import InspectConfig, Inspector
 from twinspect.inspect.outputs import write_frame_images
-from twinspect.inspect.window import aligned_box, guide_labels, upsample_mask, upsample_nearest
+from twinspect.inspect.upsample import aligned_box, guide_labels, upsample_mask, upsample_nearest
 from twinspect.synth.dataset import SynthConfig, simulate_view
 from twinspect.synth.motor import assemble, motor_parts
 

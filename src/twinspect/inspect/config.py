@@ -275,7 +275,7 @@ class InspectConfig:
     window_max_pixels : int
         The refinement and the comparison and verdicts each run on the part's window (the whole frame when there
         is none) decimated by the smallest integer stride that leaves at most this many pixels, and the verdicts'
-        masks are brought back to every pixel of the frame (:func:`~twinspect.inspect.window.upsample_mask`,
+        masks are brought back to every pixel of the frame (:func:`~twinspect.inspect.upsample.upsample_mask`,
         guided by the twin's full-resolution render of the masks' box and the frame's depth there). About a VGA
         frame: a 2 MP view of the motor (windows of 0.4-1 million pixels) is refined and judged on every second
         pixel, which resolves more than VGA does; VGA windows are below it and judged on every pixel. The

@@ -23,7 +23,8 @@ def result_record(res: InspectionResult, extra: dict | None = None) -> dict:
 def twin_rgb(res: InspectionResult) -> np.ndarray | None:
     """The twin's colour render as a full-frame image (H, W, 3) uint8, black where there is no twin, made from the
     window's render (without pasting its depth and part maps), or None without a render."""
-    from twinspect.inspect.window import paste, upsample_nearest
+    from twinspect.inspect.upsample import upsample_nearest
+    from twinspect.inspect.window import paste
 
     r = res.window_render
     if r is None:
@@ -39,7 +40,7 @@ def write_heatmaps(res: InspectionResult, frame: RGBDFrame, depth_path: str | os
     """The depth (mm) and colour (ΔE) deviation heatmaps over the dimmed camera image, with the thresholds in
     their titles, drawn from the part's window (no full-frame deviation maps are made); [] without a comparison.
     """
-    from twinspect.inspect.window import upsample_nearest
+    from twinspect.inspect.upsample import upsample_nearest
     from twinspect.report.figures import heatmap_fast_png
 
     c = res.window_comparison

@@ -15,8 +15,6 @@ from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from twinspect.cad.model import TwinModel
 from twinspect.core.errors import FrameError, RegistrationError
 from twinspect.core.frame import RGBDFrame
@@ -297,40 +295,14 @@ class Inspector:
         render, comparison, verdicts, twin = self._judge(decimate_frame(view, stride), pose, sensor, timings)
         t0 = time.perf_counter()
         if stride > 1 and pose is not None:
-            verdicts = self._full_resolution_masks(view, pose, twin, comparison, verdicts, stride)
+            from twinspect.inspect.upsample import full_resolution_masks
+
+            verdicts = full_resolution_masks(self.renderer, view, pose, twin, comparison, verdicts, stride,
+                                             self.station)
         if win is not None:
             verdicts = uncrop_verdicts(verdicts, win, frame.intrinsics.shape)
         timings["compare_and_judge"] = timings.get("compare_and_judge", 0.0) + (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, win, stride
-
-    def _full_resolution_masks(self, view: RGBDFrame, pose: Pose, twin: TwinModel, comparison: Comparison | None,
-                               verdicts: list[PartVerdict], stride: int) -> list[PartVerdict]:
-        """The verdicts judged on ``view`` decimated by ``stride``, their masks on every pixel of ``view``
-        (:func:`~twinspect.inspect.window.upsample_mask`, guided by ``twin`` rendered at full resolution in the
-        masks' box and the depth deviation beyond half the comparison's threshold)."""
-        from twinspect.inspect.window import aligned_box, guide_labels, upsample_mask
-        from twinspect.render.base import render_variant
-
-        shape = view.intrinsics.shape
-        box = aligned_box([v.mask for v in verdicts], stride, shape)
-        if box is None:
-            return [replace(v, mask=np.zeros(shape, bool)) for v in verdicts]
-        x0, y0, x1, y1 = box
-        guide = render_variant(self.renderer, twin, pose, view.intrinsics.cropped(box))
-        if self.station is not None:  # the twin the frame was compared with: each taught part's bias applied
-            guide = self._station_twin(guide, None)[0]
-        depth = view.depth_mm[y0:y1, x0:x1]
-        with np.errstate(invalid="ignore"):
-            signed = np.where((depth > 0) & (guide.depth_mm > 0), depth - guide.depth_mm, np.float32(np.nan))
-        tau = 0.5 * float(comparison.depth_threshold_mm) if comparison is not None else 0.5
-        labels = guide_labels(guide.part_id, signed, tau)
-        out = []
-        for v in verdicts:
-            full = np.zeros(shape, bool)
-            if v.mask.any():
-                full[y0:y1, x0:x1] = upsample_mask(v.mask, labels, stride, (y0, x0))
-            out.append(replace(v, mask=full))
-        return out
 
     def _judge(self, frame: RGBDFrame, pose: Pose | None, sensor: SensorModel | None, timings: dict[str, float]
                ) -> tuple[Render | None, Comparison | None, list[PartVerdict], TwinModel]:
@@ -387,18 +359,12 @@ class Inspector:
         """The twin with each taught part's depth shifted by its learnt bias, and the parts' learnt thresholds."""
         assert self.station is not None  # the caller checks
         names = [p.name for p in self.model.parts]
-        depth = render.depth_mm.copy()
-        for i, n in enumerate(names):
-            st = self.station.parts.get(n)
-            if st is not None:
-                sel = render.part_id == i
-                depth[sel] += np.float32(st.depth_bias_mm)
         twin = render.mask
         floor = self.config.compare.depth_floor_mm
         if sensor is not None and twin.any():
             floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(median(render.depth_mm[twin]))))
         thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
-        return Render(render.rgb, depth, render.part_id), thresholds
+        return self.station.biased(render, names), thresholds
 
     def _refitter(self, frame: RGBDFrame, pose: Pose, render: Render, sensor: SensorModel | None
                   ) -> Callable[[int], LocalFit | None] | None:

@@ -109,13 +109,15 @@ class InspectionResult:
 
     @cached_property
     def render(self) -> Render | None:
-        from twinspect.inspect.window import uncrop_render, upsample_render
+        from twinspect.inspect.upsample import upsample_render
+        from twinspect.inspect.window import uncrop_render
 
         return self._full_frame(self.window_render, uncrop_render, upsample_render)
 
     @cached_property
     def comparison(self) -> Comparison | None:
-        from twinspect.inspect.window import uncrop_comparison, upsample_comparison
+        from twinspect.inspect.upsample import upsample_comparison
+        from twinspect.inspect.window import uncrop_comparison
 
         return self._full_frame(self.window_comparison, uncrop_comparison, upsample_comparison)
 

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from twinspect.core.errors import DataFormatError, TwinspectError
 from twinspect.core.stats import median
+from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 
 __all__ = ["PartStats", "Station", "read_station", "write_station", "learn_station"]
@@ -60,6 +61,16 @@ class Station:
     parts: dict[str, PartStats]
     model: str
     frames: int
+
+    def biased(self, render: Render, names: Sequence[str]) -> Render:
+        """``render`` (of the model whose parts are ``names``) with each taught part's depth shifted by its learnt
+        bias: the twin a frame of this station is compared with."""
+        depth = render.depth_mm.copy()
+        for i, n in enumerate(names):
+            st = self.parts.get(n)
+            if st is not None:
+                depth[render.part_id == i] += np.float32(st.depth_bias_mm)
+        return Render(render.rgb, depth, render.part_id)
 
     def thresholds_mm(self, names: Sequence[str], noise_k: float, floor_mm: float) -> dict[int, float]:
         """Depth threshold per part index: ``noise_k`` times its learnt spread, at least ``floor_mm``."""

@@ -4,7 +4,7 @@ pixels' values, bit for bit (checked against the direct computation on random im
 import numpy as np
 
 from twinspect.compare.deviation import _MIN_LINEAR_FOR_GAIN, _SATURATED_U8, fit_channel_gain, srgb_to_linear
-from twinspect.compare.shading import SATURATED_U8, _to_space, measure_part_colors
+from twinspect.compare.shading import SATURATED_U8, to_space, measure_part_colors
 from twinspect.core.stats import median, median_columns
 
 
@@ -26,8 +26,8 @@ def _part_colours_directly(f, r, pid, m, n, space, min_pixels):
         sel = m & (pid == p)
         pixels[p] = np.count_nonzero(sel)
         if pixels[p] >= min_pixels:
-            observed[p] = median_columns(_to_space(f[sel], space))
-            albedo[p] = median_columns(_to_space(r[sel], space))
+            observed[p] = median_columns(to_space(f[sel], space))
+            albedo[p] = median_columns(to_space(r[sel], space))
             saturated[p] = np.mean(f[sel] >= SATURATED_U8, axis=0) >= 0.5
     return observed, albedo, saturated, pixels
 
@@ -61,7 +61,7 @@ def test_part_colours_are_the_medians_of_each_part():
         got = measure_part_colors(f, r, pid, m, cols, space, k)
         observed, albedo, saturated, pixels = _part_colours_directly(f, r, pid, m, n, space, k)
         unmeasured = pixels < k
-        albedo[unmeasured] = _to_space(cols, space)[unmeasured]  # the nominal colour where too few pixels
+        albedo[unmeasured] = to_space(cols, space)[unmeasured]  # the nominal colour where too few pixels
         assert np.array_equal(got.observed, observed, equal_nan=True)
         assert np.array_equal(got.albedo, albedo)
         assert np.array_equal(got.saturated, saturated) and np.array_equal(got.pixels, pixels)

@@ -39,6 +39,7 @@ __all__ = [
     "measure_part_colors",
     "fit_shading",
     "shading_delta_e",
+    "to_space",
 ]
 
 ColorSpace = Literal["srgb", "linear"]
@@ -47,7 +48,7 @@ _SPACES = ("srgb", "linear")
 SATURATED_U8 = 250
 
 
-def _to_space(rgb_u8: np.ndarray, space: ColorSpace) -> np.ndarray:
+def to_space(rgb_u8: np.ndarray, space: ColorSpace) -> np.ndarray:
     """uint8 sRGB to float32 values in [0, 1] of the working space."""
     x = np.asarray(rgb_u8)
     return (x.astype(np.float32) / 255.0) if space == "srgb" else srgb_to_linear(x)
@@ -190,7 +191,7 @@ def measure_part_colors(
     cols = np.asarray(part_colors_rgb, np.uint8).reshape(-1, 3)
     n = len(cols)
     observed = np.full((n, 3), np.nan)
-    albedo = _to_space(cols, space).astype(np.float64)
+    albedo = to_space(cols, space).astype(np.float64)
     saturated = np.zeros((n, 3), bool)
     pixels = np.zeros(n, int)
     sel = np.asarray(mask, bool) & (pid >= 0) & (pid < n)
@@ -200,7 +201,7 @@ def measure_part_colors(
     if measured.any():
         # per-part medians from 256-bin histograms: the working space is a monotonic function of the byte, so the
         # median of the converted values is the median of the converted bytes' histogram (no sorting of pixels)
-        table = _to_space(np.arange(256, dtype=np.uint8), space)
+        table = to_space(np.arange(256, dtype=np.uint8), space)
         for values, out in ((f[sel], observed), (r[sel], albedo)):
             for c in range(3):
                 hist = np.bincount(part * 256 + values[:, c], minlength=n * 256).reshape(n, 256)[measured]

@@ -110,6 +110,8 @@ class JudgeState:
         self.evidence = self._part_evidence()
         self.colour_tolerances: dict[int, float] = {}
         self.refit: Callable[[int], LocalFit | None] | None = None
+        # occluder(points_cam, direction_cam) -> bool: the twin blocks the way to the light (colour rule's shadows)
+        self.occluder: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
         self.limits: list[DetectionLimits | None] = []
         for p in range(self.n):
             exp = self.expected[p]

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from twinspect.compare.deviation import linear_to_srgb
+from twinspect.compare.light import LightFit
 from twinspect.compare.shading import (
     cofacing_mask,
     fit_shading,
@@ -21,6 +22,7 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, dilate, ramp
+from twinspect.inspect.shadows import frame_light, shadow_delta_e
 from twinspect.render.base import Render
 
 if TYPE_CHECKING:
@@ -351,6 +353,8 @@ def judge_colors(st: JudgeState) -> None:
     tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor, [m[0] for m in measured.values()])
     best_of: dict[int, int] = {}
     base_tol = tol
+    light: LightFit | None = None  # the frame's light, fitted once when a part's colour fails
+    light_tried = False
     for p, (de_own, de_other) in measured.items():
         part = model.parts[p]
         tol = max(base_tol, st.colour_tolerances.get(p, 0.0))
@@ -367,6 +371,22 @@ def judge_colors(st: JudgeState) -> None:
         st.evidence[p].update(info)
         if de_own <= tol:
             continue
+        if st.occluder is not None:
+            if light is None and not light_tried:
+                light_tried = True
+                light = frame_light(st, win, normals, base[win], st.occluder)
+            if light is not None:
+                measured_px = np.zeros(st.shape, bool)
+                measured_px[win] = cofacing & (cmp.judged_part_id[win] == p)
+                de_shadow, figures = shadow_delta_e(st, fit, light, measured_px, meas.albedo[p],
+                                                    meas.saturated[p], meas.observed[p])
+                st.evidence[p].update(shadow=figures)
+                # shadow must explain the colour within the configured tolerance, not one widened by a frame whose
+                # colours all disagree (a bad shading fit)
+                if de_shadow <= min(tol, cfg.color_tolerance_delta_e):
+                    st.evidence[p].update(color_reason=f"colour ΔE {de_own:.1f} from its own, but it is in shadow "
+                                                       f"(ΔE {de_shadow:.1f} at the frame's shadow level)")
+                    continue
         if best is not None and de_other[best] <= tol and de_other[best] <= cfg.type_match_ratio * de_own:
             best_of[p] = best
             st.decide(p, "type", ramp(de_own - de_other[best], 0.0, 2 * tol), st.expected[p],

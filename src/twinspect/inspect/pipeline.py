@@ -26,7 +26,10 @@ from twinspect.inspect.verdicts import PartVerdict, judge_parts
 from twinspect.render.base import Render
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from twinspect.compare.comparison import Comparison
+    from twinspect.compare.light import ShadowCaster
     from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
     from twinspect.detect.clutter import ClutterDetector
@@ -84,6 +87,7 @@ class Inspector:
         self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
         self._clutter: ClutterDetector | None = None
+        self._shadows: ShadowCaster | None = None  # the colour rule's shadow rays (built on first use)
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -346,7 +350,7 @@ class Inspector:
                           if (st := self.station.parts.get(p.name)) is not None and st.delta_e_own is not None}
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
                                local_fits=fits, observed=observed, colour_tolerances=colour_tol,
-                               refit=self._refitter(frame, pose, render, sensor))
+                               refit=self._refitter(frame, pose, render, sensor), occluder=self._occluder(pose))
         if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
             from twinspect.inspect.swaps import resolve_swaps
 
@@ -365,6 +369,19 @@ class Inspector:
             floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(median(render.depth_mm[twin]))))
         thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
         return self.station.biased(render, names), thresholds
+
+    def _occluder(self, pose: Pose) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """Shadow rays against the twin at ``pose`` (on the search model's lighter copy; the scene is built on
+        first use)."""
+
+        def occluded(points_cam: np.ndarray, direction_cam: np.ndarray) -> np.ndarray:
+            if self._shadows is None:
+                from twinspect.compare.light import ShadowCaster
+
+                self._shadows = ShadowCaster(self.search_model()[0])
+            return self._shadows.occluded(points_cam, direction_cam, pose)
+
+        return occluded
 
     def _refitter(self, frame: RGBDFrame, pose: Pose, render: Render, sensor: SensorModel | None
                   ) -> Callable[[int], LocalFit | None] | None:

@@ -170,6 +170,7 @@ def judge_parts(
     observed: Render | None = None,
     colour_tolerances: Mapping[int, float] | None = None,
     refit: Callable[[int], LocalFit | None] | None = None,
+    occluder: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -202,6 +203,11 @@ def judge_parts(
     refit : callable, optional
         ``refit(part) -> LocalFit``: a local best-fit of one part on demand; a part about to be called displaced
         that it finds confidently in place is not (:func:`~twinspect.inspect.logical.judge_missing_or_moved`).
+    occluder : callable, optional
+        ``occluder(points_cam, direction_cam) -> (n,) bool``: whether the twin at the frame's pose blocks the
+        way from camera-space points to a light in a direction (:meth:`~twinspect.compare.light.ShadowCaster.
+        occluded`). With it, a part whose colour fails is not a colour defect where the frame's shadows explain
+        it (:mod:`~twinspect.inspect.shadows`); without it shadows are not reasoned about.
 
     Returns
     -------
@@ -224,6 +230,7 @@ def judge_parts(
     st = JudgeState(render, frame, model, cmp, cfg, sensor)
     st.colour_tolerances = dict(colour_tolerances or {})
     st.refit = refit
+    st.occluder = occluder
     _mark_unjudgeable(st)
     judge_local_fits(st, local_fits, observed)
     judge_missing_or_moved(st)

@@ -1,0 +1,107 @@
+"""Whether a part whose colour fails the colour rule is only in shadow (internal to the colour rule).
+
+:func:`frame_light` fits the frame's dominant light once per judged frame, and only when some part fails the
+colour rule (:mod:`~twinspect.compare.light`); :func:`shadow_delta_e` then gives the part's colour distance
+from its own once on its lit pixels and once with all of it darkened to the frame's shadow level. The smaller
+decides; it is in the part's evidence either way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from twinspect.compare.light import LightFit, fit_light, shading_ratio
+from twinspect.compare.shading import ShadingFit, shading_delta_e, to_space
+from twinspect.core.geometry import backproject_pixels
+from twinspect.core.stats import median_columns
+from twinspect.inspect.judging import JudgeState
+
+__all__ = ["Occluder", "frame_light", "shadow_delta_e"]
+
+# ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
+Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
+# pixels the light is fitted on (a regular subsample of the depth-agreeing twin pixels)
+_MAX_FIT_PX = 6000
+# a shadow darkens by at least this much against the lit co-facing surfaces (as LightFit.shows_shadows asks)
+_MAX_SHADOW_SCALE = 0.75
+
+
+def frame_light(st: JudgeState, win: tuple[slice, slice], normals: np.ndarray, agreeing: np.ndarray,
+                occluded: Occluder) -> LightFit | None:
+    """The frame's dominant light from the depth-agreeing twin pixels of the window ``win``.
+
+    Parameters
+    ----------
+    normals : (h, w, 3) float
+        The twin's normals over ``win``.
+    agreeing : (h, w) bool
+        Depth-agreeing twin pixels over ``win``.
+
+    Returns
+    -------
+    LightFit or None
+        None where the frame shows no shadows (:meth:`LightFit.shows_shadows`) or too few pixels to fit.
+    """
+    space = st.cfg.color_space
+    ok = agreeing & np.all(np.isfinite(normals), axis=-1)
+    ys, xs = np.nonzero(ok)
+    if len(ys) > _MAX_FIT_PX:
+        keep = np.linspace(0, len(ys) - 1, _MAX_FIT_PX).astype(np.intp)
+        ys, xs = ys[keep], xs[keep]
+    gy, gx = ys + win[0].start, xs + win[1].start
+    ratio = shading_ratio(to_space(st.frame.rgb[gy, gx], space), to_space(st.render.rgb[gy, gx], space))
+    fin = np.isfinite(ratio)
+    if fin.sum() < 30:
+        return None
+    pts = backproject_pixels(st.render.depth_mm, st.frame.intrinsics, gy[fin], gx[fin])
+    light = fit_light(ratio[fin], normals[ys[fin], xs[fin]], pts, occluded)
+    return light if light is not None and light.shows_shadows() else None
+
+
+def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,
+                   saturated: np.ndarray, observed: np.ndarray) -> tuple[float, dict[str, float | int]]:
+    """A part's least ΔE from its own colour where shadow explains its darkness, with the figures.
+
+    Parameters
+    ----------
+    fit : ShadingFit
+        The frame's shading fit (of the lit, co-facing surfaces).
+    light : LightFit
+    measured : (H, W) bool
+        The part's pixels its colour was measured on.
+    albedo, saturated, observed : (3,) float, (3,) bool, (3,) float
+        The part's albedo and measured colour (:class:`~twinspect.compare.shading.PartColors`).
+
+    Returns
+    -------
+    delta_e : float
+        The smaller of: the ΔE of its pixels brighter than midway (geometric mean) between the shadow level and
+        the lit co-facing level (when there are ``min_color_px`` of them), and the ΔE of its measured colour
+        with the shading gain scaled to the shadow level (no highlight in shadow; only where that level is at
+        most 0.75 of the lit co-facing one). ``inf`` when neither holds.
+    figures : dict
+    """
+    space = fit.space
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    lit_level = float(fit.gain @ lum)  # the ratio of a lit co-facing surface under the fit
+    scale = light.shadow_level / max(lit_level, 1e-9)
+    figures: dict[str, float | int] = {"shadow_level": round(light.shadow_level, 4), "lit_level": round(lit_level, 4)}
+    best = float("inf")
+    if 0.0 < scale <= _MAX_SHADOW_SCALE:
+        dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, space)
+        de = float(shading_delta_e(dark, observed, saturated, albedo, st.cfg.color_lightness_weight)[0])
+        figures["delta_e_in_shadow"] = round(de, 3)
+        best = de
+    ys, xs = np.nonzero(measured)
+    values = to_space(st.frame.rgb[ys, xs], space)
+    ratio = shading_ratio(values, to_space(st.render.rgb[ys, xs], space))
+    lit = np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * lit_level))
+    figures["lit_px"] = int(lit.sum())
+    if lit.sum() >= st.cfg.min_color_px:
+        de = float(shading_delta_e(fit, median_columns(values[lit]), np.zeros(3, bool), albedo,
+                                   st.cfg.color_lightness_weight)[0])
+        figures["delta_e_lit"] = round(de, 3)
+        best = min(best, de)
+    return best, figures

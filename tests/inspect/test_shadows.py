@@ -1,0 +1,161 @@
+"""Cast shadows and the colour rule: the frame's light fitted from the twin, a part in another part's shadow judged
+``ok``, and a repaint of that same part still found."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twinspect.cad.model import Part, TwinModel
+
+AMBIENT, DIFFUSE = 0.3, 0.8
+SHADED = 2  # the block beside the wall, in its shadow
+
+
+def _box(size, centre):
+    import trimesh
+
+    m = trimesh.creation.box(extents=size)
+    return np.asarray(m.vertices) + np.asarray(centre, float), np.asarray(m.faces)
+
+
+def _assembly(block_colour=(200, 180, 60)) -> TwinModel:
+    """A plate, a wall across it, a block in the wall's shadow and three blocks in the open."""
+    specs = [("plate", (300, 300, 10), (0, 0, -5), (150, 150, 155)),
+             ("wall", (20, 220, 60), (0, 0, 30), (60, 120, 200)),
+             ("block", (28, 40, 20), (-26, 0, 10), block_colour),
+             ("b1", (40, 40, 20), (90, 90, 10), (200, 60, 60)),
+             ("b2", (40, 40, 20), (90, -90, 10), (70, 170, 80)),
+             ("b3", (40, 40, 20), (-100, -100, 10), (220, 220, 215))]
+    parts = []
+    for i, (name, size, centre, colour) in enumerate(specs):
+        v, f = _box(size, centre)
+        parts.append((Part(i, name, name, colour), v, f, np.tile(np.array(colour, np.uint8), (len(v), 1))))
+    return TwinModel.merge(parts, "shadow_rig")
+
+
+def _light_world():
+    el, az = np.deg2rad(55.0), 0.0  # from +x: the wall shadows the block on its -x side
+    return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+
+def _frame(model: TwinModel, seed: int = 0):
+    """The twin lit by one directional light with cast shadows (ray cast independently of the library's
+    caster) plus ambient, in sRGB values; returns the frame, the pose, the light in the camera frame and the
+    true shadow map."""
+    import open3d as o3d
+
+    from twinspect.compare.shading import surface_normals
+    from twinspect.core import RGBDFrame
+    from twinspect.core.camera import CameraIntrinsics
+    from twinspect.core.geometry import backproject_pixels
+    from twinspect.render import create_renderer
+    from twinspect.synth.camera import look_at
+
+    intr = CameraIntrinsics(572.4, 573.6, 320.0, 240.0, 640, 480)
+    pose = look_at((-260.0, -120.0, 560.0), (0.0, 0.0, 20.0))
+    with create_renderer(model) as r:
+        render = r.render(pose, intr)
+    normals = surface_normals(render.depth_mm, intr)
+    light_cam = pose.R @ _light_world()
+    ys, xs = np.nonzero(render.mask)
+    pts = backproject_pixels(render.depth_mm, intr, ys, xs)
+    world = (pts - pose.t_mm) @ pose.R  # camera to world
+    n_cam = np.nan_to_num(normals[ys, xs])
+    n_world = n_cam @ pose.R
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(model.vertices_mm.astype(np.float32)),
+                        o3d.core.Tensor(model.faces.astype(np.uint32)))
+    rays = np.c_[world + 0.5 * n_world, np.broadcast_to(_light_world(), world.shape)].astype(np.float32)
+    hit = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().astype(bool)
+    ndl = np.clip(n_cam @ light_cam, 0.0, None)
+    shade = AMBIENT + DIFFUSE * ndl * ~hit
+    rng = np.random.default_rng(seed)
+    rgb = np.full(render.rgb.shape, 30.0)
+    rgb[ys, xs] = render.rgb[ys, xs] * shade[:, None]
+    rgb = np.clip(np.rint(rgb + rng.normal(0, 1.5, rgb.shape)), 0, 255).astype(np.uint8)
+    depth = np.where(render.mask, render.depth_mm + rng.normal(0, 0.2, render.depth_mm.shape), 0).astype(np.float32)
+    shadow = np.zeros(render.mask.shape, bool)
+    shadow[ys, xs] = hit | (n_cam @ light_cam <= 0)
+    return RGBDFrame(rgb, depth, intr), pose, light_cam, shadow, render
+
+
+@pytest.fixture(scope="module")
+def rig():
+    model = _assembly()
+    return (model, *_frame(model))
+
+
+def test_the_frame_light_and_its_shadows_are_recovered(rig):
+    from twinspect.compare.light import ShadowCaster, fit_light, shading_ratio
+    from twinspect.compare.shading import surface_normals, to_space
+    from twinspect.core.geometry import backproject_pixels
+
+    model, frame, pose, light_cam, shadow, render = rig
+    normals = surface_normals(render.depth_mm, frame.intrinsics)
+    ok = render.mask & np.all(np.isfinite(normals), axis=-1)
+    ys, xs = np.nonzero(ok)
+    ratio = shading_ratio(to_space(frame.rgb[ys, xs], "srgb"), to_space(render.rgb[ys, xs], "srgb"))
+    fin = np.isfinite(ratio)
+    ys, xs, ratio = ys[fin], xs[fin], ratio[fin]
+    caster = ShadowCaster(model)
+    fit = fit_light(ratio, normals[ys, xs], backproject_pixels(render.depth_mm, frame.intrinsics, ys, xs),
+                    lambda p, d: caster.occluded(p, d, pose))
+    assert fit is not None and fit.shows_shadows()
+    angle = np.degrees(np.arccos(np.clip(fit.direction @ light_cam, -1, 1)))
+    assert angle < 8.0, angle
+    assert fit.shadow_level == pytest.approx(AMBIENT, rel=0.1)
+    assert fit.ambient == pytest.approx(AMBIENT, rel=0.1)
+    agree = np.mean(fit.shadowed == shadow[ys, xs])
+    assert agree > 0.97, agree
+    # the block beside the wall is in its shadow: the rig does what the colour test below needs
+    assert shadow[render.part_id == SHADED].mean() > 0.9
+
+
+def test_a_part_in_shadow_is_ok_and_a_repaint_there_is_still_found(rig):
+    from twinspect.compare.light import ShadowCaster
+    from twinspect.inspect.verdicts import judge_parts
+
+    model, frame, pose, _, _, render = rig
+    caster = ShadowCaster(model)
+
+    def occluder(p, d):
+        return caster.occluded(p, d, pose)
+
+    blind = judge_parts(render, frame, model)
+    assert blind[SHADED].verdict == "color"  # without shadow reasoning the shaded block reads repainted
+    seen = judge_parts(render, frame, model, occluder=occluder)
+    assert [v.verdict for v in seen] == ["ok"] * len(model.parts)
+    ev = seen[SHADED].evidence
+    assert "in shadow" in ev["color_reason"] and ev["shadow"]["delta_e_in_shadow"] < 10.0
+    assert ev["shadow"]["shadow_level"] == pytest.approx(AMBIENT, rel=0.1)
+    # the same block painted dark blue (and in the same shadow): a colour defect all the same
+    painted = _assembly(block_colour=(40, 50, 160))
+    frame2 = _frame(painted)[0]
+    out = judge_parts(render, frame2, model, occluder=occluder)
+    assert out[SHADED].verdict == "color"
+    assert [v.verdict for i, v in enumerate(out) if i != SHADED] == ["ok"] * (len(model.parts) - 1)
+
+
+def test_without_shadows_in_the_frame_a_darker_repaint_is_not_excused():
+    """Diffuse light (no shadows anywhere): the block painted a dark shade of its own colour, as dark as the
+    shadow made it above, is a colour defect; the frame's light is not fitted into an excuse."""
+    from twinspect.compare.light import ShadowCaster
+    from twinspect.core import RGBDFrame
+    from twinspect.inspect.verdicts import judge_parts
+    from twinspect.render import create_renderer
+
+    model = _assembly()
+    lit, pose, _, _, render = _frame(model)
+    dark = _assembly(block_colour=(70, 63, 21))  # the yellow block at the shadow's 0.35
+    with create_renderer(dark) as r:
+        seen = r.render(pose, lit.intrinsics)
+    rng = np.random.default_rng(1)
+    rgb = np.where(seen.mask[..., None], seen.rgb * 0.8, 30.0) + rng.normal(0, 1.5, seen.rgb.shape)
+    frame = RGBDFrame(np.clip(np.rint(rgb), 0, 255).astype(np.uint8),
+                      np.where(seen.mask, seen.depth_mm, 0).astype(np.float32), lit.intrinsics)
+    caster = ShadowCaster(model)
+    out = judge_parts(render, frame, model, occluder=lambda p, d: caster.occluded(p, d, pose))
+    assert out[SHADED].verdict == "color"
+    assert "shadow" not in out[SHADED].evidence
+    assert [v.verdict for i, v in enumerate(out) if i != SHADED] == ["ok"] * (len(model.parts) - 1)

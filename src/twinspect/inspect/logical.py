@@ -6,6 +6,7 @@ Rules of :func:`~twinspect.inspect.verdicts.judge_parts`, run on its :class:`~tw
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -27,6 +28,10 @@ from twinspect.render.base import Render
 
 if TYPE_CHECKING:
     from twinspect.pose.local import LocalFit
+
+# of the pixels where a part moved far (beyond the position rule's search) is seen now and was not before, this
+# share at least must show it standing out of the twin (nearer)
+_MOVED_MIN_NEARER = 0.3
 
 __all__ = ["judge_local_fits", "judge_missing_or_moved", "judge_colors"]
 
@@ -61,21 +66,67 @@ def _owners(st: JudgeState, cands: list[int]) -> np.ndarray | None:
 
 
 def judge_local_fits(st: JudgeState, fits: Sequence[LocalFit], observed: Render | None) -> None:
-    """``position`` for the parts whose local best-fit puts them beyond their tolerance (the measured offset, the
-    mask where it should be and where it is); the offset of every fitted part goes into its evidence."""
+    """``position`` for the parts whose local best-fit puts them beyond their tolerance by more than the frame
+    resolves (:attr:`~twinspect.pose.local.LocalFit.within`: the measured offset, the mask where it should be and
+    where it is); the offset of every fitted part goes into its evidence."""
     for f in fits:
         p = f.part
         name = st.model.parts[p].name
         st.evidence[p].update(local_fit_ok=f.ok, local_offset_mm=round(f.offset_mm, 3),
                               local_rotation_deg=round(f.rotation_deg, 3), tolerance_mm=f.tolerance_mm,
-                              tolerance_deg=f.tolerance_deg, local_fit=f.describe(name))
-        if p in st.verdict or not f.ok or f.within or observed is None:
+                              tolerance_deg=f.tolerance_deg, local_uncertainty_mm=round(f.uncertainty_mm, 3),
+                              local_uncertainty_deg=round(f.uncertainty_deg, 3), local_fit=f.describe(name))
+        if p in st.verdict or f.within:
+            continue
+        if not f.ok:
+            _beyond_search(st, f, name)
+            continue
+        if observed is None:
             continue
         mask = st.expected[p] | (observed.part_id == p)
         excess = max(f.offset_mm / f.tolerance_mm, f.rotation_deg / f.tolerance_deg)
         st.decide(p, "position", ramp(excess, 1.0, 2.0), mask, offset_mm=f.offset_mm, rotation_deg=f.rotation_deg,
                   reason=f.describe(name))
         st.explained |= mask
+
+
+def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
+    """A part whose local best-fit failed (its search, a few times its tolerance, is narrow beside a real
+    displacement): the refit, searching as far as the position rule does (further where no part of its type is
+    near), measures it; beyond its tolerance by more than the frame resolves, with its surface matched, it is
+    ``position``. A refit that matched the surface but turned beyond its bound (about an axis of symmetry) counts
+    by its offset alone."""
+    p = f.part
+    if st.refit is None or st.limits[p] is None:
+        return
+    g = st.refit(p)
+    if g is None or g.camera_delta is None:
+        return
+    beyond_turn = g.ok and g.rotation_deg > f.tolerance_deg + g.uncertainty_deg
+    if g.offset_mm <= f.tolerance_mm + g.uncertainty_mm and not beyond_turn:
+        return
+    st.evidence[p].update(refit_offset_mm=round(g.offset_mm, 3), refit_rotation_deg=round(g.rotation_deg, 3),
+                          refit_fitness=round(g.fitness, 3))
+    seen = _moved_mask(st, p, g)
+    if g.offset_mm > st.cfg.position_search_mm:
+        # from the wider search: a part that is missing also matches some surface further off (a bolt's head
+        # sunk into the plate), but only a part that is there stands out of the twin where it went
+        new = seen & ~st.expected[p] & st.cmp.depth.valid & ~st.cmp.occluded
+        stands = float(np.count_nonzero(new & st.cmp.nearer)) / max(np.count_nonzero(new), 1)
+        st.evidence[p].update(refit_new_nearer=round(stands, 3))
+        if stands < _MOVED_MIN_NEARER:
+            return
+    mask = st.expected[p] | seen
+    if g.ok:
+        excess = max(g.offset_mm / f.tolerance_mm, g.rotation_deg / f.tolerance_deg)
+        reason = replace(g, tolerance_mm=f.tolerance_mm, tolerance_deg=f.tolerance_deg).describe(name)
+    else:
+        excess = g.offset_mm / f.tolerance_mm
+        reason = (f"{name} is {g.offset_mm:.1f} mm from its place (tolerance {f.tolerance_mm:g} mm, measured to "
+                  f"{g.uncertainty_mm:.1f} mm; turned about an axis it looks the same from)")
+    st.decide(p, "position", ramp(excess, 1.0, 2.0), mask, offset_mm=g.offset_mm, rotation_deg=g.rotation_deg,
+              reason=reason)
+    st.explained |= mask
 
 
 def _in_place(st: JudgeState, p: int, evidence: dict[str, Any]) -> bool:

@@ -88,6 +88,7 @@ class Inspector:
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
         self._clutter: ClutterDetector | None = None
         self._shadows: ShadowCaster | None = None  # the colour rule's shadow rays (built on first use)
+        self._reach_mm: list[float] | None = None  # per part, half the way to the nearest part of its type
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -391,12 +392,40 @@ class Inspector:
         from twinspect.cad.model import Tolerance
         from twinspect.pose.local import refit_part
 
-        bound = Tolerance(self.config.verdicts.position_search_mm / self.config.local.search_factor, 10.0)
+        factor = self.config.local.search_factor
+        search = self.config.verdicts.position_search_mm
+        bound = Tolerance(search / factor, 10.0)
+        reach = self._reach()
 
         def refit(p: int) -> LocalFit | None:
-            return refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local, bound)
+            fit = refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local, bound)
+            wide = min(2.0 * search, reach[p])
+            if fit is not None and not fit.ok and fit.offset_mm > search and wide > search:
+                # it left the search by its offset: again as far as the assembly leaves room (twice the search at
+                # most, half the way to the nearest part of its type: no identical neighbour to slide onto)
+                fit = refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local,
+                                 Tolerance(wide / factor, 10.0))
+            return fit
 
         return refit
+
+    def _reach(self) -> list[float]:
+        """Per part, half the distance from its centre to the nearest part of its type's (inf: none), mm."""
+        if self._reach_mm is None:
+            import numpy as np
+
+            m = self.model
+            vp = m.vertex_part
+            centres = np.array([m.vertices_mm[vp == p].mean(0) if np.any(vp == p) else np.full(3, np.nan)
+                                for p in range(len(m.parts))])
+            reach = []
+            for p, part in enumerate(m.parts):
+                same = [q for q, o in enumerate(m.parts) if q != p and o.type == part.type]
+                d = [float(np.linalg.norm(centres[q] - centres[p])) for q in same]
+                d = [x for x in d if np.isfinite(x)]
+                reach.append(0.5 * min(d) if d else float("inf"))
+            self._reach_mm = reach
+        return self._reach_mm
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
                     ) -> tuple[Render, list[LocalFit], Render | None, TwinModel]:

@@ -81,13 +81,19 @@ class LocalFit:
     fitness, rmse_mm : float
         Matched fraction and point-to-plane RMSE of the part's points at the fitted pose.
     within : bool
-        ``ok`` and inside the part's tolerance.
+        ``ok`` and not proven outside the part's tolerance: offset and rotation at most the tolerance plus the
+        measurement's uncertainty (a guard band as ISO 14253-1's decision rule for proving non-conformance).
     tolerance_mm, tolerance_deg : float
         The part's tolerance.
     reason : str
     camera_delta : (4, 4) ndarray or None
         The same motion in the camera frame (``pose @ delta @ pose^-1``): where a point of the part seen at its
-        CAD place is seen now.
+        CAD place is seen now. Also kept when the fit matched the surface but turned beyond the search bound
+        alone (a part turned about an axis it is symmetric about, a bolt, a ring: the offset still holds).
+    uncertainty_mm, uncertainty_deg : float
+        The guard band: the smallest offset the frame resolves at the part's range (one pixel's footprint, plus
+        the sensor's edge bleeding; :func:`~twinspect.sensor.model.detection_limits`), and the turn that moves
+        the part's visible surface by as much at its radius of gyration.
     """
 
     part: int
@@ -102,13 +108,16 @@ class LocalFit:
     tolerance_deg: float
     reason: str = ""
     camera_delta: np.ndarray | None = None
+    uncertainty_mm: float = 0.0
+    uncertainty_deg: float = 0.0
 
     def describe(self, name: str) -> str:
         """One line in words, e.g. ``coil_08 is 6.5 mm from its place (tolerance 2 mm)``."""
         if not self.ok:
             return f"{name}: no local fit ({self.reason})"
         return (f"{name} is {self.offset_mm:.1f} mm / {self.rotation_deg:.1f} deg from its place (tolerance "
-                f"{self.tolerance_mm:g} mm / {self.tolerance_deg:g} deg)")
+                f"{self.tolerance_mm:g} mm / {self.tolerance_deg:g} deg, measured to {self.uncertainty_mm:.1f} mm / "
+                f"{self.uncertainty_deg:.1f} deg)")
 
 
 def _angle_deg(R: np.ndarray) -> float:
@@ -185,9 +194,16 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     elif offset > search_mm or rotation > search_deg:
         reason = f"the fit left the search bounds ({offset:.1f} mm, {rotation:.1f} deg)"
     ok = not reason
-    within = ok and offset <= tol.position_mm and rotation <= tol.rotation_deg
+    turned_only = fitness >= config.min_fitness and offset <= search_mm and not ok
+    # the guard band: what the frame resolves at the part's range, as a shift and as a turn at the radius of
+    # gyration of the visible surface
+    u_mm = (1.0 + float(sensor.bleed_px)) * z / math.sqrt(intr.fx * intr.fy)
+    gyration = float(np.sqrt(np.mean(np.sum((src[0] - centre) ** 2, axis=1))))
+    u_deg = math.degrees(math.atan2(u_mm, max(gyration, 1e-9)))
+    within = ok and offset <= tol.position_mm + u_mm and rotation <= tol.rotation_deg + u_deg
     return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
-                    tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok else None)
+                    tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok or turned_only else None,
+                    u_mm, u_deg)
 
 
 def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,

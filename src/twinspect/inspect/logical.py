@@ -432,9 +432,10 @@ def judge_colors(st: JudgeState) -> None:
                 de_shadow, figures = shadow_delta_e(st, fit, light, measured_px, meas.albedo[p],
                                                     meas.saturated[p], meas.observed[p])
                 st.evidence[p].update(shadow=figures)
-                # shadow must explain the colour within the configured tolerance, not one widened by a frame whose
-                # colours all disagree (a bad shading fit)
-                if de_shadow <= min(tol, cfg.color_tolerance_delta_e):
+                # shadow must explain the colour within the configured tolerance (not one widened by a frame whose
+                # colours all disagree: a bad shading fit), and better than another part's colour does (a swap)
+                explains = de_shadow <= min(tol, cfg.color_tolerance_delta_e)
+                if explains and (best is None or de_shadow < de_other[best]):
                     st.evidence[p].update(color_reason=f"colour ΔE {de_own:.1f} from its own, but it is in shadow "
                                                        f"(ΔE {de_shadow:.1f} at the frame's shadow level)")
                     continue

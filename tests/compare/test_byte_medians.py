@@ -4,7 +4,7 @@ pixels' values, bit for bit (checked against the direct computation on random im
 import numpy as np
 
 from twinspect.compare.deviation import _MIN_LINEAR_FOR_GAIN, _SATURATED_U8, fit_channel_gain, srgb_to_linear
-from twinspect.compare.shading import SATURATED_U8, to_space, measure_part_colors
+from twinspect.compare.shading import SATURATED_U8, measure_part_colors, to_space
 from twinspect.core.stats import median, median_columns
 
 

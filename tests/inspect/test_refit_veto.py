@@ -130,3 +130,43 @@ def test_a_part_turned_in_place_is_a_position_when_its_refit_measures_the_turn(m
     st.refit = lambda q: _fit(q, 0.1, rotation_deg=0.5 * least)
     assert _turned(st, p, win, vacated, {}) is None  # found in place
     assert not _moved_mask(st, p, _fit(p, 0.0)).any()  # no motion measured: no place
+
+
+def _failed_local_fit(part: int) -> LocalFit:
+    """A local fit whose narrow search (a few times the 1 mm tolerance) lost the part."""
+    return LocalFit(part, False, np.eye(4), 6.0, 2.0, 0.9, 0.5, False, 1.0, 5.0, "the fit left the search bounds")
+
+
+def _shift(offset_mm: float, camera_shift_mm, ok: bool = True, rotation_deg: float = 0.0) -> LocalFit:
+    T = np.eye(4)
+    T[:3, 3] = camera_shift_mm
+    return LocalFit(MOVED, ok, np.eye(4), offset_mm, rotation_deg, 0.9, 0.5, False, 8.0 / 3.0, 10.0,
+                    camera_delta=T, uncertainty_mm=0.8, uncertainty_deg=2.0)
+
+
+def test_a_lost_local_fit_is_measured_by_the_refit(model, twin, moved_frame):
+    """The local fit lost the moved coil: the refit's offset decides, against the part's own tolerance plus the
+    guard band; inside the band it is not the refit that calls it (the movement rule still may)."""
+    sensor = measure_sensor(moved_frame)
+    fits = [_failed_local_fit(MOVED)]
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=fits, refit=lambda p: _shift(6.0, (0, 0, 0)))
+    assert vs[MOVED].verdict == "position"
+    assert "tolerance 1 mm" in vs[MOVED].evidence["reason"] and "measured to 0.8 mm" in vs[MOVED].evidence["reason"]
+    assert vs[MOVED].evidence["offset_mm"] == pytest.approx(6.0)
+    # inside tolerance + guard band (1 + 0.8 mm): not the refit's call
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=fits, refit=lambda p: _shift(1.5, (0, 0, 0)))
+    assert "measured to" not in vs[MOVED].evidence["reason"]
+    # matched the surface but turned beyond its bound (about its axis): counted by its offset alone
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=fits,
+                     refit=lambda p: _shift(6.0, (0, 0, 0), ok=False, rotation_deg=90.0))
+    assert vs[MOVED].verdict == "position" and "turned about an axis" in vs[MOVED].evidence["reason"]
+
+
+def test_a_far_refit_counts_only_where_the_part_stands_out_at_its_new_place(model, twin, moved_frame):
+    """A refit 12 mm off (beyond the position rule's 8 mm search, as a missing bolt's head matches the plate
+    further on): where it puts the part, the frame must stand out of the twin; here it does not."""
+    sensor = measure_sensor(moved_frame)
+    vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=[_failed_local_fit(MOVED)],
+                     refit=lambda p: _shift(12.0, (0.0, 12.0, 0.0)))
+    assert vs[MOVED].evidence["refit_new_nearer"] < 0.3
+    assert "measured to" not in vs[MOVED].evidence["reason"]

@@ -108,3 +108,47 @@ def test_with_part_geometry_puts_one_shape_in_anothers_place():
     # part 2's 30 x 30 x 35 box, centred where part 1 was
     assert np.allclose(hi - lo, (30, 30, 35)) and np.allclose((hi + lo) / 2, (-40, -25, 22.5))
     assert swapped.parts == m.parts
+
+
+def test_an_offset_inside_the_guard_band_is_not_a_position_defect(scene):
+    """The block lifted 1.2 mm, its tolerance 0.6 mm: beyond the bare tolerance, but by less than one pixel's
+    footprint at its range (the guard band), so the frame does not prove it moved; 4.5 mm does."""
+    _, cases = scene
+    model = _kit(Tolerance(0.6, 5.0))
+    with Inspector(model) as ins:
+        res = ins.inspect(cases["inside"].frame, initial_pose=cases["inside"].pose_gt)
+        beyond = ins.inspect(cases["beyond"].frame, initial_pose=cases["beyond"].pose_gt)
+    k = cases["inside"].frame.intrinsics
+    ev = res.verdicts[2].evidence
+    z = float(np.median(res.render.depth_mm[res.render.part_id == 2]))
+    assert ev["local_uncertainty_mm"] == pytest.approx(z / np.sqrt(k.fx * k.fy), rel=0.15)
+    assert 0.6 < ev["local_offset_mm"] < 0.6 + ev["local_uncertainty_mm"]  # in the band: what this test is about
+    assert ev["local_uncertainty_deg"] > 0.0 and "measured to" in ev["local_fit"]
+    assert [v.verdict for v in res.verdicts] == ["ok"] * 4, ev["local_fit"]
+    assert beyond.verdicts[2].verdict == "position"
+
+
+@pytest.fixture(scope="module")
+def far():
+    nominal = _kit(Tolerance(1.0, 5.0))
+    cases = {}
+    with SceneSimulator(_moved(nominal, 2, (12.0, 0.0, 0.0))) as sim:  # beyond the position rule's 8 mm search
+        cases["moved"] = sim.scene(7, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    with SceneSimulator(_moved(nominal, 2, (0.0, 0.0, -300.0))) as sim:  # under the table: missing
+        cases["missing"] = sim.scene(7, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    return nominal, cases
+
+
+def test_beyond_the_local_search_moved_is_position_and_missing_is_existence(far):
+    """Moved 12 mm with a 1 mm tolerance: the local fit (3 mm search) loses it, and it is ``position`` all the same;
+    missing, the wider refit (no part of its type near) does not "find" it on some other surface."""
+    nominal, cases = far
+    with Inspector(nominal) as ins:
+        res = ins.inspect(cases["moved"].frame, initial_pose=cases["moved"].pose_gt)
+        gone = ins.inspect(cases["missing"].frame, initial_pose=cases["missing"].pose_gt)
+    v = res.verdicts[2]
+    assert v.verdict == "position", v.evidence["reason"]
+    assert not v.evidence["local_fit_ok"]
+    assert [w.verdict for i, w in enumerate(res.verdicts) if i != 2] == ["ok"] * 3
+    assert gone.verdicts[2].verdict == "existence", gone.verdicts[2].evidence["reason"]
+    assert [w.verdict for i, w in enumerate(gone.verdicts) if i != 2] == ["ok"] * 3

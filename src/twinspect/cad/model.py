@@ -11,7 +11,7 @@ import numpy as np
 from twinspect.core.errors import ModelError
 
 if TYPE_CHECKING:
-    from collections.abc import Iterable, Sequence
+    from collections.abc import Iterable, Mapping, Sequence
 
     import trimesh
 
@@ -309,20 +309,41 @@ class TwinModel:
         """This model with part ``part``'s geometry replaced by part ``other``'s, carried from ``other``'s frame
         into ``part``'s (:attr:`Part.frame`) and in ``other``'s colours: what the camera sees when ``other``
         stands in ``part``'s place. ``part`` keeps its index and name."""
-        if not (0 <= part < len(self.parts) and 0 <= other < len(self.parts)):
-            raise ModelError(f"model '{self.name}' has no parts {part} and {other}")
-        T = self.parts[part].frame_matrix @ np.linalg.inv(self.parts[other].frame_matrix)
-        keep = self.face_part != part
-        f_other = self.faces[self.face_part == other]
-        used, inv = np.unique(f_other.reshape(-1), return_inverse=True)
-        v_new = self.vertices_mm[used].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-        base_f = self.faces[keep]
-        faces = np.concatenate([base_f, inv.reshape(-1, 3) + len(self.vertices_mm)])
-        return TwinModel(
-            np.concatenate([self.vertices_mm, v_new.astype(np.float32)]), faces,
-            np.concatenate([self.vertex_colors, self.vertex_colors[used]]),
-            np.concatenate([self.face_part[keep], np.full(len(f_other), part, np.int16)]), self.parts,
-            name=self.name, symmetry_order=self.symmetry_order, ignore_regions=self.ignore_regions)
+        return self.with_parts_geometry({part: other})
+
+    def with_parts_geometry(self, places: Mapping[int, int]) -> TwinModel:
+        """This model with each place ``part`` holding part ``places[part]``'s geometry (of this model, carried
+        from its frame into ``part``'s, in its colours), as :meth:`with_part_geometry` for several places at
+        once: ``{p: q, q: p}`` is the two parts trading places."""
+        for part, other in places.items():
+            if not (0 <= part < len(self.parts) and 0 <= other < len(self.parts)):
+                raise ModelError(f"model '{self.name}' has no parts {part} and {other}")
+        return self.with_parts_placed({part: (other, self.parts[part].frame_matrix
+                                              @ np.linalg.inv(self.parts[other].frame_matrix))
+                                       for part, other in places.items()})
+
+    def with_parts_placed(self, places: Mapping[int, tuple[int, np.ndarray]]) -> TwinModel:
+        """This model with each place ``part`` holding part ``other``'s geometry moved by ``T`` (4x4, model
+        frame, mm), in ``other``'s colours, for ``places[part] = (other, T)``; ``part`` keeps its index and name."""
+        for part, (other, _) in places.items():
+            if not (0 <= part < len(self.parts) and 0 <= other < len(self.parts)):
+                raise ModelError(f"model '{self.name}' has no parts {part} and {other}")
+        keep = ~np.isin(self.face_part, list(places))
+        verts, faces, cols = [self.vertices_mm], [self.faces[keep]], [self.vertex_colors]
+        fparts = [self.face_part[keep]]
+        n = len(self.vertices_mm)
+        for part, (other, T) in places.items():
+            T = np.asarray(T, np.float64)
+            f_other = self.faces[self.face_part == other]
+            used, inv = np.unique(f_other.reshape(-1), return_inverse=True)
+            verts.append((self.vertices_mm[used].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32))
+            faces.append(inv.reshape(-1, 3) + n)
+            cols.append(self.vertex_colors[used])
+            fparts.append(np.full(len(f_other), part, np.int16))
+            n += len(used)
+        return TwinModel(np.concatenate(verts), np.concatenate(faces), np.concatenate(cols),
+                         np.concatenate(fparts), self.parts, name=self.name, symmetry_order=self.symmetry_order,
+                         ignore_regions=self.ignore_regions)
 
     def with_ignore_regions(
         self, regions: Iterable[IgnoreBox | tuple[Sequence[float], Sequence[float]]]

@@ -89,6 +89,7 @@ class Inspector:
         self._clutter: ClutterDetector | None = None
         self._shadows: ShadowCaster | None = None  # the colour rule's shadow rays (built on first use)
         self._reach_mm: list[float] | None = None  # per part, half the way to the nearest part of its type
+        self._up: np.ndarray | None = None  # the assembly's up in its frame (the swap check's dropped reading)
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -355,8 +356,12 @@ class Inspector:
         if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
             from twinspect.inspect.swaps import resolve_swaps
 
+            if self._up is None:
+                from twinspect.inspect.placing import resting_up
+
+                self._up = resting_up(self.model)
             verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
-                                     self.config.swaps, self._swap_renderers)
+                                     self.config.swaps, self._swap_renderers, self._up)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin
 
@@ -389,55 +394,25 @@ class Inspector:
         """A local best-fit of one part on demand, bounded by the position rule's search distance."""
         if sensor is None:
             return None
-        from twinspect.cad.model import Tolerance
-        from twinspect.pose.local import refit_part
+        from twinspect.pose.local import part_reach_mm, search_refitter
 
-        factor = self.config.local.search_factor
-        search = self.config.verdicts.position_search_mm
-        bound = Tolerance(search / factor, 10.0)
-        reach = self._reach()
-
-        def refit(p: int) -> LocalFit | None:
-            fit = refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local, bound)
-            wide = min(2.0 * search, reach[p])
-            if fit is not None and not fit.ok and fit.offset_mm > search and wide > search:
-                # it left the search by its offset: again as far as the assembly leaves room (twice the search at
-                # most, half the way to the nearest part of its type: no identical neighbour to slide onto)
-                fit = refit_part(frame, self.model, render, pose, p, sensor, self.config.icp, self.config.local,
-                                 Tolerance(wide / factor, 10.0))
-            return fit
-
-        return refit
-
-    def _reach(self) -> list[float]:
-        """Per part, half the distance from its centre to the nearest part of its type's (inf: none), mm."""
         if self._reach_mm is None:
-            import numpy as np
-
-            m = self.model
-            vp = m.vertex_part
-            centres = np.array([m.vertices_mm[vp == p].mean(0) if np.any(vp == p) else np.full(3, np.nan)
-                                for p in range(len(m.parts))])
-            reach = []
-            for p, part in enumerate(m.parts):
-                same = [q for q, o in enumerate(m.parts) if q != p and o.type == part.type]
-                d = [float(np.linalg.norm(centres[q] - centres[p])) for q in same]
-                d = [x for x in d if np.isfinite(x)]
-                reach.append(0.5 * min(d) if d else float("inf"))
-            self._reach_mm = reach
-        return self._reach_mm
+            self._reach_mm = part_reach_mm(self.model)
+        return search_refitter(frame, self.model, render, pose, sensor, self.config.icp, self.config.local,
+                               self.config.verdicts.position_search_mm, self._reach_mm)
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
                     ) -> tuple[Render, list[LocalFit], Render | None, TwinModel]:
         """Local best-fit of the parts with a tolerance: the twin with the parts inside their tolerance moved to
-        where they are seen (what the frame is compared with), the fits, the twin with every fitted part moved
-        (where the ones beyond their tolerance are), None when there is none, and the model of the first."""
+        where they are seen (what the frame is compared with; a part in the guard band beyond it stays where the
+        CAD has it), the fits, the twin with every fitted part moved (where the ones beyond their tolerance are),
+        None when there is none, and the model of the first."""
         from twinspect.pose.local import fit_parts_locally
         from twinspect.render.base import render_variant
 
         intr = frame.intrinsics
         fits = fit_parts_locally(frame, self.model, nominal, pose, sensor, self.config.icp, self.config.local)
-        inside = {f.part: f.delta for f in fits if f.within}
+        inside = {f.part: f.delta for f in fits if f.conforms}
         twin = self.model.with_part_transforms(inside) if inside else self.model
         render = render_variant(self.renderer, twin, pose, intr) if inside else nominal
         observed = None

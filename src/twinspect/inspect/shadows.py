@@ -77,10 +77,10 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     Returns
     -------
     delta_e : float
-        Where the part has ``min_color_px`` pixels brighter than midway (geometric mean) between the shadow
-        level and the lit co-facing level, the ΔE of those (its lit pixels tell its colour); else the ΔE of its
-        measured colour with the shading gain scaled to the shadow level (no highlight in shadow; only where
-        that level is at most 0.75 of the lit co-facing one). ``inf`` when neither holds.
+        The smaller of: the ΔE of its pixels brighter than midway (geometric mean) between the shadow level and
+        the lit co-facing level (when there are ``min_color_px`` of them), and the ΔE of its measured colour
+        with the shading gain scaled to the shadow level (no highlight in shadow; only where that level is at
+        most 0.75 of the lit co-facing one). ``inf`` when neither holds.
     figures : dict
     """
     space = fit.space
@@ -100,9 +100,8 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     lit = np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * lit_level))
     figures["lit_px"] = int(lit.sum())
     if lit.sum() >= st.cfg.min_color_px:
-        # the part is partly lit: its lit pixels tell its colour, and the shadow no longer explains the rest
         de = float(shading_delta_e(fit, median_columns(values[lit]), np.zeros(3, bool), albedo,
                                    st.cfg.color_lightness_weight)[0])
         figures["delta_e_lit"] = round(de, 3)
-        best = de
+        best = min(best, de)
     return best, figures

@@ -5,7 +5,8 @@ two shapes differ (two parts of the same shape are told apart by colour, :func:`
 judge_colors`). For every part judged so, each other part type is tried in its place
 (:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered) when a fitter could mistake it for the part (every
 sorted extent within ``SwapConfig.max_size_ratio``); when one explains the depth there clearly better than the
-part itself, the verdict becomes ``type`` with the partner named.
+part itself, the verdict becomes ``type`` with the partner named. Two parts that traded places are tried
+together (:func:`_resolve_trades`): the larger one hides the smaller one's place, which no single shape explains.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ _GEOMETRIC = ("existence", "position", "deformation", "crack")
 _MAX_CACHED = 16
 # triangles the cached swap twins may hold together (a 214k-triangle tray: 4 twins, not 16 holding ~600 MB)
 _MAX_CACHED_FACES = 1_000_000
+# pairs of flagged parts tried as a trade per frame (each a render of its own twin)
+_MAX_TRADES = 6
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -65,7 +68,8 @@ def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: 
 
 def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
                   verdicts: list[PartVerdict], backend: str = "moderngl", config: SwapConfig | None = None,
-                  renderers: MutableMapping[tuple[int, int], Renderer] | None = None) -> list[PartVerdict]:
+                  renderers: MutableMapping[tuple[int, int], Renderer] | None = None,
+                  up: np.ndarray | None = None) -> list[PartVerdict]:
     """``verdicts`` with the geometric ones turned into ``type`` where another part's shape stands in the place.
 
     Parameters
@@ -78,42 +82,53 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
         Render backend for the swapped twins.
     config : SwapConfig, optional
     renderers : mutable mapping, optional
-        Renderers of the swapped twins by (part, other part), reused across calls (the caller closes them); a
-        renderer per try, closed at once, when None.
+        Renderers of the swapped twins by (part, other part) for the mounted reading and (part, other part + n)
+        for the dropped one, reused across calls (the caller closes them); a renderer per try, closed at once,
+        when None.
+    up : (3,) float, optional
+        The assembly's up in its frame (:func:`~twinspect.inspect.placing.resting_up`, computed when None): the
+        dropped reading's direction.
     """
     cfg = config or SwapConfig()
     # only parts placed by the assembly file have a frame to carry another shape into
-    cands = [v for v in verdicts if v.verdict in _GEOMETRIC and model.parts[v.part_index].frame is not None]
+    cands = [v for v in verdicts if v.verdict in _GEOMETRIC]
     if not cands or len(model.parts) < 2:
         return verdicts
+    if up is None:
+        from twinspect.inspect.placing import resting_up
+
+        up = resting_up(model)
     usable = (frame.depth_mm > 0) & ~comparison.occluded
     tol = 2.0 * float(comparison.depth_threshold_mm)
     out = list(verdicts)
     shapes = [_shape_key(model, q) for q in range(len(model.parts))]
+    n = len(model.parts)
     for v in cands:
         p = v.part_index
         own_region = render.part_id == p
         best: tuple[float, float, int] | None = None
-        for q in range(len(model.parts)):
+        for q in range(n):
             if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
-                    or model.parts[q].frame is None or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
+                    or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
                 continue  # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
-            if renderers is None:
-                with create_renderer(model.with_part_geometry(p, q), backend) as r:
-                    rv = r.render(pose, frame.intrinsics)
-            else:
-                if (p, q) not in renderers:
-                    # the oldest out: each holds a GL copy of the whole twin, so a dense model keeps fewer
-                    limit = max(2, min(_MAX_CACHED, _MAX_CACHED_FACES // max(model.n_faces, 1)))
-                    while len(renderers) >= limit:
-                        renderers.pop(next(iter(renderers))).close()
-                    renderers[(p, q)] = create_renderer(model.with_part_geometry(p, q), backend)
-                rv = renderers[(p, q)].render(pose, frame.intrinsics)
-            region = own_region | (rv.part_id == p)
-            a_swap = _agreement(frame, rv.depth_mm, region, usable, tol)
-            a_own = _agreement(frame, render.depth_mm, region, usable, tol)
-            if best is None or a_swap - a_own > best[0] - best[1]:
-                best = (a_swap, a_own, q)
+            for k, T in enumerate(_readings(model, p, q, up)):
+                key = (p, q + k * n)  # mounted: (p, q); dropped: (p, q + n)
+                if renderers is None:
+                    with create_renderer(model.with_parts_placed({p: (q, T)}), backend) as r:
+                        rv = r.render(pose, frame.intrinsics)
+                else:
+                    if key not in renderers:
+                        # the oldest out: each holds a GL copy of the whole twin, so a dense model keeps fewer
+                        limit = max(2, min(_MAX_CACHED, _MAX_CACHED_FACES // max(model.n_faces, 1)))
+                        while len(renderers) >= limit:
+                            renderers.pop(next(iter(renderers))).close()
+                        renderers[key] = create_renderer(model.with_parts_placed({p: (q, T)}), backend)
+                    rv = renderers[key].render(pose, frame.intrinsics)
+                region = own_region | (rv.part_id == p)
+                a_swap = _agreement(frame, rv.depth_mm, region, usable, tol)
+                a_own = _agreement(frame, render.depth_mm, region, usable, tol)
+                if best is None or a_swap - a_own > best[0] - best[1]:
+                    best = (a_swap, a_own, q)
         if best is None:
             continue
         a_swap, a_own, q = best
@@ -124,4 +139,78 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
                             f"{a_swap:.0%} against {a_own:.0%} for its own)"}
             score = float(np.clip(0.5 + (a_swap - a_own), 0.0, 1.0))
             out[p] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=own_region)
+    return _resolve_trades(frame, model, pose, render, comparison, out, backend, cfg, shapes, up)
+
+
+def _readings(model: TwinModel, p: int, q: int, up: np.ndarray, gone: tuple[int, ...] = ()) -> list[np.ndarray]:
+    """The placements of ``q``'s geometry in ``p``'s place (:mod:`~twinspect.inspect.placing`): mounted (when
+    both have frames) and dropped."""
+    from twinspect.inspect.placing import dropped, mounted
+
+    T = mounted(model, p, q)
+    return ([] if T is None else [T]) + [dropped(model, p, q, up, gone)]
+
+
+def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
+                    verdicts: list[PartVerdict], backend: str, cfg: SwapConfig,
+                    shapes: list[tuple[int, tuple[float, ...]]], up: np.ndarray) -> list[PartVerdict]:
+    """Two parts of different shapes that traded places: the smaller one's place looks emptied or moved, the
+    larger one's is hidden under what now stands there (``unknown``, its pixels taken for an occluder), so
+    neither place alone is explained by one other shape. Each such pair is tried jointly, the twin with both
+    traded (:meth:`~twinspect.cad.TwinModel.with_parts_geometry`), against every valid pixel of both places (the
+    "occluder" being what the trade explains); clearly better than the twin, both become ``type``."""
+    n = len(model.parts)
+    hidden = [v.verdict == "unknown" and _hidden(render, comparison, v.part_index) for v in verdicts]
+    # geometric: missing, moved, deformed, or found to hold another shape just now (its own place may be the
+    # other half of a trade)
+    geometric = [v.verdict in _GEOMETRIC or (v.verdict == "type" and "agreement_swapped" in v.evidence)
+                 for v in verdicts]
+    flagged = [g or h for g, h in zip(geometric, hidden, strict=True)]
+    tries = [(p, q) for p in range(n) for q in range(p + 1, n)
+             if flagged[p] and flagged[q] and (geometric[p] or geometric[q])
+             and model.parts[p].type != model.parts[q].type and shapes[p] != shapes[q]]
+    if not tries:
+        return verdicts
+    valid = frame.depth_mm > 0
+    tol = 2.0 * float(comparison.depth_threshold_mm)
+    best: tuple[float, float, int, int, Render] | None = None
+    for p, q in tries[:_MAX_TRADES]:
+        # both mounted, or both dropped (each resting on the assembly without the other)
+        for pq, qp in zip(_readings(model, p, q, up, (q,)), _readings(model, q, p, up, (p,)), strict=False):
+            with create_renderer(model.with_parts_placed({p: (q, pq), q: (p, qp)}), backend) as r:
+                rv = r.render(pose, frame.intrinsics)
+            region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))
+            a_trade = _agreement(frame, rv.depth_mm, region, valid, tol)
+            a_own = _agreement(frame, render.depth_mm, region, valid, tol)
+            if best is None or a_trade - a_own > best[0] - best[1]:
+                best = (a_trade, a_own, p, q, rv)
+    assert best is not None
+    a_trade, a_own, p, q, rv = best
+    if a_trade < cfg.min_agreement or a_trade - a_own < cfg.min_gain:
+        return verdicts
+    out = list(verdicts)
+    score = float(np.clip(0.5 + (a_trade - a_own), 0.0, 1.0))
+    for a, b in ((p, q), (q, p)):
+        v, other = verdicts[a], model.parts[b].name
+        ev = {**v.evidence, "swapped_with": other, "agreement_swapped": a_trade, "agreement_own": a_own,
+              "reason": f"{v.part_name} and {other} traded places (depth of both places agrees on {a_trade:.0%} "
+                        f"with the trade against {a_own:.0%} with the twin)"}
+        mask = (render.part_id == a) | (rv.part_id == a)
+        out[a] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=mask)
+    # material a neighbour was blamed for that is the traded part overhanging its new place (too big for it)
+    traded = np.isin(rv.part_id, (p, q))
+    for o, v in enumerate(out):
+        if o in (p, q) or v.verdict != "deformation" or not v.mask.any():
+            continue
+        if np.count_nonzero(v.mask & traded) >= 0.5 * np.count_nonzero(v.mask):
+            ev = {**v.evidence, "reason": f"ok: its extra material is {model.parts[p].name} and "
+                                          f"{model.parts[q].name} traded, overhanging their places"}
+            out[o] = replace(v, verdict="ok", score=1.0, evidence=MappingProxyType(ev), mask=np.zeros_like(v.mask))
     return out
+
+
+def _hidden(render: Render, comparison: Comparison, p: int) -> bool:
+    """Whether most of part ``p``'s place is covered by something nearer (taken for an occluder)."""
+    own = render.part_id == p
+    n = int(np.count_nonzero(own))
+    return bool(n > 0 and np.count_nonzero(own & comparison.occluded) >= 0.5 * n)

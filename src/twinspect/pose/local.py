@@ -9,6 +9,7 @@ displacement and rotation say whether it is in place (``ok``, offset reported) o
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -26,7 +27,7 @@ from twinspect.pose.settings import ICPConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 
-__all__ = ["LocalFitConfig", "LocalFit", "fit_parts_locally", "refit_part"]
+__all__ = ["LocalFitConfig", "LocalFit", "fit_parts_locally", "refit_part", "part_reach_mm", "search_refitter"]
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class LocalFit:
     uncertainty_mm, uncertainty_deg : float
         The guard band: the smallest offset the frame resolves at the part's range (one pixel's footprint, plus
         the sensor's edge bleeding; :func:`~twinspect.sensor.model.detection_limits`), and the turn that moves
-        the part's visible surface by as much at its radius of gyration.
+        the rim of the part's visible surface (its farthest point from the centre) by as much.
     """
 
     part: int
@@ -110,6 +111,11 @@ class LocalFit:
     camera_delta: np.ndarray | None = None
     uncertainty_mm: float = 0.0
     uncertainty_deg: float = 0.0
+
+    @property
+    def conforms(self) -> bool:
+        """``ok`` and inside the bare tolerance (no guard band): a part the twin is moved to where it is seen."""
+        return self.ok and self.offset_mm <= self.tolerance_mm and self.rotation_deg <= self.tolerance_deg
 
     def describe(self, name: str) -> str:
         """One line in words, e.g. ``coil_08 is 6.5 mm from its place (tolerance 2 mm)``."""
@@ -195,11 +201,11 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
         reason = f"the fit left the search bounds ({offset:.1f} mm, {rotation:.1f} deg)"
     ok = not reason
     turned_only = fitness >= config.min_fitness and offset <= search_mm and not ok
-    # the guard band: what the frame resolves at the part's range, as a shift and as a turn at the radius of
-    # gyration of the visible surface
+    # the guard band: what the frame resolves at the part's range, as a shift and as a turn of the visible
+    # surface's rim
     u_mm = (1.0 + float(sensor.bleed_px)) * z / math.sqrt(intr.fx * intr.fy)
-    gyration = float(np.sqrt(np.mean(np.sum((src[0] - centre) ** 2, axis=1))))
-    u_deg = math.degrees(math.atan2(u_mm, max(gyration, 1e-9)))
+    rim = float(np.sqrt(np.max(np.sum((src[0] - centre) ** 2, axis=1))))
+    u_deg = math.degrees(math.atan2(u_mm, max(rim, 1e-9)))
     within = ok and offset <= tol.position_mm + u_mm and rotation <= tol.rotation_deg + u_deg
     return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
                     tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok or turned_only else None,
@@ -239,3 +245,36 @@ def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: 
         if fit is not None:
             out.append(fit)
     return out
+
+
+def part_reach_mm(model: TwinModel) -> list[float]:
+    """Per part, half the distance from its centre to the nearest centre of a part of its type (inf: none), mm:
+    how far a search can move it before an identical neighbour could be mistaken for it."""
+    vp = model.vertex_part
+    centres = [model.vertices_mm[vp == p].mean(0) if np.any(vp == p) else None for p in range(len(model.parts))]
+    reach = []
+    for p, part in enumerate(model.parts):
+        c = centres[p]
+        d = [float(np.linalg.norm(centres[q] - c)) for q, o in enumerate(model.parts)
+             if q != p and o.type == part.type and c is not None and centres[q] is not None]
+        reach.append(0.5 * min(d) if d else math.inf)
+    return reach
+
+
+def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,
+                    icp: ICPConfig, config: LocalFitConfig, search_mm: float, reach_mm: list[float]
+                    ) -> Callable[[int], LocalFit | None]:
+    """``refit(part)``: :func:`refit_part` searching ``search_mm`` (and 10 deg times ``config.search_factor``);
+    a fit that leaves that search by its offset is tried again as far as the assembly leaves room: twice the
+    search at most, and at most ``reach_mm[part]`` (:func:`part_reach_mm`: no identical neighbour to slide onto)."""
+    factor = config.search_factor
+    bound = Tolerance(search_mm / factor, 10.0)
+
+    def refit(p: int) -> LocalFit | None:
+        fit = refit_part(frame, model, render, pose, p, sensor, icp, config, bound)
+        wide = min(2.0 * search_mm, reach_mm[p])
+        if fit is not None and not fit.ok and fit.offset_mm > search_mm and wide > search_mm:
+            fit = refit_part(frame, model, render, pose, p, sensor, icp, config, Tolerance(wide / factor, 10.0))
+        return fit
+
+    return refit

@@ -80,11 +80,13 @@ def test_kit_logical_changes(lmo, kit_base, tmp_path):
     s["parts"][[p["name"] for p in s["parts"]].index("duck")] = K.shifted(K.part(s, "duck"), 20.0 * a)
     cases["position"] = (s, ["duck"], K.visible(s, "duck", tmp_path, frame)[0]
                          | K.visible(kit_base, "duck", tmp_path, frame)[0])
-    # type: duck and cat expected in each other's places
+    # type: duck and cat expected in each other's places; as the dataset annotates a trade, the mask is where both
+    # should be and where they are
     s = copy.deepcopy(kit_base)
     K.part(s, "duck")["pose"], K.part(s, "cat")["pose"] = K.part(s, "cat")["pose"], K.part(s, "duck")["pose"]
     cases["type"] = (s, ["duck", "cat"], K.visible(s, "duck", tmp_path, frame)[0]
-                     | K.visible(s, "cat", tmp_path, frame)[0])
+                     | K.visible(s, "cat", tmp_path, frame)[0] | K.visible(kit_base, "duck", tmp_path, frame)[0]
+                     | K.visible(kit_base, "cat", tmp_path, frame)[0])
     # colour: the duck expected blue
     s = copy.deepcopy(kit_base)
     K.part(s, "duck").update(color=[40, 80, 220], keep_mesh_colors=False)

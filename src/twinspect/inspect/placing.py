@@ -5,8 +5,9 @@ A part of the wrong type put in a place stands there in one of two ways, dependi
 * *mounted*: carried from its own frame into the place's (:attr:`~twinspect.cad.Part.frame`): parts drawn in
   a shared mounting frame, a bolt in another bolt's hole;
 * *dropped*: as it lies, slid across the assembly's up so that its footprint is centred on the place's, and
-  lowered along up until it rests on what is there (the rest of the assembly, by ray casting) or on the place's
-  floor: an object in another object's pocket of a kitting tray, resting on the rim where it does not fit.
+  lowered along up until it rests on what is there (the rest of the assembly: vertical rays from its vertices)
+  or on the place's floor: an object in another object's pocket of a kitting tray, on the rim where it does not
+  fit.
 
 The assembly's up is the normal of the face it rests on (:func:`resting_up`: trimesh's stable poses of its
 convex hull), a property of the CAD, not of the frame.
@@ -22,9 +23,8 @@ from twinspect.cad.model import TwinModel
 
 __all__ = ["resting_up", "mounted", "dropped"]
 
-# vertices cast down per dropped part (evenly chosen), and the clearance it is lifted to before the drop
-_MAX_DROP_RAYS = 4000
-_CLEARANCE_MM = 1.0
+# vertices cast down per dropped part (evenly chosen)
+_MAX_DROP_RAYS = 1500
 
 
 def resting_up(model: TwinModel) -> np.ndarray:
@@ -67,39 +67,50 @@ def _part_vertices(model: TwinModel, part: int) -> np.ndarray:
     return np.asarray(model.vertices_mm[np.unique(model.faces[model.face_part == part])], np.float64)
 
 
+def _heights_below(pts: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(m,) the highest surface of triangles ``tri`` (k, 3, 3: across, across, up) straight below each point of
+    ``pts`` (m, 2: across, across); -inf where none is. Vertical rays against triangles, in numpy: no ray-casting
+    library for one drop."""
+    out = np.full(len(pts), -np.inf)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    e1, e2 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    keep = np.abs(det) > 1e-12  # triangles seen edge-on from above hold nothing
+    a, b, c, e1, e2, det = a[keep], b[keep], c[keep], e1[keep], e2[keep], det[keep]
+    step = max(1, 2_000_000 // max(len(pts), 1))
+    for i in range(0, len(a), step):
+        d = pts[:, None, :] - a[None, i:i + step, :2]
+        u = (d[..., 0] * e2[None, i:i + step, 1] - d[..., 1] * e2[None, i:i + step, 0]) / det[None, i:i + step]
+        v = (e1[None, i:i + step, 0] * d[..., 1] - e1[None, i:i + step, 1] * d[..., 0]) / det[None, i:i + step]
+        inside = (u >= 0) & (v >= 0) & (u + v <= 1)
+        h = (1 - u - v) * a[None, i:i + step, 2] + u * b[None, i:i + step, 2] + v * c[None, i:i + step, 2]
+        out = np.maximum(out, np.where(inside, h, -np.inf).max(axis=1))
+    return out
+
+
 def dropped(model: TwinModel, part: int, other: int, up: np.ndarray, gone: Iterable[int] = ()) -> np.ndarray:
     """4x4 that puts ``other``'s geometry, as it lies, over ``part``'s footprint and lowers it along ``up`` until
     it rests on the assembly without the parts in ``gone`` (and without ``part`` and ``other``), or on
-    ``part``'s lowest point when nothing holds it higher."""
-    from twinspect.render.raycast import _import_o3d
-
-    o3d = _import_o3d()
+    ``part``'s lowest point when nothing is below it."""
     B = _basis(up)
     src, dst = _part_vertices(model, other) @ B.T, _part_vertices(model, part) @ B.T
-    centre = lambda p: np.array([(p[:, 0].min() + p[:, 0].max()) / 2, (p[:, 1].min() + p[:, 1].max()) / 2])  # noqa: E731
-    skip = {part, other, *gone}
-    keep = ~np.isin(model.face_part, list(skip))
-    floor = float(dst[:, 2].min())
-    lift = floor - float(src[:, 2].min())
+
+    def centre(p: np.ndarray) -> np.ndarray:
+        return np.array([(p[:, 0].min() + p[:, 0].max()) / 2, (p[:, 1].min() + p[:, 1].max()) / 2])
+
+    slide = centre(dst) - centre(src)
+    lift = float(dst[:, 2].min() - src[:, 2].min())  # on the place's floor
+    keep = ~np.isin(model.face_part, [part, other, *gone])
     if keep.any():
-        rest = np.asarray(model.vertices_mm, np.float64) @ B.T
-        top = float(rest[np.unique(model.faces[keep]), 2].max())
-        start = top + _CLEARANCE_MM - float(src[:, 2].min())  # the part held clear above everything
-        moved = src.copy()
-        moved[:, :2] += centre(dst) - centre(src)
-        moved[:, 2] += start
-        pts = moved[np.linspace(0, len(moved) - 1, min(len(moved), _MAX_DROP_RAYS)).astype(np.intp)] @ B
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.core.Tensor(np.asarray(model.vertices_mm, np.float32)),
-                            o3d.core.Tensor(np.ascontiguousarray(model.faces[keep], np.uint32)))
-        down = np.broadcast_to(-B[2], pts.shape)
-        t = scene.cast_rays(o3d.core.Tensor(np.c_[pts, down].astype(np.float32)))["t_hit"].numpy()
-        t = t[np.isfinite(t)]
-        if t.size:
-            lift = max(lift, start - float(t.min()))
-    shift = np.zeros(3)
-    shift[:2] = centre(dst) - centre(src)
-    shift[2] = lift
+        moved = src[np.linspace(0, len(src) - 1, min(len(src), _MAX_DROP_RAYS)).astype(np.intp)]
+        moved = moved + np.array([slide[0], slide[1], 0.0])
+        tri = (np.asarray(model.vertices_mm, np.float64) @ B.T)[model.faces[keep]]
+        lo, hi = moved[:, :2].min(0), moved[:, :2].max(0)
+        near = np.all((tri[:, :, :2].max(1) >= lo) & (tri[:, :, :2].min(1) <= hi), axis=1)
+        below = _heights_below(moved[:, :2], tri[near]) if near.any() else np.full(len(moved), -np.inf)
+        held = np.isfinite(below)
+        if held.any():  # lowered until the first vertex touches what is below it
+            lift = float(np.max(below[held] - moved[held, 2]))
     T = np.eye(4)
-    T[:3, 3] = B.T @ shift
+    T[:3, 3] = B.T @ np.array([slide[0], slide[1], lift])
     return T

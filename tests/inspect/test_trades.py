@@ -1,0 +1,98 @@
+"""Parts of different shapes that traded places (a kit: a tall cylinder and a flat box swap their spots on a
+plate): both are ``type``, named as each other's partner, and no neighbour is blamed for the extra material;
+the dropped reading (as it lies, centred on the place, resting on the assembly) on its own."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twinspect.cad.model import Part, Tolerance, TwinModel
+from twinspect.core import Pose
+from twinspect.inspect import Inspector
+from twinspect.synth.scenes import SceneSimulator, box_part
+
+TALL, FLAT = 1, 2
+
+
+def _cylinder(radius: float, height: float, centre):
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=radius, height=height, sections=32)
+    return np.asarray(m.vertices) + np.asarray(centre, float), np.asarray(m.faces)
+
+
+def _kit() -> TwinModel:
+    """A plate, a tall cylinder, a flat box and six small blocks; every part placed (a frame)."""
+    return TwinModel.merge(_kit_items(), "kit")
+
+
+def _kit_items() -> list:
+    spec = [("plate", box_part((200, 150, 10), (0, 0, 5)), (0, 0, 5), (120, 120, 125)),
+            ("tall", _cylinder(14.0, 50.0, (-50, -30, 35)), (-50, -30, 35), (200, 60, 50)),
+            ("flat", box_part((60, 40, 14), (45, 30, 17)), (45, 30, 17), (60, 170, 70)),
+            ("b0", box_part((25, 25, 20), (60, -45, 20)), (60, -45, 20), (60, 80, 200)),
+            ("b1", box_part((25, 25, 20), (-60, 45, 20)), (-60, 45, 20), (200, 200, 80)),
+            ("b2", box_part((20, 30, 16), (0, -50, 18)), (0, -50, 18), (180, 90, 160)),
+            ("b3", box_part((30, 20, 16), (-5, 50, 18)), (-5, 50, 18), (90, 160, 170)),
+            ("b4", box_part((20, 20, 24), (85, 0, 22)), (85, 0, 22), (150, 110, 60)),
+            ("b5", box_part((20, 20, 24), (-85, 5, 22)), (-85, 5, 22), (70, 120, 90))]
+    items = []
+    for i, (name, (v, f), centre, col) in enumerate(spec):
+        frame = tuple(tuple(float(x) for x in row) for row in Pose(np.eye(3), centre).matrix)
+        items.append((Part(i, name, name, col, None if i == 0 else Tolerance(2.0, 5.0), frame), v, f,
+                      np.tile(col, (len(v), 1))))
+    return items
+
+
+def _slide(model: TwinModel, src: int, dst: int) -> np.ndarray:
+    """src's geometry slid onto dst's footprint centre, resting on the plate (z = 10), computed here directly."""
+    vs = model.vertices_mm[np.unique(model.faces[model.face_part == src])]
+    vd = model.vertices_mm[np.unique(model.faces[model.face_part == dst])]
+    c = lambda v: (v[:, :2].min(0) + v[:, :2].max(0)) / 2  # noqa: E731
+    T = np.eye(4)
+    T[:2, 3] = c(vd) - c(vs)
+    T[2, 3] = 10.0 - float(vs[:, 2].min())
+    return T
+
+
+def test_the_dropped_reading_rests_a_part_on_the_assembly():
+    from twinspect.inspect.placing import dropped, resting_up
+
+    model = _kit()
+    up = resting_up(model)
+    assert up == pytest.approx([0, 0, 1], abs=1e-6)
+    T = dropped(model, FLAT, TALL, up)  # the cylinder in the box's place: on the plate, centred on the box
+    assert T == pytest.approx(_slide(model, TALL, FLAT), abs=0.05)
+    # a post standing in the place (top at z 40): the cylinder rests on it, 30 mm up
+    v, f = box_part((10, 10, 30), (45, 30, 25))
+    post = (Part(9, "post", "post", (90, 90, 90)), v, f, np.tile((90, 90, 90), (len(v), 1)))
+    kit = TwinModel.merge([*_kit_items(), post], "kit_with_post")
+    held = dropped(kit, FLAT, TALL, up)
+    assert held[2, 3] == pytest.approx(30.0, abs=0.05)
+    assert held[:2, 3] == pytest.approx(_slide(model, TALL, FLAT)[:2, 3], abs=0.05)
+
+
+@pytest.fixture(scope="module")
+def traded():
+    nominal = _kit()
+    seen = nominal.with_parts_placed({TALL: (FLAT, _slide(nominal, FLAT, TALL)),
+                                      FLAT: (TALL, _slide(nominal, TALL, FLAT))})
+    with SceneSimulator(seen) as sim:
+        sc = sim.scene(3, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    return nominal, sc
+
+
+def test_two_parts_that_traded_places_are_both_type(traded):
+    nominal, sc = traded
+    with Inspector(nominal) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    v = {w.part_index: w for w in res.verdicts}
+    assert v[TALL].verdict == "type" and v[FLAT].verdict == "type", [(w.part_name, w.verdict, w.evidence["reason"])
+                                                                    for w in res.verdicts]
+    assert v[TALL].evidence["swapped_with"] == "flat" and v[FLAT].evidence["swapped_with"] == "tall"
+    assert "traded places" in v[TALL].evidence["reason"] and v[TALL].evidence["agreement_swapped"] > 0.9
+    assert [v[p].verdict for p in (0, *range(3, 9))] == ["ok"] * 7
+    # each mask covers where the part should be and where its partner's shape now stands
+    for p in (TALL, FLAT):
+        assert (v[p].mask & (res.render.part_id == p)).sum() >= 0.9 * (res.render.part_id == p).sum()

@@ -108,6 +108,12 @@ def test_with_part_geometry_puts_one_shape_in_anothers_place():
     # part 2's 30 x 30 x 35 box, centred where part 1 was
     assert np.allclose(hi - lo, (30, 30, 35)) and np.allclose((hi + lo) / 2, (-40, -25, 22.5))
     assert swapped.parts == m.parts
+    # a trade: each place holds the other's shape, both taken from the original model
+    traded = m.with_parts_geometry({1: 2, 2: 1})
+    for place, size, centre in ((1, (30, 30, 35), (-40, -25, 22.5)), (2, (40, 30, 25), (35, -20, 27.5))):
+        v = traded.vertices_mm[np.unique(traded.faces[traded.face_part == place])]
+        assert np.allclose(v.max(0) - v.min(0), size) and np.allclose((v.max(0) + v.min(0)) / 2, centre)
+    assert traded.n_faces == m.n_faces
 
 
 def test_an_offset_inside_the_guard_band_is_not_a_position_defect(scene):

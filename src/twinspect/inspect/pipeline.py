@@ -90,6 +90,7 @@ class Inspector:
         self._shadows: ShadowCaster | None = None  # the colour rule's shadow rays (built on first use)
         self._reach_mm: list[float] | None = None  # per part, half the way to the nearest part of its type
         self._up: np.ndarray | None = None  # the assembly's up in its frame (the swap check's dropped reading)
+        self._placements: dict = {}  # the swap check's placements of one part's shape in another's place
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -361,7 +362,7 @@ class Inspector:
 
                 self._up = resting_up(self.model)
             verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
-                                     self.config.swaps, self._swap_renderers, self._up)
+                                     self.config.swaps, self._swap_renderers, self._up, self._placements)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin
 

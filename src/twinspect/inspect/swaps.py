@@ -69,7 +69,9 @@ def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: 
 def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
                   verdicts: list[PartVerdict], backend: str = "moderngl", config: SwapConfig | None = None,
                   renderers: MutableMapping[tuple[int, int], Renderer] | None = None,
-                  up: np.ndarray | None = None) -> list[PartVerdict]:
+                  up: np.ndarray | None = None,
+                  placements: MutableMapping[tuple[int, int, tuple[int, ...]], list[np.ndarray]] | None = None
+                  ) -> list[PartVerdict]:
     """``verdicts`` with the geometric ones turned into ``type`` where another part's shape stands in the place.
 
     Parameters
@@ -88,6 +90,9 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
     up : (3,) float, optional
         The assembly's up in its frame (:func:`~twinspect.inspect.placing.resting_up`, computed when None): the
         dropped reading's direction.
+    placements : mutable mapping, optional
+        The readings' placements by (place, other part, parts taken out), reused across calls: they follow from
+        the model alone (computed per call when None).
     """
     cfg = config or SwapConfig()
     # only parts placed by the assembly file have a frame to carry another shape into
@@ -111,7 +116,7 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
             if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
                     or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
                 continue  # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
-            for k, T in enumerate(_readings(model, p, q, up)):
+            for k, T in enumerate(_readings(model, p, q, up, (), placements)):
                 key = (p, q + k * n)  # mounted: (p, q); dropped: (p, q + n)
                 if renderers is None:
                     with create_renderer(model.with_parts_placed({p: (q, T)}), backend) as r:
@@ -139,21 +144,31 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
                             f"{a_swap:.0%} against {a_own:.0%} for its own)"}
             score = float(np.clip(0.5 + (a_swap - a_own), 0.0, 1.0))
             out[p] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=own_region)
-    return _resolve_trades(frame, model, pose, render, comparison, out, backend, cfg, shapes, up)
+    return _resolve_trades(frame, model, pose, render, comparison, out, backend, cfg, shapes, up, placements)
 
 
-def _readings(model: TwinModel, p: int, q: int, up: np.ndarray, gone: tuple[int, ...] = ()) -> list[np.ndarray]:
+def _readings(model: TwinModel, p: int, q: int, up: np.ndarray, gone: tuple[int, ...] = (),
+              cache: MutableMapping[tuple[int, int, tuple[int, ...]], list[np.ndarray]] | None = None
+              ) -> list[np.ndarray]:
     """The placements of ``q``'s geometry in ``p``'s place (:mod:`~twinspect.inspect.placing`): mounted (when
-    both have frames) and dropped."""
+    both have frames) and dropped (resting on the assembly without ``gone``)."""
     from twinspect.inspect.placing import dropped, mounted
 
+    key = (p, q, gone)
+    if cache is not None and key in cache:
+        return cache[key]
     T = mounted(model, p, q)
-    return ([] if T is None else [T]) + [dropped(model, p, q, up, gone)]
+    out = ([] if T is None else [T]) + [dropped(model, p, q, up, gone)]
+    if cache is not None:
+        cache[key] = out
+    return out
 
 
 def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
                     verdicts: list[PartVerdict], backend: str, cfg: SwapConfig,
-                    shapes: list[tuple[int, tuple[float, ...]]], up: np.ndarray) -> list[PartVerdict]:
+                    shapes: list[tuple[int, tuple[float, ...]]], up: np.ndarray,
+                    placements: MutableMapping[tuple[int, int, tuple[int, ...]], list[np.ndarray]] | None
+                    ) -> list[PartVerdict]:
     """Two parts of different shapes that traded places: the smaller one's place looks emptied or moved, the
     larger one's is hidden under what now stands there (``unknown``, its pixels taken for an occluder), so
     neither place alone is explained by one other shape. Each such pair is tried jointly, the twin with both
@@ -176,7 +191,8 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
     best: tuple[float, float, int, int, Render] | None = None
     for p, q in tries[:_MAX_TRADES]:
         # both mounted, or both dropped (each resting on the assembly without the other)
-        for pq, qp in zip(_readings(model, p, q, up, (q,)), _readings(model, q, p, up, (p,)), strict=False):
+        for pq, qp in zip(_readings(model, p, q, up, (q,), placements), _readings(model, q, p, up, (p,), placements),
+                          strict=False):
             with create_renderer(model.with_parts_placed({p: (q, pq), q: (p, qp)}), backend) as r:
                 rv = r.render(pose, frame.intrinsics)
             region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))

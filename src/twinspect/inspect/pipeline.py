@@ -361,8 +361,11 @@ class Inspector:
                 from twinspect.inspect.placing import resting_up
 
                 self._up = resting_up(self.model)
-            verdicts = resolve_swaps(frame, self.model, pose, render, comparison, verdicts, self.config.renderer,
-                                     self.config.swaps, self._swap_renderers, self._up, self._placements)
+            # the swapped twins from the search model's lighter copy: depth agreement at twice the threshold does
+            # not need the dense mesh, and each twin is a render of its own
+            verdicts = resolve_swaps(frame, self.search_model()[0], pose, render, comparison, verdicts,
+                                     self.config.renderer, self.config.swaps, self._swap_renderers, self._up,
+                                     self._placements)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin
 

@@ -156,10 +156,10 @@ def test_a_lost_local_fit_is_measured_by_the_refit(model, twin, moved_frame):
     # inside tolerance + guard band (1 + 0.8 mm): not the refit's call
     vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=fits, refit=lambda p: _shift(1.5, (0, 0, 0)))
     assert "measured to" not in vs[MOVED].evidence["reason"]
-    # matched the surface but turned beyond its bound (about its axis): counted by its offset alone
+    # a refit that left its bounds (turned 90 deg: a blob pulls a bolt's fit round) is not the refit's call
     vs = judge_parts(twin, moved_frame, model, sensor=sensor, local_fits=fits,
                      refit=lambda p: _shift(6.0, (0, 0, 0), ok=False, rotation_deg=90.0))
-    assert vs[MOVED].verdict == "position" and "turned about an axis" in vs[MOVED].evidence["reason"]
+    assert "measured to" not in vs[MOVED].evidence["reason"]
 
 
 def test_a_far_refit_counts_only_where_the_part_stands_out_at_its_new_place(model, twin, moved_frame):

@@ -93,16 +93,16 @@ def judge_local_fits(st: JudgeState, fits: Sequence[LocalFit], observed: Render 
 def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
     """A part whose local best-fit failed (its search, a few times its tolerance, is narrow beside a real
     displacement): the refit, searching as far as the position rule does (further where no part of its type is
-    near), measures it; beyond its tolerance by more than the frame resolves, with its surface matched, it is
-    ``position``. A refit that matched the surface but turned beyond its bound (about an axis of symmetry) counts
-    by its offset alone."""
+    near), measures it; beyond its tolerance by more than the frame resolves, with its surface matched and inside
+    the refit's bounds, it is ``position`` (a refit that left its bounds turning is not trusted: a blob on a bolt
+    pulls it round as far)."""
     p = f.part
     if st.refit is None or st.limits[p] is None:
         return
     g = st.refit(p)
-    if g is None or g.camera_delta is None:
+    if g is None or not g.ok or g.camera_delta is None:
         return
-    beyond_turn = g.ok and g.rotation_deg > f.tolerance_deg + g.uncertainty_deg
+    beyond_turn = g.rotation_deg > f.tolerance_deg + g.uncertainty_deg
     if g.offset_mm <= f.tolerance_mm + g.uncertainty_mm and not beyond_turn:
         return
     st.evidence[p].update(refit_offset_mm=round(g.offset_mm, 3), refit_rotation_deg=round(g.rotation_deg, 3),
@@ -117,13 +117,8 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
         if stands < _MOVED_MIN_NEARER:
             return
     mask = st.expected[p] | seen
-    if g.ok:
-        excess = max(g.offset_mm / f.tolerance_mm, g.rotation_deg / f.tolerance_deg)
-        reason = replace(g, tolerance_mm=f.tolerance_mm, tolerance_deg=f.tolerance_deg).describe(name)
-    else:
-        excess = g.offset_mm / f.tolerance_mm
-        reason = (f"{name} is {g.offset_mm:.1f} mm from its place (tolerance {f.tolerance_mm:g} mm, measured to "
-                  f"{g.uncertainty_mm:.1f} mm; turned about an axis it looks the same from)")
+    excess = max(g.offset_mm / f.tolerance_mm, g.rotation_deg / f.tolerance_deg)
+    reason = replace(g, tolerance_mm=f.tolerance_mm, tolerance_deg=f.tolerance_deg).describe(name)
     st.decide(p, "position", ramp(excess, 1.0, 2.0), mask, offset_mm=g.offset_mm, rotation_deg=g.rotation_deg,
               reason=reason)
     st.explained |= mask

@@ -89,8 +89,7 @@ class LocalFit:
     reason : str
     camera_delta : (4, 4) ndarray or None
         The same motion in the camera frame (``pose @ delta @ pose^-1``): where a point of the part seen at its
-        CAD place is seen now. Also kept when the fit matched the surface but turned beyond the search bound
-        alone (a part turned about an axis it is symmetric about, a bolt, a ring: the offset still holds).
+        CAD place is seen now (None when the fit failed).
     uncertainty_mm, uncertainty_deg : float
         The guard band: the smallest offset the frame resolves at the part's range (one pixel's footprint, plus
         the sensor's edge bleeding; :func:`~twinspect.sensor.model.detection_limits`), and the turn that moves
@@ -200,7 +199,6 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     elif offset > search_mm or rotation > search_deg:
         reason = f"the fit left the search bounds ({offset:.1f} mm, {rotation:.1f} deg)"
     ok = not reason
-    turned_only = fitness >= config.min_fitness and offset <= search_mm and not ok
     # the guard band: what the frame resolves at the part's range, as a shift and as a turn of the visible
     # surface's rim
     u_mm = (1.0 + float(sensor.bleed_px)) * z / math.sqrt(intr.fx * intr.fy)
@@ -208,7 +206,7 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     u_deg = math.degrees(math.atan2(u_mm, max(rim, 1e-9)))
     within = ok and offset <= tol.position_mm + u_mm and rotation <= tol.rotation_deg + u_deg
     return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
-                    tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok or turned_only else None,
+                    tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok else None,
                     u_mm, u_deg)
 
 

@@ -34,6 +34,8 @@ _MAX_CACHED = 16
 _MAX_CACHED_FACES = 1_000_000
 # pairs of flagged parts tried as a trade per frame (each a render of its own twin)
 _MAX_TRADES = 6
+# usable pixels where a swapped shape would be seen below which it is taken as hidden (not checked there)
+_MIN_SEEN_PX = 20
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -129,6 +131,8 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
                             renderers.pop(next(iter(renderers))).close()
                         renderers[key] = create_renderer(model.with_parts_placed({p: (q, T)}), backend)
                     rv = renderers[key].render(pose, frame.intrinsics)
+                if not _seen(frame, rv, p, usable, tol, cfg.min_agreement):
+                    continue  # the other shape is not where it would be seen: an emptied place agrees only around it
                 region = own_region | (rv.part_id == p)
                 a_swap = _agreement(frame, rv.depth_mm, region, usable, tol)
                 a_own = _agreement(frame, render.depth_mm, region, usable, tol)
@@ -195,12 +199,15 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                           strict=False):
             with create_renderer(model.with_parts_placed({p: (q, pq), q: (p, qp)}), backend) as r:
                 rv = r.render(pose, frame.intrinsics)
+            if not all(_seen(frame, rv, a, valid, tol, cfg.min_agreement) for a in (p, q)):
+                continue  # each shape must be seen where the trade puts it (not a missing part and a hidden one)
             region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))
             a_trade = _agreement(frame, rv.depth_mm, region, valid, tol)
             a_own = _agreement(frame, render.depth_mm, region, valid, tol)
             if best is None or a_trade - a_own > best[0] - best[1]:
                 best = (a_trade, a_own, p, q, rv)
-    assert best is not None
+    if best is None:
+        return verdicts
     a_trade, a_own, p, q, rv = best
     if a_trade < cfg.min_agreement or a_trade - a_own < cfg.min_gain:
         return verdicts
@@ -223,6 +230,15 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                                           f"{model.parts[q].name} traded, overhanging their places"}
             out[o] = replace(v, verdict="ok", score=1.0, evidence=MappingProxyType(ev), mask=np.zeros_like(v.mask))
     return out
+
+
+def _seen(frame: RGBDFrame, rv: Render, p: int, usable: np.ndarray, tol_mm: float, least: float) -> bool:
+    """Whether the frame shows the shape that ``rv`` puts in place ``p`` where it would be seen (agreement at least
+    ``least``); true when fewer than :data:`_MIN_SEEN_PX` of those pixels are usable (hidden: nothing to check)."""
+    m = (rv.part_id == p) & usable
+    if np.count_nonzero(m) < _MIN_SEEN_PX:
+        return True
+    return _agreement(frame, rv.depth_mm, m, usable, tol_mm) >= least
 
 
 def _hidden(render: Render, comparison: Comparison, p: int) -> bool:

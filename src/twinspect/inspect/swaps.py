@@ -199,15 +199,12 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                           strict=False):
             with create_renderer(model.with_parts_placed({p: (q, pq), q: (p, qp)}), backend) as r:
                 rv = r.render(pose, frame.intrinsics)
-            if not all(_seen(frame, rv, a, valid, tol, cfg.min_agreement) for a in (p, q)):
-                continue  # each shape must be seen where the trade puts it (not a missing part and a hidden one)
             region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))
             a_trade = _agreement(frame, rv.depth_mm, region, valid, tol)
             a_own = _agreement(frame, render.depth_mm, region, valid, tol)
             if best is None or a_trade - a_own > best[0] - best[1]:
                 best = (a_trade, a_own, p, q, rv)
-    if best is None:
-        return verdicts
+    assert best is not None
     a_trade, a_own, p, q, rv = best
     if a_trade < cfg.min_agreement or a_trade - a_own < cfg.min_gain:
         return verdicts

@@ -96,3 +96,18 @@ def test_two_parts_that_traded_places_are_both_type(traded):
     # each mask covers where the part should be and where its partner's shape now stands
     for p in (TALL, FLAT):
         assert (v[p].mask & (res.render.part_id == p)).sum() >= 0.9 * (res.render.part_id == p).sum()
+
+
+def test_an_emptied_place_is_not_explained_by_a_smaller_shape():
+    """The flat box missing: a small block dropped into its emptied place would agree with the plate around it,
+    but it is not seen where it would stand, so the box is ``existence``, not ``type``."""
+    nominal = _kit()
+    T = np.eye(4)
+    T[2, 3] = -300.0  # under the table
+    with SceneSimulator(nominal.with_part_transforms({FLAT: T})) as sim:
+        sc = sim.scene(3, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    with Inspector(nominal) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    v = res.verdicts[FLAT]
+    assert v.verdict == "existence", v.evidence["reason"]
+    assert [w.verdict for i, w in enumerate(res.verdicts) if i != FLAT] == ["ok"] * (len(res.verdicts) - 1)

@@ -97,7 +97,6 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
         the model alone (computed per call when None).
     """
     cfg = config or SwapConfig()
-    # only parts placed by the assembly file have a frame to carry another shape into
     cands = [v for v in verdicts if v.verdict in _GEOMETRIC]
     if not cands or len(model.parts) < 2:
         return verdicts
@@ -118,8 +117,10 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
             if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
                     or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
                 continue  # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
-            for k, T in enumerate(_readings(model, p, q, up, (), placements)):
-                key = (p, q + k * n)  # mounted: (p, q); dropped: (p, q + n)
+            readings = _readings(model, p, q, up, (), placements)
+            for k, T in enumerate(readings):
+                dropped_reading = k == len(readings) - 1  # the last one; the mounted one first where there is one
+                key = (p, q + n) if dropped_reading else (p, q)
                 if renderers is None:
                     with create_renderer(model.with_parts_placed({p: (q, T)}), backend) as r:
                         rv = r.render(pose, frame.intrinsics)

@@ -127,8 +127,9 @@ def test_a_part_in_shadow_is_ok_and_a_repaint_there_is_still_found(rig):
     seen = judge_parts(render, frame, model, occluder=occluder)
     assert [v.verdict for v in seen] == ["ok"] * len(model.parts)
     ev = seen[SHADED].evidence
-    assert "in shadow" in ev["color_reason"] and ev["shadow"]["delta_e_in_shadow"] < 10.0
-    assert ev["shadow"]["shadow_level"] == pytest.approx(AMBIENT, rel=0.1)
+    # told by its few lit pixels (the frame measured again on its lit pixels), or as its own colour in shadow
+    assert ev.get("color_on_lit_pixels") or "in shadow" in ev.get("color_reason", ""), dict(ev)
+    assert ev["frame_light"]["shadow_level"] == pytest.approx(AMBIENT, rel=0.1)
     # the same block painted dark blue (and in the same shadow): a colour defect all the same
     painted = _assembly(block_colour=(40, 50, 160))
     frame2 = _frame(painted)[0]

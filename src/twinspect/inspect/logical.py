@@ -14,6 +14,8 @@ import numpy as np
 from twinspect.compare.deviation import linear_to_srgb
 from twinspect.compare.light import LightFit
 from twinspect.compare.shading import (
+    PartColors,
+    ShadingFit,
     cofacing_mask,
     fit_shading,
     measure_part_colors,
@@ -23,7 +25,7 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, dilate, ramp
-from twinspect.inspect.shadows import frame_light, shadow_delta_e
+from twinspect.inspect.shadows import frame_light, lit_pixels, shadow_delta_e
 from twinspect.render.base import Render
 
 if TYPE_CHECKING:
@@ -350,31 +352,27 @@ def _colour_tolerance(base: float, factor: float, own: list[float]) -> float:
     return max(base, factor * float(median(own)))
 
 
-def judge_colors(st: JudgeState) -> None:
-    """``type`` / ``color``: the part's apparent albedo under the frame's fitted shading is not its own.
-
-    Colours are measured on co-facing, depth-agreeing pixels (:mod:`~twinspect.compare.shading`); the shading
-    (gain + highlight) is fitted over all parts not decided yet, robustly, so a wrong colour does not bend it.
-    A part far from its own colour that matches an interchangeable part's (similar surface area, other type)
-    is ``type``; otherwise ``color``.
-    """
-    cfg, cmp, render, frame, model = st.cfg, st.cmp, st.render, st.frame, st.model
-    if cfg.gain_reference_part is not None and not 0 <= cfg.gain_reference_part < st.n:
-        raise ModelError(f"gain_reference_part {cfg.gain_reference_part} is not a part of '{model.name}'")
-    base = cmp.agreeing & (cmp.judged_part_id >= 0) & ~cmp.nearer & ~cmp.farther
-    if not base.any():
-        return
-    ys, xs = np.nonzero(render.mask)
-    win = (slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1))
-    normals = surface_normals(render.depth_mm[win], frame.intrinsics, offset=(int(ys.min()), int(xs.min())))
-    cofacing, _ = cofacing_mask(normals, base[win], cfg.color_normal_tolerance_deg)
+def _measure(st: JudgeState, win: tuple[slice, slice], mask: np.ndarray, fallback: PartColors | None = None
+             ) -> tuple[PartColors, ShadingFit, dict[int, tuple[float, dict[int, float]]]]:
+    """The parts' colours over ``mask`` (window coordinates), the frame's shading fit over them, and per part not
+    decided yet its ΔE from its own colour and from each interchangeable part's (similar surface area, other type).
+    With ``fallback``, a part with too few pixels in ``mask`` takes its colour from there."""
+    cfg, model = st.cfg, st.model
     nominal = np.array([p.color_rgb for p in model.parts], np.uint8)
-    meas = measure_part_colors(frame.rgb[win], render.rgb[win], cmp.judged_part_id[win], cofacing, nominal,
+    meas = measure_part_colors(st.frame.rgb[win], st.render.rgb[win], st.cmp.judged_part_id[win], mask, nominal,
                                cfg.color_space, cfg.min_color_px)
+    if fallback is not None:
+        gone = ~np.all(np.isfinite(meas.observed), axis=1)
+        meas = PartColors(np.where(gone[:, None], fallback.observed, meas.observed),
+                          np.where(gone[:, None], fallback.albedo, meas.albedo),
+                          np.where(gone[:, None], fallback.saturated, meas.saturated),
+                          np.where(gone, fallback.pixels, meas.pixels), meas.space)
     # parts already judged (missing, moved, deformed) do not show their albedo: not fitted, not judged
     fit_obs = meas.observed.copy()
     for p in st.verdict:
         fit_obs[p] = np.nan
+    if fallback is not None:
+        fit_obs[gone] = np.nan  # the shaded ones do not bend the fit of the lit surfaces
     if cfg.gain_reference_part is not None:
         ref = fit_obs[cfg.gain_reference_part].copy()
         fit_obs[:] = np.nan
@@ -396,11 +394,48 @@ def judge_colors(st: JudgeState) -> None:
         des = shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p, *cands]],
                               cfg.color_lightness_weight)
         measured[p] = (float(des[0]), {q: float(d) for q, d in zip(cands, des[1:], strict=True)})
+    return meas, fit, measured
+
+
+def judge_colors(st: JudgeState) -> None:
+    """``type`` / ``color``: the part's apparent albedo under the frame's fitted shading is not its own.
+
+    Colours are measured on co-facing, depth-agreeing pixels (:mod:`~twinspect.compare.shading`); the shading
+    (gain + highlight) is fitted over all parts not decided yet, robustly, so a wrong colour does not bend it.
+    A part far from its own colour that matches an interchangeable part's (similar surface area, other type)
+    is ``type``; otherwise ``color``.
+    """
+    cfg, cmp, render, frame, model = st.cfg, st.cmp, st.render, st.frame, st.model
+    if cfg.gain_reference_part is not None and not 0 <= cfg.gain_reference_part < st.n:
+        raise ModelError(f"gain_reference_part {cfg.gain_reference_part} is not a part of '{model.name}'")
+    base = cmp.agreeing & (cmp.judged_part_id >= 0) & ~cmp.nearer & ~cmp.farther
+    if not base.any():
+        return
+    ys, xs = np.nonzero(render.mask)
+    win = (slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1))
+    normals = surface_normals(render.depth_mm[win], frame.intrinsics, offset=(int(ys.min()), int(xs.min())))
+    cofacing, _ = cofacing_mask(normals, base[win], cfg.color_normal_tolerance_deg)
+    meas, fit, measured = _measure(st, win, cofacing)
     tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor, [m[0] for m in measured.values()])
-    best_of: dict[int, int] = {}
-    base_tol = tol
     light: LightFit | None = None  # the frame's light, fitted once when a part's colour fails
     light_tried = False
+    if st.occluder is not None and any(m[0] > max(tol, st.colour_tolerances.get(p, 0.0)) for p, m in measured.items()):
+        light_tried = True
+        light = frame_light(st, win, normals, base[win], st.occluder)
+        if light is not None:
+            # shadows bend the one shading gain (half the parts lit, half not): measured again on the lit pixels
+            # only, the parts with too few of them keeping their colour over all (the shadow test judges them)
+            lit = cofacing & lit_pixels(st, win, light)
+            meas2, fit2, measured2 = _measure(st, win, lit, fallback=meas)
+            if fit2.residual < fit.residual:
+                for p in measured2:
+                    st.evidence[p].update(color_on_lit_pixels=bool(meas2.pixels[p] != meas.pixels[p]),
+                                          frame_light=light.to_dict())
+                meas, fit, measured = meas2, fit2, measured2
+                tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor,
+                                        [m[0] for m in measured.values()])
+    best_of: dict[int, int] = {}
+    base_tol = tol
     for p, (de_own, de_other) in measured.items():
         part = model.parts[p]
         tol = max(base_tol, st.colour_tolerances.get(p, 0.0))

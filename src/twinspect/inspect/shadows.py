@@ -18,7 +18,7 @@ from twinspect.core.geometry import backproject_pixels
 from twinspect.core.stats import median_columns
 from twinspect.inspect.judging import JudgeState
 
-__all__ = ["Occluder", "frame_light", "shadow_delta_e"]
+__all__ = ["Occluder", "frame_light", "lit_pixels", "shadow_delta_e"]
 
 # ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -58,6 +58,16 @@ def frame_light(st: JudgeState, win: tuple[slice, slice], normals: np.ndarray, a
     pts = backproject_pixels(st.render.depth_mm, st.frame.intrinsics, gy[fin], gx[fin])
     light = fit_light(ratio[fin], normals[ys[fin], xs[fin]], pts, occluded)
     return light if light is not None and light.shows_shadows() else None
+
+
+def lit_pixels(st: JudgeState, win: tuple[slice, slice], light: LightFit) -> np.ndarray:
+    """(h, w) bool over the window ``win``: twin pixels brighter than midway (geometric mean) between the frame's
+    shadow and lit levels (:class:`~twinspect.compare.light.LightFit`)."""
+    space = st.cfg.color_space
+    f, a = st.frame.rgb[win], st.render.rgb[win]
+    ratio = shading_ratio(to_space(f.reshape(-1, 3), space), to_space(a.reshape(-1, 3), space)).reshape(f.shape[:2])
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * max(light.lit_level, 0.0)))
 
 
 def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,

@@ -24,6 +24,7 @@ __all__ = [
     "check_box",
     "box_mask",
     "grow_box",
+    "tangent_basis",
 ]
 
 
@@ -409,3 +410,12 @@ def ring_mask(box: tuple[int, int, int, int], shape: tuple[int, int], margin_px:
     m[max(y0 - margin_px, 0):min(y1 + margin_px, h), max(x0 - margin_px, 0):min(x1 + margin_px, w)] = True
     m[y0:y1, x0:x1] = False
     return m
+
+
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane normal to each row of ``n`` (n, 3)."""
+    n = np.atleast_2d(np.asarray(n, np.float64))
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(n, t1)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from collections.abc import Callable, Iterable, Iterator, Sized
+from collections.abc import Iterable, Iterator, Sized
 from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
@@ -20,16 +20,14 @@ from twinspect.core.errors import FrameError, RegistrationError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
+from twinspect.inspect.aids import JudgingAids
 from twinspect.inspect.config import InspectConfig
 from twinspect.inspect.result import InspectionResult
 from twinspect.inspect.verdicts import PartVerdict, judge_parts
 from twinspect.render.base import Render
 
 if TYPE_CHECKING:
-    import numpy as np
-
     from twinspect.compare.comparison import Comparison
-    from twinspect.compare.light import ShadowCaster
     from twinspect.core.typed import Box
     from twinspect.detect.base import Detection, Detector
     from twinspect.detect.clutter import ClutterDetector
@@ -84,13 +82,9 @@ class Inspector:
         self.config = config or InspectConfig()
         self.station = station
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
-        self._swap_renderers: dict[tuple[int, int], Renderer] = {}  # twins with another part's shape in a place
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
         self._clutter: ClutterDetector | None = None
-        self._shadows: ShadowCaster | None = None  # the colour rule's shadow rays (built on first use)
-        self._reach_mm: list[float] | None = None  # per part, half the way to the nearest part of its type
-        self._up: np.ndarray | None = None  # the assembly's up in its frame (the swap check's dropped reading)
-        self._placements: dict = {}  # the swap check's placements of one part's shape in another's place
+        self._aids = JudgingAids(model, self.config, self.search_model)  # what the verdict rules ask for
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -107,9 +101,7 @@ class Inspector:
         if self._search is not None and self._search[1] is not self.renderer:
             self._search[1].close()
         self._search = None
-        for r in self._swap_renderers.values():
-            r.close()
-        self._swap_renderers.clear()
+        self._aids.close()
 
     def __enter__(self) -> Inspector:
         return self
@@ -353,19 +345,10 @@ class Inspector:
                           if (st := self.station.parts.get(p.name)) is not None and st.delta_e_own is not None}
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
                                local_fits=fits, observed=observed, colour_tolerances=colour_tol,
-                               refit=self._refitter(frame, pose, render, sensor), occluder=self._occluder(pose))
+                               refit=self._aids.refitter(frame, pose, render, sensor),
+                               occluder=self._aids.occluder(pose))
         if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
-            from twinspect.inspect.swaps import resolve_swaps
-
-            if self._up is None:
-                from twinspect.inspect.placing import resting_up
-
-                self._up = resting_up(self.model)
-            # the swapped twins from the search model's lighter copy: depth agreement at twice the threshold does
-            # not need the dense mesh, and each twin is a render of its own
-            verdicts = resolve_swaps(frame, self.search_model()[0], pose, render, comparison, verdicts,
-                                     self.config.renderer, self.config.swaps, self._swap_renderers, self._up,
-                                     self._placements)
+            verdicts = self._aids.resolve_swaps(frame, pose, render, comparison, verdicts)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin
 
@@ -379,31 +362,6 @@ class Inspector:
             floor = max(floor, self.config.compare.noise_k * sensor.noise_at(float(median(render.depth_mm[twin]))))
         thresholds = self.station.thresholds_mm(names, self.config.compare.noise_k, floor)
         return self.station.biased(render, names), thresholds
-
-    def _occluder(self, pose: Pose) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        """Shadow rays against the twin at ``pose`` (on the search model's lighter copy; the scene is built on
-        first use)."""
-
-        def occluded(points_cam: np.ndarray, direction_cam: np.ndarray) -> np.ndarray:
-            if self._shadows is None:
-                from twinspect.compare.light import ShadowCaster
-
-                self._shadows = ShadowCaster(self.search_model()[0])
-            return self._shadows.occluded(points_cam, direction_cam, pose)
-
-        return occluded
-
-    def _refitter(self, frame: RGBDFrame, pose: Pose, render: Render, sensor: SensorModel | None
-                  ) -> Callable[[int], LocalFit | None] | None:
-        """A local best-fit of one part on demand, bounded by the position rule's search distance."""
-        if sensor is None:
-            return None
-        from twinspect.pose.local import part_reach_mm, search_refitter
-
-        if self._reach_mm is None:
-            self._reach_mm = part_reach_mm(self.model)
-        return search_refitter(frame, self.model, render, pose, sensor, self.config.icp, self.config.local,
-                               self.config.verdicts.position_search_mm, self._reach_mm)
 
     def _local_fits(self, frame: RGBDFrame, pose: Pose, nominal: Render, sensor: SensorModel
                     ) -> tuple[Render, list[LocalFit], Render | None, TwinModel]:

@@ -9,8 +9,8 @@ A part of the wrong type put in a place stands there in one of two ways, dependi
   or on the place's floor: an object in another object's pocket of a kitting tray, on the rim where it does not
   fit.
 
-The assembly's up is the normal of the face it rests on (:func:`resting_up`: trimesh's stable poses of its
-convex hull), a property of the CAD, not of the frame.
+The assembly's up is the normal of the face it rests on (:func:`~twinspect.cad.resting.resting_up`, the rule the
+generator lays it down by), a property of the CAD, not of the frame.
 """
 
 from __future__ import annotations
@@ -20,30 +20,13 @@ from collections.abc import Iterable
 import numpy as np
 
 from twinspect.cad.model import TwinModel
+from twinspect.cad.resting import resting_up
+from twinspect.core.geometry import tangent_basis
 
 __all__ = ["resting_up", "mounted", "dropped"]
 
 # vertices cast down per dropped part (evenly chosen)
 _MAX_DROP_RAYS = 1500
-
-
-def resting_up(model: TwinModel) -> np.ndarray:
-    """(3,) unit vector: the assembly's up in its own frame (its most probable stable pose's; +z when it has none
-    or stands as drawn)."""
-    import trimesh
-
-    try:
-        hull = trimesh.PointCloud(np.asarray(model.vertices_mm, np.float64)).convex_hull
-        poses, _ = trimesh.poses.compute_stable_poses(hull)
-    except Exception:  # a flat or degenerate hull has no stable pose: keep the drawn z
-        return np.array([0.0, 0.0, 1.0])
-    for T in poses:
-        if float(np.asarray(T)[2, 2]) > 0.999:  # the drawn z stays up
-            return np.array([0.0, 0.0, 1.0])
-    if len(poses) == 0:
-        return np.array([0.0, 0.0, 1.0])
-    R = np.asarray(poses[0])[:3, :3]
-    return R.T @ np.array([0.0, 0.0, 1.0])
 
 
 def mounted(model: TwinModel, part: int, other: int) -> np.ndarray | None:
@@ -55,12 +38,10 @@ def mounted(model: TwinModel, part: int, other: int) -> np.ndarray | None:
 
 
 def _basis(up: np.ndarray) -> np.ndarray:
-    """(3, 3) rows: two unit vectors across ``up`` and ``up``."""
+    """(3, 3) rows: two unit vectors across ``up`` (:func:`~twinspect.core.geometry.tangent_basis`) and ``up``."""
     u = np.asarray(up, np.float64) / np.linalg.norm(up)
-    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(u, a)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(u, e1), u])
+    e1, e2 = tangent_basis(u)
+    return np.stack([e1[0], e2[0], u])
 
 
 def _part_vertices(model: TwinModel, part: int) -> np.ndarray:

@@ -95,22 +95,12 @@ def _centre_of_mass(parts: list[SynthPart], pts: np.ndarray) -> np.ndarray:
 
 
 def resting_pose(parts: list[SynthPart]) -> tuple[np.ndarray, str]:
-    """(3, 3) rotation that lays the assembly on a stable face, and how it was chosen."""
-    import trimesh
+    """(3, 3) rotation that lays the assembly on a stable face, and how it was chosen
+    (:func:`~twinspect.cad.resting.resting_rotation`)."""
+    from twinspect.cad.resting import resting_rotation
 
     pts = _all_points(parts)
-    hull = trimesh.PointCloud(pts).convex_hull
-    com = _centre_of_mass(parts, pts)
-    try:
-        poses, prob = trimesh.poses.compute_stable_poses(hull, center_mass=com)
-    except Exception:  # degenerate hulls (flat parts) have no stable poses; keep the frame
-        return np.eye(3), "as drawn (no stable pose found)"
-    for T in poses:
-        if float(np.asarray(T)[2, 2]) > 0.999:  # the drawn z stays up: stands as drawn
-            return np.eye(3), "as drawn (a stable pose)"
-    if len(poses) == 0:
-        return np.eye(3), "as drawn (no stable pose found)"
-    return np.asarray(poses[0])[:3, :3], f"most probable stable pose (p = {float(prob[0]):.2f})"
+    return resting_rotation(pts, _centre_of_mass(parts, pts))
 
 
 def _fit_distance(diameter: float, sensor: SensorConfig, intr: CameraIntrinsics) -> tuple[float, float]:

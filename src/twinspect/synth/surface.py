@@ -11,21 +11,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from twinspect.core.geometry import tangent_basis
+
 if TYPE_CHECKING:
     from twinspect.synth.parts import SynthPart
 
 __all__ = ["PartRays", "tangent_basis", "visible_samples", "fits", "symmetry_error_mm", "ring"]
 
 VISIBLE_COS = 0.5
-
-
-def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors spanning the plane normal to each row of ``n`` (n, 3)."""
-    n = np.atleast_2d(np.asarray(n, np.float64))
-    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t1 = np.cross(n, a)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(n, t1)
 
 
 class PartRays:

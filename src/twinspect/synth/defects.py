@@ -29,7 +29,9 @@ __all__ = ["frame_matrix", "blob_tolerance_mm", "add_blob", "cut_groove", "inter
            "shift_by", "move_part", "placement_into", "fit_mm3", "BLOB_RADIUS_FACTOR"]
 
 BLOB_RADIUS_FACTOR = 0.75
-LIFTS_MM = (0.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # half-diagonal of the largest blob footprint per cube-root of its volume
+LIFTS_MM = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # first steps of the search for where a lifted part rests
+REST_STEP_MM = 0.25  # how exactly a lifted part rests on what is below it
+TOUCH_MM3 = 1.0  # interference of a part that rests on another (meshes touching, not sunk into each other)
 
 
 def frame_matrix(origin: np.ndarray, normal: np.ndarray, yaw: float) -> np.ndarray:
@@ -189,14 +191,53 @@ def move_part(parts: list[SynthPart], i: int, d: dict, up: np.ndarray, lo_mm: fl
     return best[1], best[2]
 
 
+def _rest_lift(src: SynthPart, T: np.ndarray, up: np.ndarray, others: list[SynthPart], allowed: float
+               ) -> tuple[float, float]:
+    """The lift (mm, along ``up``) at which ``src`` placed by ``T`` rests among ``others``, and its interference
+    (mm^3); the least interfering lift where it rests nowhere.
+
+    Unlifted where it fits there (interference at most ``allowed``). Otherwise lifts grow in steps
+    (:data:`LIFTS_MM`, then doubling) up to where ``src`` clears every other part from above; between the last
+    step that collides and the first that only touches (:data:`TOUCH_MM3`), bisection to :data:`REST_STEP_MM`:
+    the part rests on what is below it, not a step above it nor sunk into it."""
+    def extra(lift: float) -> float:
+        return interference_mm3(src.transformed(shift_by(up * lift) @ T).solid, others)
+
+    e0 = extra(0.0)
+    if e0 <= allowed:
+        return 0.0, e0
+    hs = np.asarray(src.vertices, np.float64) @ T[:3, :3].T @ up + float(T[:3, 3] @ up)
+    tops = [float(np.max(np.asarray(o.vertices, np.float64) @ up)) for o in others if o.present]
+    clear = max(0.0, max(tops, default=0.0) - float(hs.min())) + 1.0
+    steps = [x for x in LIFTS_MM[1:] if x < clear]
+    while steps and steps[-1] * 2 < clear:
+        steps.append(steps[-1] * 2)
+    steps.append(clear)
+    best, prev = (e0, 0.0), 0.0
+    for lift in steps:
+        e = extra(lift)
+        if e < best[0] - 1e-6:
+            best = (e, lift)
+        if e <= TOUCH_MM3:
+            lo, hi, ehi = prev, lift, e
+            while hi - lo > REST_STEP_MM:
+                mid = 0.5 * (lo + hi)
+                em = extra(mid)
+                lo, hi, ehi = (lo, mid, em) if em <= TOUCH_MM3 else (mid, hi, ehi)
+            return hi, ehi
+        prev = lift
+    return best[1], best[0]
+
+
 def placement_into(src: SynthPart, dst: SynthPart, up: np.ndarray, others: list[SynthPart]
                    ) -> tuple[np.ndarray, float]:
     """4x4 that puts ``src``'s geometry in ``dst``'s place, and the interference (mm^3) with ``others``.
 
     Two readings of "in its place" are tried and the one that collides less with the rest is kept: ``src`` in
     ``dst``'s own frame (CAD parts drawn in a shared mounting frame), or ``src`` as it is, slid so that its
-    footprint centre and its lowest point match ``dst``'s (parts drawn in arbitrary frames), lifted by up to
-    40 mm when it does not fit down there (a wrong object laid on a pocket too small for it rests on the rim).
+    footprint centre and its lowest point match ``dst``'s (parts drawn in arbitrary frames), lifted where it does
+    not fit down there until it rests on what is below it (a wrong object laid on a pocket too small for it rests
+    on the rim, a bolt too thick for a hole stands on it): :func:`_rest_lift`.
     """
     mount = dst.pose @ np.linalg.inv(src.pose)
     vs, vd = np.asarray(src.vertices), np.asarray(dst.vertices)
@@ -207,14 +248,9 @@ def placement_into(src: SynthPart, dst: SynthPart, up: np.ndarray, others: list[
     cd = np.array([(pd[:, 0].min() + pd[:, 0].max()) / 2, (pd[:, 1].min() + pd[:, 1].max()) / 2, pd[:, 2].min()])
     slide = shift_by(basis.T @ (cd - cs))
     vol = src.solid.volume() if src.solid is not None else 0.0
-    best: tuple[float, np.ndarray] | None = None
-    for T in (mount, slide):
-        for lift in LIFTS_MM if T is slide else (0.0,):  # too big for the place: it rests on what is there
-            TT = shift_by(up * lift) @ T
-            extra = interference_mm3(src.transformed(TT).solid, others)
-            if best is None or extra < best[0] - 1e-6:
-                best = (extra, TT)
-            if extra <= fit_mm3(vol):
-                break
-    assert best is not None
-    return best[1], best[0]
+    allowed = fit_mm3(vol)
+    extra = interference_mm3(src.transformed(mount).solid, others)
+    lift, extra_slid = _rest_lift(src, slide, up, others, allowed)
+    if extra_slid < extra - 1e-6:
+        return shift_by(up * lift) @ slide, extra_slid
+    return mount, extra

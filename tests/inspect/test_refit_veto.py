@@ -170,3 +170,30 @@ def test_a_far_refit_counts_only_where_the_part_stands_out_at_its_new_place(mode
                      refit=lambda p: _shift(12.0, (0.0, 12.0, 0.0)))
     assert vs[MOVED].evidence["refit_new_nearer"] < 0.3
     assert "measured to" not in vs[MOVED].evidence["reason"]
+
+
+
+def test_the_vacated_strip_keeps_a_real_shift_whatever_the_refit_reads(model, twin):
+    """A refit that reads 1.5 mm but not "in place" is asked to show the motion in the frame: a part moved by more
+    than the unjudged edge band vacates a strip of its place, at least half a pixel wide along its least width.
+    Moved 1.5 and 6 mm, the coils do (1 px and 10 px), and stay ``position``."""
+    def lying(p):
+        return _fit(p, 1.5)
+
+    for shift, least_px in ((1.5, 1.0), (6.0, 8.0)):
+        frame = scenes.simulate_frame(scenes.scene_model(Mods(radial_shift_mm={5: shift})), np.random.default_rng(13))
+        vs = judge_parts(twin, frame, model, sensor=measure_sensor(frame), refit=lying)
+        assert _defects(vs) == {MOVED: "position"}, (shift, vs[MOVED].evidence["reason"])
+        assert vs[MOVED].evidence["vacated_strip_px"] >= least_px
+
+
+def test_the_least_width_of_a_mask():
+    from twinspect.inspect.logical import _least_width_px
+
+    m = np.zeros((200, 200), bool)
+    m[50:70, 20:180] = True  # 20 x 160 px
+    assert _least_width_px(m) == pytest.approx(20.0, abs=1.0)
+    yy, xx = np.mgrid[:200, :200]
+    tilted = np.abs((xx - 100) * 0.6 + (yy - 100) * 0.8) <= 12  # a band 24 px wide, at 53 deg
+    tilted &= np.hypot(xx - 100, yy - 100) < 90
+    assert _least_width_px(tilted) == pytest.approx(25.0, abs=2.0)

@@ -111,3 +111,40 @@ def test_an_emptied_place_is_not_explained_by_a_smaller_shape():
     v = res.verdicts[FLAT]
     assert v.verdict == "existence", v.evidence["reason"]
     assert [w.verdict for i, w in enumerate(res.verdicts) if i != FLAT] == ["ok"] * (len(res.verdicts) - 1)
+
+
+def _bolts() -> TwinModel:
+    """A plate with two thick pegs and two thinner ones (another type, another colour), each in its own frame."""
+    spec = [("plate", "plate", box_part((200, 150, 10), (0, 0, 5)), (0, 0, 5), (120, 120, 125)),
+            ("thick_0", "thick", _cylinder(12.0, 20.0, (0, 0, 0)), (-50, -30, 20), (40, 40, 45)),
+            ("thick_1", "thick", _cylinder(12.0, 20.0, (0, 0, 0)), (-50, 30, 20), (40, 40, 45)),
+            ("thin_0", "thin", _cylinder(11.4, 20.0, (0, 0, 0)), (50, -30, 20), (200, 190, 120)),
+            ("thin_1", "thin", _cylinder(11.4, 20.0, (0, 0, 0)), (50, 30, 20), (200, 190, 120))]
+    items = []
+    for i, (name, typ, (v, f), centre, col) in enumerate(spec):
+        frame = tuple(tuple(float(x) for x in row) for row in Pose(np.eye(3), centre).matrix)
+        items.append((Part(i, name, typ, col, None if i == 0 else Tolerance(2.0, 5.0), frame),
+                      np.asarray(v) + np.asarray(centre, float), f, np.tile(col, (len(v), 1))))
+    return TwinModel.merge(items, "pegs")
+
+
+def test_a_thinner_part_of_another_type_in_a_place_is_type_by_its_colour_and_shape():
+    """A thin peg (its own colour) stands in a thick one's place: its top is where the thick one's would be and
+    the rim it leaves is narrower than the frame resolves, so the depth agrees; the colour is the thin type's.
+    That is ``type`` with the partner named, not ``color``. The pegs' areas are told apart (5 %), as a bolt's
+    hidden shank tells an M8 from an M10, so the colour-only swap of equal shapes does not apply."""
+    from twinspect.inspect import InspectConfig
+    from twinspect.inspect.config import VerdictConfig
+    from twinspect.inspect.placing import mounted
+
+    nominal = _bolts()
+    seen = nominal.with_parts_placed({1: (3, mounted(nominal, 1, 3))})
+    with SceneSimulator(seen) as sim:
+        sc = sim.scene(3, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    with Inspector(nominal, InspectConfig(verdicts=VerdictConfig(type_area_tolerance=0.05))) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    v = res.verdicts[1]
+    assert v.verdict == "type", [(w.part_name, w.verdict, w.evidence.get("reason")) for w in res.verdicts]
+    assert v.evidence["swapped_with"] in ("thin_0", "thin_1"), v.evidence["reason"]
+    assert "colour and shape" in v.evidence["reason"]
+    assert [w.verdict for i, w in enumerate(res.verdicts) if i != 1] == ["ok"] * 4

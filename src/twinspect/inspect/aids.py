@@ -87,8 +87,10 @@ class JudgingAids:
     def resolve_swaps(self, frame: RGBDFrame, pose: Pose, render: Render, comparison: Comparison,
                       verdicts: list[PartVerdict]) -> list[PartVerdict]:
         """:func:`~twinspect.inspect.swaps.resolve_swaps` with this assembly's up, placements and twins."""
-        from twinspect.inspect.swaps import resolve_swaps
+        from twinspect.inspect.swaps import may_hold_swaps, resolve_swaps
 
+        if not may_hold_swaps(verdicts):
+            return verdicts
         if self._up is None:
             from twinspect.inspect.placing import resting_up
 

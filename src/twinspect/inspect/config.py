@@ -169,17 +169,22 @@ class SwapConfig:
         within this factor of the part's (a base plate never stands where a bracket goes; without this, the
         plate's shape put in a missing bracket's place "explains" the plate surface the gap reveals). 0 tries
         every part.
+    max_trade_size_ratio : float
+        The same for two parts tried as a trade (each in the other's place): a wrong object laid over a small
+        one's pocket may be larger than one a fitter could mistake for it. 0 tries every pair.
     """
 
     min_agreement: float = 0.7
     min_gain: float = 0.2
     max_size_ratio: float = 2.0
+    max_trade_size_ratio: float = 3.0
 
     def __post_init__(self) -> None:
         check_fractions(self, "min_agreement", "min_gain")
-        check_non_negative(self, "max_size_ratio")
-        if 0 < self.max_size_ratio < 1:
-            raise ConfigError(f"SwapConfig.max_size_ratio must be 0 (off) or >= 1, got {self.max_size_ratio}")
+        check_non_negative(self, "max_size_ratio", "max_trade_size_ratio")
+        for name in ("max_size_ratio", "max_trade_size_ratio"):
+            if 0 < getattr(self, name) < 1:
+                raise ConfigError(f"SwapConfig.{name} must be 0 (off) or >= 1, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)

@@ -126,18 +126,56 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
     st.explained |= mask
 
 
-def _in_place(st: JudgeState, p: int, evidence: dict[str, Any]) -> bool:
+# a motion whose vacated strip (farther pixels over the part's least width) is narrower than this (px) is not
+# proven: half a pixel, as the refit's own veto asks for less than half the offset the frame resolves
+_MIN_STRIP_PX = 0.5
+
+
+def _in_place(st: JudgeState, p: int, evidence: dict[str, Any], exp: np.ndarray, n_far: int) -> bool:
     """Whether a local best-fit of part ``p`` (when the pipeline offers one) finds it where the twin has it: its
     surface matched, moved by less than half the offset the frame resolves and turned by less than what moves its
     rim by that much. Then the farther and nearer pixels around it are someone else's (a neighbour's displaced
     copy, its extra material), not a displacement; the fit's figures go into the evidence either way.
 
     The refit underestimates a lateral shift that only the part's silhouette holds (a flat top whose walls along
-    the shift are hidden: 6 mm reads about 3 on the test motor), hence the margin of half the resolved offset."""
+    the shift are hidden: 6 mm reads about 3 on the test motor), hence the margin of half the resolved offset.
+    It overestimates one where the assembly's pose is off by a millimetre or so (it takes up the pose's error),
+    so the farther pixels are asked too: a part moved by more than the edge band the comparison does not judge
+    vacates a strip of its place (``exp``) along its least width. Farther pixels that do not fill half a pixel
+    of such a strip (:data:`_MIN_STRIP_PX`) are not a motion (a pose error's sliver along the outline, noise),
+    whatever the refit reads: 0.1 px on a shaft line's housing with the assembly 1.3 mm off, 0.9 px on a coil
+    turned 14 deg in place on a simulated Kinect."""
     fit, lim = _refit(st, p, evidence), st.limits[p]
     if fit is None or lim is None:
         return False
-    return fit.offset_mm < 0.5 * lim.offset_mm and fit.rotation_deg < _least_turn_deg(st, p)
+    least_turn = _least_turn_deg(st, p)
+    if fit.offset_mm < 0.5 * lim.offset_mm and fit.rotation_deg < least_turn:
+        return True
+    strip_px = n_far / max(_least_width_px(exp), 1.0)
+    evidence.update(vacated_strip_px=round(strip_px, 2))
+    return strip_px < _MIN_STRIP_PX
+
+
+def _least_width_px(mask: np.ndarray) -> float:
+    """The least width (px) of ``mask``'s convex hull over all directions (rotating calipers)."""
+    import cv2
+
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 3:
+        return float(len(xs))
+    hull = cv2.convexHull(np.stack([xs, ys], 1).astype(np.int32)).reshape(-1, 2).astype(np.float64)
+    if len(hull) < 3:
+        return 1.0
+    best = np.inf
+    for i in range(len(hull)):
+        a, b = hull[i], hull[(i + 1) % len(hull)]
+        e = b - a
+        n = np.hypot(*e)
+        if n == 0:
+            continue
+        d = np.abs((hull[:, 0] - a[0]) * e[1] - (hull[:, 1] - a[1]) * e[0]) / n
+        best = min(best, float(d.max()))
+    return best + 1.0 if np.isfinite(best) else 1.0
 
 
 def _refit(st: JudgeState, p: int, evidence: dict[str, Any]) -> LocalFit | None:
@@ -306,7 +344,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         moved = min_near <= n_near <= cfg.position_max_near_ratio * n_far
         wide = not moved and far_frac < cfg.existence_min_far_fraction and st.width_mm(far, p) > \
             cfg.crack_max_width_mm and far_frac >= _least_vacated_fraction(st, p, exp)
-        if (moved or wide) and _in_place(st, p, common):
+        if (moved or wide) and _in_place(st, p, common, exp, n_far):
             continue
         if moved:
             # where it should be and where it is (as the ground truth of a position defect), the blind band
@@ -397,6 +435,25 @@ def _measure(st: JudgeState, win: tuple[slice, slice], mask: np.ndarray, fallbac
     return meas, fit, measured
 
 
+def _other_shape_colour(st: JudgeState, fit: ShadingFit, meas: PartColors, p: int, de_own: float, tol: float
+                        ) -> tuple[str, float] | None:
+    """The type (of another shape: not interchangeable) whose colour part ``p`` shows, as a ``type`` by colour
+    would need it (within ``tol`` and at most ``type_match_ratio`` of its ΔE from its own), and that ΔE."""
+    own = st.model.parts[p].type
+    reps: dict[str, int] = {}
+    for q, part in enumerate(st.model.parts):
+        if part.type != own:
+            reps.setdefault(part.type, q)
+    if not reps:
+        return None
+    des = shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[list(reps.values())],
+                          st.cfg.color_lightness_weight)
+    k = int(np.argmin(des))
+    if des[k] <= tol and des[k] <= st.cfg.type_match_ratio * de_own:
+        return list(reps)[k], float(des[k])
+    return None
+
+
 def judge_colors(st: JudgeState) -> None:
     """``type`` / ``color``: the part's apparent albedo under the frame's fitted shading is not its own.
 
@@ -475,8 +532,13 @@ def judge_colors(st: JudgeState) -> None:
                       reason=f"colour matches {model.parts[best].name} (ΔE {de_other[best]:.1f}) not its own "
                              f"(ΔE {de_own:.1f})")
         else:
+            match = _other_shape_colour(st, fit, meas, p, de_own, tol)
+            said = (f"matches {match[0]}'s (ΔE {match[1]:.1f}), a part of another shape" if match is not None
+                    else "matches no other part")
+            if match is not None:  # the swap check tries that shape in its place (a trade)
+                st.evidence[p].update(color_matches_type=match[0], delta_e_color_match=match[1])
             st.decide(p, "color", ramp(de_own, tol, 3 * tol), st.expected[p],
-                      reason=f"colour ΔE {de_own:.1f} from its own (tolerance {tol:.1f}), matches no other part")
+                      reason=f"colour ΔE {de_own:.1f} from its own (tolerance {tol:.1f}), {said}")
     for p, q in best_of.items():
         if best_of.get(q) == p:  # each shows the other's colour: a swap
             verdict, score, mask, extra = st.verdict[p]

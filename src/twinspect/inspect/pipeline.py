@@ -347,8 +347,7 @@ class Inspector:
                                local_fits=fits, observed=observed, colour_tolerances=colour_tol,
                                refit=self._aids.refitter(frame, pose, render, sensor),
                                occluder=self._aids.occluder(pose))
-        if any(v.verdict in ("existence", "position", "deformation", "crack") for v in verdicts):
-            verdicts = self._aids.resolve_swaps(frame, pose, render, comparison, verdicts)
+        verdicts = self._aids.resolve_swaps(frame, pose, render, comparison, verdicts)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin
 

@@ -5,14 +5,18 @@ two shapes differ (two parts of the same shape are told apart by colour, :func:`
 judge_colors`). For every part judged so, each other part type is tried in its place
 (:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered) when a fitter could mistake it for the part (every
 sorted extent within ``SwapConfig.max_size_ratio``); when one explains the depth there clearly better than the
-part itself, the verdict becomes ``type`` with the partner named. Two parts that traded places are tried
-together (:func:`_resolve_trades`): the larger one hides the smaller one's place, which no single shape explains.
+part itself, the verdict becomes ``type`` with the partner named. A part judged ``color`` whose colour is that
+of a type of another shape (a thinner bolt in a thick one's hole passes the depth check) is tried with that
+type's shape: where it explains the place as well as the part's own, it is ``type``. Two parts that traded
+places are tried together (:func:`_resolve_trades`): the larger one hides the smaller one's place, which no
+single shape explains; each may be mounted or dropped in the other's place.
 """
 
 from __future__ import annotations
 
 from collections.abc import MutableMapping
 from dataclasses import replace
+from itertools import product
 from types import MappingProxyType
 
 import numpy as np
@@ -26,7 +30,7 @@ from twinspect.inspect.config import SwapConfig
 from twinspect.inspect.verdicts import PartVerdict
 from twinspect.render.base import Render, Renderer, create_renderer
 
-__all__ = ["resolve_swaps"]
+__all__ = ["may_hold_swaps", "resolve_swaps"]
 
 _GEOMETRIC = ("existence", "position", "deformation", "crack")
 _MAX_CACHED = 16
@@ -58,6 +62,12 @@ def _comparable(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...
     return comparable_extents(np.subtract(a[1][3:], a[1][:3]), np.subtract(b[1][3:], b[1][:3]), ratio)
 
 
+def _size_ratio(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...]]) -> float:
+    """The largest ratio between two shapes' (:func:`_shape_key`) sorted extents."""
+    ea, eb = np.sort(np.subtract(a[1][3:], a[1][:3])), np.sort(np.subtract(b[1][3:], b[1][:3]))
+    return float(np.max(np.maximum(ea, eb) / np.maximum(np.minimum(ea, eb), 1e-6)))
+
+
 def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float
                ) -> float:
     m = region & usable
@@ -66,6 +76,13 @@ def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: 
         return 0.0
     ok = (depth[m] > 0) & (np.abs(frame.depth_mm[m] - depth[m]) < tol_mm)
     return float(np.count_nonzero(ok) / n)
+
+
+def may_hold_swaps(verdicts: list[PartVerdict]) -> bool:
+    """Whether :func:`resolve_swaps` has anything to try: a part missing, moved or deformed, one showing another
+    shape's colour, or two hidden places (a large part put on a small one's place hides both)."""
+    return (any(v.verdict in _GEOMETRIC or (v.verdict == "color" and "color_matches_type" in v.evidence)
+                for v in verdicts) or sum(v.verdict == "unknown" for v in verdicts) >= 2)
 
 
 def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
@@ -97,8 +114,7 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
         the model alone (computed per call when None).
     """
     cfg = config or SwapConfig()
-    cands = [v for v in verdicts if v.verdict in _GEOMETRIC]
-    if not cands or len(model.parts) < 2:
+    if len(model.parts) < 2 or not may_hold_swaps(verdicts):
         return verdicts
     if up is None:
         from twinspect.inspect.placing import resting_up
@@ -109,14 +125,12 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
     out = list(verdicts)
     shapes = [_shape_key(model, q) for q in range(len(model.parts))]
     n = len(model.parts)
-    for v in cands:
-        p = v.part_index
+
+    def best_other(p: int, others: list[int]) -> tuple[float, float, int] | None:
+        """(agreement swapped, agreement own, q) of the shape of ``others`` that explains ``p``'s place best."""
         own_region = render.part_id == p
         best: tuple[float, float, int] | None = None
-        for q in range(n):
-            if (q == p or model.parts[q].type == model.parts[p].type or shapes[q] == shapes[p]
-                    or not _comparable(shapes[p], shapes[q], cfg.max_size_ratio)):
-                continue  # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
+        for q in others:
             readings = _readings(model, p, q, up, (), placements)
             for k, T in enumerate(readings):
                 dropped_reading = k == len(readings) - 1  # the last one; the mounted one first where there is one
@@ -139,16 +153,35 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
                 a_own = _agreement(frame, render.depth_mm, region, usable, tol)
                 if best is None or a_swap - a_own > best[0] - best[1]:
                     best = (a_swap, a_own, q)
+        return best
+
+    def swappable(p: int, q: int) -> bool:
+        # the same shape changes nothing the depth can see (colour tells those); no plate for a bolt
+        return (q != p and model.parts[q].type != model.parts[p].type and shapes[q] != shapes[p]
+                and _comparable(shapes[p], shapes[q], cfg.max_size_ratio))
+
+    for v in verdicts:
+        p = v.part_index
+        painted = v.evidence.get("color_matches_type") if v.verdict == "color" else None
+        if v.verdict not in _GEOMETRIC and painted is None:
+            continue
+        best = best_other(p, [q for q in range(n) if swappable(p, q)
+                              and (painted is None or model.parts[q].type == painted)])
         if best is None:
             continue
         a_swap, a_own, q = best
-        if a_swap >= cfg.min_agreement and a_swap - a_own >= cfg.min_gain:
+        # missing, moved or deformed: the other shape must explain the place clearly better; with that shape's
+        # colour, as well (a smaller part of that type stands in the place and passes the depth check there)
+        gain = cfg.min_gain if painted is None else 0.0
+        if a_swap >= cfg.min_agreement and a_swap - a_own >= gain:
             other = model.parts[q].name
+            how = "shape" if painted is None else "colour and shape"
             ev = {**v.evidence, "swapped_with": other, "agreement_swapped": a_swap, "agreement_own": a_own,
-                  "reason": f"where {v.part_name} should stand the frame shows {other}'s shape (depth agrees on "
+                  "reason": f"where {v.part_name} should stand the frame shows {other}'s {how} (depth agrees on "
                             f"{a_swap:.0%} against {a_own:.0%} for its own)"}
             score = float(np.clip(0.5 + (a_swap - a_own), 0.0, 1.0))
-            out[p] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=own_region)
+            out[p] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev),
+                             mask=render.part_id == p)
     return _resolve_trades(frame, model, pose, render, comparison, out, backend, cfg, shapes, up, placements)
 
 
@@ -178,26 +211,43 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
     larger one's is hidden under what now stands there (``unknown``, its pixels taken for an occluder), so
     neither place alone is explained by one other shape. Each such pair is tried jointly, the twin with both
     traded (:meth:`~twinspect.cad.TwinModel.with_parts_geometry`), against every valid pixel of both places (the
-    "occluder" being what the trade explains); clearly better than the twin, both become ``type``."""
+    "occluder" being what the trade explains); clearly better than the twin, both become ``type``. A part whose
+    colour is another shape's (a smaller part of that type passes the depth check in its place) is tried with the
+    parts of that type."""
     n = len(model.parts)
     hidden = [v.verdict == "unknown" and _hidden(render, comparison, v.part_index) for v in verdicts]
     # geometric: missing, moved, deformed, or found to hold another shape just now (its own place may be the
     # other half of a trade)
     geometric = [v.verdict in _GEOMETRIC or (v.verdict == "type" and "agreement_swapped" in v.evidence)
                  for v in verdicts]
-    flagged = [g or h for g, h in zip(geometric, hidden, strict=True)]
-    tries = [(p, q) for p in range(n) for q in range(p + 1, n)
-             if flagged[p] and flagged[q] and (geometric[p] or geometric[q])
-             and model.parts[p].type != model.parts[q].type and shapes[p] != shapes[q]]
+    # painted: the colour of another shape's type where the part should stand (a smaller part of that type sits
+    # in its place and passes the depth check there); tried only with parts of that type
+    painted = [v.evidence.get("color_matches_type") if v.verdict == "color" else None for v in verdicts]
+    flagged = [g or h or c is not None for g, h, c in zip(geometric, hidden, painted, strict=True)]
+
+    def may_trade(p: int, q: int) -> bool:
+        tp, tq = model.parts[p].type, model.parts[q].type
+        return (flagged[p] and flagged[q] and tp != tq and shapes[p] != shapes[q]
+                and (geometric[p] or geometric[q] or painted[p] is not None or painted[q] is not None
+                     or (hidden[p] and hidden[q]))  # a large part put on a small one's place hides both
+                and painted[p] in (None, tq) and painted[q] in (None, tp)
+                and _comparable(shapes[p], shapes[q], cfg.max_trade_size_ratio))  # no plate for a bolt
+
+    strong = [g or c is not None for g, c in zip(geometric, painted, strict=True)]
+    # the number tried is bounded: pairs with evidence on both places first, then the ones closer in size
+    tries = sorted(((p, q) for p in range(n) for q in range(p + 1, n) if may_trade(p, q)),
+                   key=lambda pq: (-(int(strong[pq[0]]) + int(strong[pq[1]])), _size_ratio(shapes[pq[0]],
+                                                                                            shapes[pq[1]])))
     if not tries:
         return verdicts
     valid = frame.depth_mm > 0
     tol = 2.0 * float(comparison.depth_threshold_mm)
     best: tuple[float, float, int, int, Render] | None = None
     for p, q in tries[:_MAX_TRADES]:
-        # both mounted, or both dropped (each resting on the assembly without the other)
-        for pq, qp in zip(_readings(model, p, q, up, (q,), placements), _readings(model, q, p, up, (p,), placements),
-                          strict=False):
+        # each mounted or dropped (resting on the assembly without the other): a bearing fits a pulley's seat on
+        # the shaft, the pulley does not fit the bearing's and lies on the housing
+        for pq, qp in product(_readings(model, p, q, up, (q,), placements),
+                              _readings(model, q, p, up, (p,), placements)):
             with create_renderer(model.with_parts_placed({p: (q, pq), q: (p, qp)}), backend) as r:
                 rv = r.render(pose, frame.intrinsics)
             region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))

@@ -158,3 +158,21 @@ def test_beyond_the_local_search_moved_is_position_and_missing_is_existence(far)
     assert [w.verdict for i, w in enumerate(res.verdicts) if i != 2] == ["ok"] * 3
     assert gone.verdicts[2].verdict == "existence", gone.verdicts[2].evidence["reason"]
     assert [w.verdict for i, w in enumerate(gone.verdicts) if i != 2] == ["ok"] * 3
+
+
+def test_a_part_seen_nearer_is_refitted_from_where_it_would_be_lifted(scene):
+    """The refit's second start: a block standing 12 mm out of its seat is seen nearer on most of its pixels, and
+    the lift along the assembly's up that the depth implies is what it was lifted by."""
+    from twinspect.pose.local import _lift_mm
+    from twinspect.render.base import create_renderer
+    from twinspect.sensor.measure import measure_sensor
+
+    nominal, _ = scene
+    with SceneSimulator(_moved(nominal, 2, (0.0, 0.0, 12.0))) as sim:
+        sc = sim.scene(7, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    with create_renderer(nominal) as r:
+        twin = r.render(sc.pose_gt, sc.frame.intrinsics)
+    sensor = measure_sensor(sc.frame)
+    up = np.array([0.0, 0.0, 1.0])
+    assert _lift_mm(sc.frame, twin, sc.pose_gt, 2, sensor, up) == pytest.approx(12.0, abs=1.5)
+    assert _lift_mm(sc.frame, twin, sc.pose_gt, 1, sensor, up) is None  # in its seat: not nearer

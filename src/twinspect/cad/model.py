@@ -15,9 +15,12 @@ if TYPE_CHECKING:
 
     import trimesh
 
+    from twinspect.cad.symmetry import Spin
+
 __all__ = ["IgnoreBox", "Part", "Tolerance", "TwinModel", "UNIT_TO_MM"]
 
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "inch": 25.4}
+_SPIN_SAMPLES = 4000  # surface samples per part for its symmetry
 
 
 def _xyz(values: Sequence[float]) -> tuple[float, float, float]:
@@ -282,6 +285,33 @@ class TwinModel:
     def sample_points(self, n: int, seed: int = 0) -> np.ndarray:
         """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm."""
         return self.sample_surface(n, seed)[0]
+
+    @cached_property
+    def part_spins(self) -> tuple[Spin | None, ...]:
+        """Per part, its rotational symmetry (:func:`~twinspect.cad.symmetry.part_spin`: a bolt, a bearing, a
+        shaft), found in its geometry on first use; None for a part without one."""
+        from twinspect.cad.symmetry import part_spin
+
+        out: list[Spin | None] = []
+        for p in range(len(self.parts)):
+            sub = self.faces[self.face_part == p]
+            if not len(sub):
+                out.append(None)
+                continue
+            rng = np.random.default_rng(p)
+            tri = self.vertices_mm[sub].astype(np.float64)
+            area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+            if area.sum() <= 0:
+                out.append(None)
+                continue
+            idx = rng.choice(len(tri), size=_SPIN_SAMPLES, p=area / area.sum())
+            r1, r2 = rng.random((2, _SPIN_SAMPLES, 1))
+            sq = np.sqrt(r1)
+            t = tri[idx]
+            centre = (area[:, None] * tri.mean(1)).sum(0) / area.sum()
+            out.append(part_spin((1 - sq) * t[:, 0] + sq * (1 - r2) * t[:, 1] + sq * r2 * t[:, 2],
+                                 centre_mm=centre))
+        return tuple(out)
 
     @cached_property
     def vertex_part(self) -> np.ndarray:

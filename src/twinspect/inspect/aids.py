@@ -82,7 +82,15 @@ class JudgingAids:
             self._reach_mm = part_reach_mm(self.model)
         cfg = self.config
         return search_refitter(frame, self.model, render, pose, sensor, cfg.icp, cfg.local,
-                               cfg.verdicts.position_search_mm, self._reach_mm)
+                               cfg.verdicts.position_search_mm, self._reach_mm, self.up)
+
+    def up(self) -> np.ndarray:
+        """The assembly's up in its frame (:func:`~twinspect.cad.resting.resting_up`), found on first use."""
+        if self._up is None:
+            from twinspect.inspect.placing import resting_up
+
+            self._up = resting_up(self.model)
+        return self._up
 
     def resolve_swaps(self, frame: RGBDFrame, pose: Pose, render: Render, comparison: Comparison,
                       verdicts: list[PartVerdict]) -> list[PartVerdict]:
@@ -91,11 +99,7 @@ class JudgingAids:
 
         if not may_hold_swaps(verdicts):
             return verdicts
-        if self._up is None:
-            from twinspect.inspect.placing import resting_up
-
-            self._up = resting_up(self.model)
         # the swapped twins from the lighter copy: depth agreement at twice the threshold does not need the dense
         # mesh, and each twin is a render of its own
         return resolve_swaps(frame, self._search_model()[0], pose, render, comparison, verdicts,
-                             self.config.renderer, self.config.swaps, self._renderers, self._up, self._placements)
+                             self.config.renderer, self.config.swaps, self._renderers, self.up(), self._placements)

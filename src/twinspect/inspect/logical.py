@@ -112,8 +112,9 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
     seen = _moved_mask(st, p, g)
     if g.offset_mm > st.cfg.position_search_mm:
         # from the wider search: a part that is missing also matches some surface further off (a bolt's head
-        # sunk into the plate), but only a part that is there stands out of the twin where it went
-        new = seen & ~st.expected[p] & st.cmp.depth.valid & ~st.cmp.occluded
+        # sunk into the plate), but only a part that is there stands out of the twin where it went (over its own
+        # place too: a bolt lifted out of its hole is seen where it was, nearer)
+        new = seen & st.cmp.depth.valid & ~st.cmp.occluded
         stands = float(np.count_nonzero(new & st.cmp.nearer)) / max(int(np.count_nonzero(new)), 1)
         st.evidence[p].update(refit_new_nearer=round(stands, 3))
         if stands < _MOVED_MIN_NEARER:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from twinspect.cad.model import Tolerance, TwinModel
+from twinspect.cad.symmetry import reduce_spin
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
@@ -141,17 +142,20 @@ def _residual_spread(src: Source, R: np.ndarray, t: np.ndarray, target: ICPTarge
 
 def refit_part(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
                icp: ICPConfig | None = None, config: LocalFitConfig | None = None,
-               tolerance: Tolerance | None = None) -> LocalFit | None:
+               tolerance: Tolerance | None = None, start: np.ndarray | None = None) -> LocalFit | None:
     """The local best-fit of one part (:func:`fit_parts_locally`), with ``tolerance`` (else its own) bounding the
-    search; None when the part has neither or is not in view."""
+    search; None when the part has neither or is not in view. ``start``: a (4, 4) model-frame motion of the part
+    the fit starts from (its CAD place when None); offsets are measured from the CAD place either way."""
     tol = tolerance or model.parts[p].tolerance
     if tol is None:
         return None
-    return _fit_one(frame, model, render, pose, p, sensor, icp or ICPConfig(), config or LocalFitConfig(), tol)
+    return _fit_one(frame, model, render, pose, p, sensor, icp or ICPConfig(), config or LocalFitConfig(), tol,
+                    start)
 
 
 def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
-             icp: ICPConfig, config: LocalFitConfig, tol: Tolerance) -> LocalFit | None:
+             icp: ICPConfig, config: LocalFitConfig, tol: Tolerance, start: np.ndarray | None = None
+             ) -> LocalFit | None:
     intr = frame.intrinsics
     mine = render.part_id == p
     ys, xs = np.nonzero(mine)
@@ -179,7 +183,8 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     scales = (ICPScale(1.0, max(search_mm, floor), config.iterations),
               ICPScale(1.0, max(search_mm / 3.0, floor), config.iterations))
     cfg = replace(icp, scales=scales)
-    R, t = pose.R.copy(), pose.t_mm.copy()
+    first = pose if start is None else Pose.from_matrix(pose.matrix @ start)
+    R, t = first.R.copy(), first.t_mm.copy()
     for scale in scales:
         R, t, _, _ = icp_numpy(src, R, t, target, scale, cfg)
     # last, a kernel as wide as the part's own residual spread: a defect on the part (a dent, a blob) stands out
@@ -191,8 +196,10 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     fitness, rmse = fit_stats(src, R, t, target, scales[-1], cfg)
     delta = (pose.inverse() @ Pose(R, t)).matrix
     centre = src[0].mean(0)
-    offset = float(np.linalg.norm(delta[:3, :3] @ centre + delta[:3, 3] - centre))
-    rotation = _angle_deg(delta[:3, :3])
+    # a turn about the part's own axis of symmetry (a bolt, a bearing) puts its surface where it was: not counted
+    seen = reduce_spin(delta, model.part_spins[p])
+    offset = float(np.linalg.norm(seen[:3, :3] @ centre + seen[:3, 3] - centre))
+    rotation = _angle_deg(seen[:3, :3])
     reason = ""
     if fitness < config.min_fitness:
         reason = f"only {fitness:.0%} of its visible surface matches the depth"
@@ -260,11 +267,17 @@ def part_reach_mm(model: TwinModel) -> list[float]:
 
 
 def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,
-                    icp: ICPConfig, config: LocalFitConfig, search_mm: float, reach_mm: list[float]
-                    ) -> Callable[[int], LocalFit | None]:
+                    icp: ICPConfig, config: LocalFitConfig, search_mm: float, reach_mm: list[float],
+                    up: Callable[[], np.ndarray] | None = None) -> Callable[[int], LocalFit | None]:
     """``refit(part)``: :func:`refit_part` searching ``search_mm`` (and 10 deg times ``config.search_factor``);
     a fit that leaves that search by its offset is tried again as far as the assembly leaves room: twice the
-    search at most, and at most ``reach_mm[part]`` (:func:`part_reach_mm`: no identical neighbour to slide onto)."""
+    search at most, and at most ``reach_mm[part]`` (:func:`part_reach_mm`: no identical neighbour to slide onto).
+
+    With ``up`` (the assembly's up in the model frame, asked for when first needed), a part seen nearer than the
+    twin on most of its pixels is also fitted from where it would be lifted out of its seat along ``up`` by as
+    much as the depth says (a bolt standing out of its hole: from its seat the fit slides onto the plate around
+    it); the better of the two fits is kept: ok first, then standing out of the twin where it is seen (a flat
+    head also "fits" the plate it sank into), then fitness."""
     factor = config.search_factor
     bound = Tolerance(search_mm / factor, 10.0)
 
@@ -273,6 +286,72 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
         wide = min(2.0 * search_mm, reach_mm[p])
         if fit is not None and not fit.ok and fit.offset_mm > search_mm and wide > search_mm:
             fit = refit_part(frame, model, render, pose, p, sensor, icp, config, Tolerance(wide / factor, 10.0))
+        if fit is not None and up is not None:
+            u = np.asarray(up(), np.float64)
+            lift = _lift_mm(frame, render, pose, p, sensor, u)
+            if lift is not None and lift <= max(wide, search_mm):
+                start = np.eye(4)
+                start[:3, 3] = lift * u
+                bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
+                lifted = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, start)
+                if lifted is not None and _rank(frame, render, p, lifted) > _rank(frame, render, p, fit):
+                    fit = lifted
         return fit
 
     return refit
+
+
+_STANDS_OUT = 0.3  # share of a moved part's pixels that must stand out of the twin for a refit to be taken as seen
+
+
+def _lift_mm(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: SensorModel, up: np.ndarray
+             ) -> float | None:
+    """How far along ``up`` (model frame) part ``p`` would be lifted for the depth the frame shows on it; None
+    unless most of its valid pixels are nearer than the twin by more than the sensor's noise and ``up`` faces the
+    camera. Its faces across ``up`` (a bolt's head, a block's top) hold most of those pixels: a face moved by
+    ``L`` along its normal is seen ``L / cos`` nearer along a ray at ``cos`` to it, so ``L`` is the median nearer
+    deviation times the cosine of ``up`` with the optical axis."""
+    mine = (render.part_id == p) & (frame.depth_mm > 0) & (render.depth_mm > 0)
+    if not mine.any():
+        return None
+    dz = frame.depth_mm[mine].astype(np.float64) - render.depth_mm[mine].astype(np.float64)
+    z = float(median(render.depth_mm[mine]))
+    near = dz < -3.0 * max(sensor.noise_at(z) + sensor.step_at(z), 1e-6)
+    if near.mean() < 0.5:
+        return None
+    toward = float((pose.R @ np.asarray(up, np.float64))[2])  # up's z in the camera (< 0: facing it)
+    if toward > -0.2:
+        return None
+    return float(median(dz[near])) * toward
+
+
+def _rank(frame: RGBDFrame, render: Render, p: int, fit: LocalFit) -> tuple[bool, bool, float]:
+    """How a refit of part ``p`` compares with another: ok, standing out where it is seen, fitness."""
+    return fit.ok, fit.ok and _stands_out(frame, render, p, fit) >= _STANDS_OUT, fit.fitness
+
+
+def _stands_out(frame: RGBDFrame, render: Render, p: int, fit: LocalFit) -> float:
+    """The share of part ``p``'s twin pixels, moved as ``fit`` says, that land where the frame shows them (within
+    a quarter of the move, at least 2 mm) and nearer than the twin there: a part that is there stands out of the
+    twin where it went."""
+    from twinspect.core.geometry import backproject_pixels
+
+    if fit.camera_delta is None:
+        return 0.0
+    ys, xs = np.nonzero(render.part_id == p)
+    if not len(ys):
+        return 0.0
+    k = frame.intrinsics
+    pts = backproject_pixels(render.depth_mm, k, ys, xs) @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
+    pts = pts[pts[:, 2] > 0]
+    uv = np.rint(k.project(pts)).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < k.width) & (uv[:, 1] >= 0) & (uv[:, 1] < k.height)
+    uv, z = uv[inside], pts[inside, 2]
+    if not len(z):
+        return 0.0
+    seen = frame.depth_mm[uv[:, 1], uv[:, 0]].astype(np.float64)
+    twin = render.depth_mm[uv[:, 1], uv[:, 0]].astype(np.float64)
+    tol = max(2.0, 0.25 * fit.offset_mm)
+    there = (seen > 0) & (np.abs(seen - z) < tol) & ((twin <= 0) | (seen < twin - tol))
+    return float(np.count_nonzero(there) / len(z))
+

@@ -63,7 +63,9 @@ def _comparable(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...
 
 
 def _size_ratio(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...]]) -> float:
-    """The largest ratio between two shapes' (:func:`_shape_key`) sorted extents."""
+    """The largest ratio between two shapes' (:func:`_shape_key`) sorted extents (inf for an empty one)."""
+    if not a[1] or not b[1]:
+        return float("inf")
     ea, eb = np.sort(np.subtract(a[1][3:], a[1][:3])), np.sort(np.subtract(b[1][3:], b[1][:3]))
     return float(np.max(np.maximum(ea, eb) / np.maximum(np.minimum(ea, eb), 1e-6)))
 
@@ -235,9 +237,12 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
 
     strong = [g or c is not None for g, c in zip(geometric, painted, strict=True)]
     # the number tried is bounded: pairs with evidence on both places first, then the ones closer in size
-    tries = sorted(((p, q) for p in range(n) for q in range(p + 1, n) if may_trade(p, q)),
-                   key=lambda pq: (-(int(strong[pq[0]]) + int(strong[pq[1]])), _size_ratio(shapes[pq[0]],
-                                                                                            shapes[pq[1]])))
+
+    def order(pq: tuple[int, int]) -> tuple[int, float]:
+        p, q = pq
+        return -(int(strong[p]) + int(strong[q])), _size_ratio(shapes[p], shapes[q])
+
+    tries = sorted(((p, q) for p in range(n) for q in range(p + 1, n) if may_trade(p, q)), key=order)
     if not tries:
         return verdicts
     valid = frame.depth_mm > 0

@@ -276,8 +276,10 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
     With ``up`` (the assembly's up in the model frame, asked for when first needed), a part seen nearer than the
     twin on most of its pixels is also fitted from where it would be lifted out of its seat along ``up`` by as
     much as the depth says (a bolt standing out of its hole: from its seat the fit slides onto the plate around
-    it); the better of the two fits is kept: ok first, then standing out of the twin where it is seen (a flat
-    head also "fits" the plate it sank into), then fitness."""
+    it). That fit is kept where it is seen where it went on most of the part's pixels (:data:`_LIFTED_SEEN`: a
+    lift moves all of it, a blob on its top explains only where it sits) and ranks above the other: ok first,
+    then standing out of the twin where it is seen (a flat head also "fits" the plate it sank into), then
+    fitness."""
     factor = config.search_factor
     bound = Tolerance(search_mm / factor, 10.0)
 
@@ -294,7 +296,8 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
                 start[:3, 3] = lift * u
                 bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
                 lifted = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, start)
-                if lifted is not None and _rank(frame, render, p, lifted) > _rank(frame, render, p, fit):
+                if (lifted is not None and lifted.ok and _stands_out(frame, render, p, lifted) >= _LIFTED_SEEN
+                        and _rank(frame, render, p, lifted) > _rank(frame, render, p, fit)):
                     fit = lifted
         return fit
 
@@ -302,6 +305,9 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
 
 
 _STANDS_OUT = 0.3  # share of a moved part's pixels that must stand out of the twin for a refit to be taken as seen
+# ... for the fit from the lifted start: bolts lifted 11-13 mm out of their holes stand out on 0.81-0.88 of their
+# pixels, the same bolts with a 1 cm^3 blob on the head (read as lifted by 11 mm) on 0.49-0.51
+_LIFTED_SEEN = 0.7
 
 
 def _lift_mm(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: SensorModel, up: np.ndarray

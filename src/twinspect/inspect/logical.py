@@ -112,10 +112,11 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
     seen = _moved_mask(st, p, g)
     if g.offset_mm > st.cfg.position_search_mm:
         # from the wider search: a part that is missing also matches some surface further off (a bolt's head
-        # sunk into the plate), but only a part that is there stands out of the twin where it went (over its own
-        # place too: a bolt lifted out of its hole is seen where it was, nearer)
-        new = seen & st.cmp.depth.valid & ~st.cmp.occluded
-        stands = float(np.count_nonzero(new & st.cmp.nearer)) / max(int(np.count_nonzero(new)), 1)
+        # sunk into the plate), but only a part that is there stands out of the twin where it went: where it
+        # left its place (moved across), or all over where it is seen (a bolt lifted out of its hole, seen over
+        # its own place, nearer)
+        usable = seen & st.cmp.depth.valid & ~st.cmp.occluded
+        stands = max(_share(usable & ~st.expected[p], st.cmp.nearer), _share(usable, st.cmp.nearer))
         st.evidence[p].update(refit_new_nearer=round(stands, 3))
         if stands < _MOVED_MIN_NEARER:
             return
@@ -130,6 +131,11 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
 # a motion whose vacated strip (farther pixels over the part's least width) is narrower than this (px) is not
 # proven: half a pixel, as the refit's own veto asks for less than half the offset the frame resolves
 _MIN_STRIP_PX = 0.5
+
+
+def _share(where: np.ndarray, what: np.ndarray) -> float:
+    """The share of the pixels ``where`` that are ``what`` (0 where there are none)."""
+    return float(np.count_nonzero(where & what)) / max(int(np.count_nonzero(where)), 1)
 
 
 def _in_place(st: JudgeState, p: int, evidence: dict[str, Any], exp: np.ndarray, n_far: int) -> bool:

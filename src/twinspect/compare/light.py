@@ -13,7 +13,7 @@ false colour defect. This module measures, from the frame itself:
 * the frame's *shadow level* (median ratio of the pixels in shadow) and *lit level* (of the lit ones). The
   estimate is only used when the frame shows shadows: enough pixels in shadow, clearly darker than the lit ones.
 
-The colour rules (:func:`~twinspect.inspect.logical.judge_colors`) then ask, of a part whose colour fails,
+The colour rules (:func:`~twinspect.inspect.colors.judge_colors`) then ask, of a part whose colour fails,
 whether its lit pixels show its own colour, or whether all of it reads its own colour darkened to the frame's
 shadow level. A repaint changes the chromaticity or stays off the shadow level, so it is still found.
 """

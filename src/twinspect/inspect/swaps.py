@@ -1,7 +1,7 @@
 """Swapped parts of different geometry: where a part should stand, does the frame show another part's shape?
 
 The verdict rules see a part of the wrong type in a part's place as missing, moved or deformed material when the
-two shapes differ (two parts of the same shape are told apart by colour, :func:`~twinspect.inspect.logical.
+two shapes differ (two parts of the same shape are told apart by colour, :func:`~twinspect.inspect.colors.
 judge_colors`). For every part judged so, each other part type is tried in its place
 (:meth:`~twinspect.cad.TwinModel.with_part_geometry`, rendered) when a fitter could mistake it for the part (every
 sorted extent within ``SwapConfig.max_size_ratio``); when one explains the depth there clearly better than the

@@ -17,8 +17,8 @@ its co-facing pixels. Decision order, first match wins:
    and height, owned by the part and not explained by a neighbour's position.
 4. ``crack``: a farther component inside the part (missing material) of enough area and depth, without the
    displaced copy a position defect would show.
-5. ``type`` / ``color``: geometry fine; the part's apparent albedo under the frame's shading (gain and
-   highlight fitted over all parts, robustly, with saturated channels as bounds:
+5. ``type`` / ``color`` (:mod:`~twinspect.inspect.colors`): geometry fine; the part's apparent albedo under the
+   frame's shading (gain and highlight fitted over all parts, robustly, with saturated channels as bounds:
    :mod:`~twinspect.compare.shading`) is far from its own colour, and matches another interchangeable part's
    (``type``) or none (``color``).
 6. ``ok``.
@@ -41,9 +41,10 @@ from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import CompareConfig, Comparison, compare_frame
 from twinspect.core.errors import AnnotationError, FrameError, ModelError
 from twinspect.core.frame import RGBDFrame
+from twinspect.inspect.colors import judge_colors
 from twinspect.inspect.config import VerdictConfig
 from twinspect.inspect.judging import JudgeState
-from twinspect.inspect.logical import judge_colors, judge_local_fits, judge_missing_or_moved
+from twinspect.inspect.logical import judge_local_fits, judge_missing_or_moved
 from twinspect.inspect.structural import judge_cracks, judge_deformations
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel

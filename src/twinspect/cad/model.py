@@ -273,13 +273,8 @@ class TwinModel:
     def sample_surface(self, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3) float64 points sampled uniformly on the surface (area-weighted), mm, and their (n, 3) face
         normals."""
-        rng = np.random.default_rng(seed)
-        areas = self.face_areas_mm2
-        idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
-        tri = self.vertices_mm[self.faces[idx]].astype(np.float64)
-        r1, r2 = rng.random((2, n, 1))
-        s = np.sqrt(r1)
-        pts = (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2]
+        pts, idx = _sample_triangles(self.vertices_mm, self.faces, self.face_areas_mm2, n,
+                                     np.random.default_rng(seed))
         return pts, self.face_normals[idx].astype(np.float64)
 
     def sample_points(self, n: int, seed: int = 0) -> np.ndarray:
@@ -298,19 +293,14 @@ class TwinModel:
             if not len(sub):
                 out.append(None)
                 continue
-            rng = np.random.default_rng(p)
             tri = self.vertices_mm[sub].astype(np.float64)
             area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
             if area.sum() <= 0:
                 out.append(None)
                 continue
-            idx = rng.choice(len(tri), size=_SPIN_SAMPLES, p=area / area.sum())
-            r1, r2 = rng.random((2, _SPIN_SAMPLES, 1))
-            sq = np.sqrt(r1)
-            t = tri[idx]
+            pts, _ = _sample_triangles(self.vertices_mm, sub, area, _SPIN_SAMPLES, np.random.default_rng(p))
             centre = (area[:, None] * tri.mean(1)).sum(0) / area.sum()
-            out.append(part_spin((1 - sq) * t[:, 0] + sq * (1 - r2) * t[:, 1] + sq * r2 * t[:, 2],
-                                 centre_mm=centre))
+            out.append(part_spin(pts, centre_mm=centre))
         return tuple(out)
 
     @cached_property
@@ -401,3 +391,15 @@ class TwinModel:
             np.concatenate(verts), np.concatenate(faces), np.concatenate(cols), np.concatenate(fparts),
             tuple(parts), name=name, symmetry_order=symmetry_order, ignore_regions=tuple(ignore_regions),
         )
+
+
+def _sample_triangles(vertices: np.ndarray, faces: np.ndarray, areas: np.ndarray, n: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) float64 points sampled uniformly (area-weighted) on the triangles ``faces`` of ``vertices``, and
+    the index of the triangle each lies on."""
+    idx = rng.choice(len(areas), size=n, p=areas / areas.sum())
+    tri = vertices[faces[idx]].astype(np.float64)
+    r1, r2 = rng.random((2, n, 1))
+    s = np.sqrt(r1)
+    return (1 - s) * tri[:, 0] + s * (1 - r2) * tri[:, 1] + s * r2 * tri[:, 2], idx
+

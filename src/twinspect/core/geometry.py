@@ -15,11 +15,13 @@ from twinspect.core.typed import Box, Mask, Shape2
 
 __all__ = [
     "comparable_extents",
+    "extent_ratio",
     "Plane",
     "fit_plane",
     "point_map",
     "depth_normals",
     "backproject_pixels",
+    "moved_pixels",
     "ring_mask",
     "check_box",
     "box_mask",
@@ -28,13 +30,16 @@ __all__ = [
 ]
 
 
+def extent_ratio(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest ratio between two shapes' sorted extents (mm, any order in): 1 for the same size."""
+    ea, eb = np.sort(np.asarray(a, np.float64)), np.sort(np.asarray(b, np.float64))
+    return float(np.max(np.maximum(ea, eb) / np.maximum(np.minimum(ea, eb), 1e-6)))
+
+
 def comparable_extents(a: np.ndarray, b: np.ndarray, ratio: float) -> bool:
     """Whether two shapes could be taken for each other by size: each of their sorted extents (mm, any order in)
-    within ``ratio`` of the other's. A ratio <= 0 accepts any pair."""
-    if ratio <= 0:
-        return True
-    ea, eb = np.sort(np.asarray(a, np.float64)), np.sort(np.asarray(b, np.float64))
-    return bool(np.all(np.maximum(ea, eb) <= ratio * np.maximum(np.minimum(ea, eb), 1e-6)))
+    within ``ratio`` of the other's (:func:`extent_ratio`). A ratio <= 0 accepts any pair."""
+    return ratio <= 0 or extent_ratio(a, b) <= ratio
 
 
 def check_box(box: object, shape: Shape2, where: str = "box", error: type[TwinspectError] = FrameError) -> Box:
@@ -216,6 +221,34 @@ def backproject_pixels(
     x = (us - intrinsics.cx) * z / intrinsics.fx
     y = (vs - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=1)
+
+
+def moved_pixels(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, vs: np.ndarray, us: np.ndarray,
+                 motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where pixels ``(vs, us)`` of a depth map are seen after a rigid motion of what they show.
+
+    Parameters
+    ----------
+    depth_mm : (H, W) float
+        The depth the pixels are back-projected with (valid there), mm.
+    intrinsics : CameraIntrinsics
+    vs, us : (n,) int
+    motion : (4, 4) float
+        Camera-frame rigid transform applied to the back-projected points.
+
+    Returns
+    -------
+    uv : (m, 2) int64
+        Pixels ``(u, v)`` of the moved points that land in front of the camera and inside the image.
+    z_mm : (m,) float64
+        Their depth after the motion.
+    """
+    T = np.asarray(motion, np.float64)
+    pts = backproject_pixels(depth_mm, intrinsics, vs, us) @ T[:3, :3].T + T[:3, 3]
+    pts = pts[pts[:, 2] > 0]
+    uv = np.rint(intrinsics.project(pts)).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < intrinsics.width) & (uv[:, 1] >= 0) & (uv[:, 1] < intrinsics.height)
+    return uv[inside], pts[inside, 2]
 
 
 def point_map(depth_mm: np.ndarray, intrinsics: CameraIntrinsics, box: tuple[int, int, int, int]) -> np.ndarray:

@@ -192,17 +192,14 @@ def _moved_mask(st: JudgeState, p: int, fit: LocalFit) -> np.ndarray:
     back-projected with the twin's depth, moved (``fit.camera_delta``) and projected again, small gaps closed."""
     import cv2
 
-    from twinspect.core.geometry import backproject_pixels
+    from twinspect.core.geometry import moved_pixels
 
     out = np.zeros(st.shape, bool)
     if fit.camera_delta is None:
         return out
     ys, xs = np.nonzero(st.expected[p])
-    k = st.frame.intrinsics
-    moved = backproject_pixels(st.render.depth_mm, k, ys, xs) @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
-    uv = np.rint(k.project(moved[moved[:, 2] > 0])).astype(np.int64)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < st.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < st.shape[0])
-    out[uv[inside, 1], uv[inside, 0]] = True
+    uv, _ = moved_pixels(st.render.depth_mm, st.frame.intrinsics, ys, xs, fit.camera_delta)
+    out[uv[:, 1], uv[:, 0]] = True
     return cv2.morphologyEx(out.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from twinspect.cad.model import TwinModel
 from twinspect.compare.comparison import Comparison
 from twinspect.core.frame import RGBDFrame
-from twinspect.core.geometry import comparable_extents
+from twinspect.core.geometry import comparable_extents, extent_ratio
 from twinspect.core.pose import Pose
 from twinspect.inspect.config import SwapConfig
 from twinspect.inspect.verdicts import PartVerdict
@@ -66,8 +66,7 @@ def _size_ratio(a: tuple[int, tuple[float, ...]], b: tuple[int, tuple[float, ...
     """The largest ratio between two shapes' (:func:`_shape_key`) sorted extents (inf for an empty one)."""
     if not a[1] or not b[1]:
         return float("inf")
-    ea, eb = np.sort(np.subtract(a[1][3:], a[1][:3])), np.sort(np.subtract(b[1][3:], b[1][:3]))
-    return float(np.max(np.maximum(ea, eb) / np.maximum(np.minimum(ea, eb), 1e-6)))
+    return extent_ratio(np.subtract(a[1][3:], a[1][:3]), np.subtract(b[1][3:], b[1][:3]))
 
 
 def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: np.ndarray, tol_mm: float

@@ -19,7 +19,7 @@ from twinspect.cad.symmetry import reduce_spin
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
-from twinspect.core.geometry import grow_box
+from twinspect.core.geometry import grow_box, moved_pixels
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
@@ -296,8 +296,9 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
                 start[:3, 3] = lift * u
                 bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
                 lifted = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, start)
+                # seen on _LIFTED_SEEN of its pixels, it stands out (_STANDS_OUT below that): its rank is that
                 if (lifted is not None and lifted.ok and _stands_out(frame, render, p, lifted) >= _LIFTED_SEEN
-                        and _rank(frame, render, p, lifted) > _rank(frame, render, p, fit)):
+                        and (True, True, lifted.fitness) > _rank(frame, render, p, fit)):
                     fit = lifted
         return fit
 
@@ -340,19 +341,10 @@ def _stands_out(frame: RGBDFrame, render: Render, p: int, fit: LocalFit) -> floa
     """The share of part ``p``'s twin pixels, moved as ``fit`` says, that land where the frame shows them (within
     a quarter of the move, at least 2 mm) and nearer than the twin there: a part that is there stands out of the
     twin where it went."""
-    from twinspect.core.geometry import backproject_pixels
-
     if fit.camera_delta is None:
         return 0.0
     ys, xs = np.nonzero(render.part_id == p)
-    if not len(ys):
-        return 0.0
-    k = frame.intrinsics
-    pts = backproject_pixels(render.depth_mm, k, ys, xs) @ fit.camera_delta[:3, :3].T + fit.camera_delta[:3, 3]
-    pts = pts[pts[:, 2] > 0]
-    uv = np.rint(k.project(pts)).astype(np.int64)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < k.width) & (uv[:, 1] >= 0) & (uv[:, 1] < k.height)
-    uv, z = uv[inside], pts[inside, 2]
+    uv, z = moved_pixels(render.depth_mm, frame.intrinsics, ys, xs, fit.camera_delta)
     if not len(z):
         return 0.0
     seen = frame.depth_mm[uv[:, 1], uv[:, 0]].astype(np.float64)

@@ -29,7 +29,7 @@ __all__ = ["frame_matrix", "blob_tolerance_mm", "add_blob", "cut_groove", "inter
            "shift_by", "move_part", "placement_into", "fit_mm3", "BLOB_RADIUS_FACTOR"]
 
 BLOB_RADIUS_FACTOR = 0.75
-LIFTS_MM = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # first steps of the search for where a lifted part rests
+LIFTS_MM = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # first steps of the search for where a lifted part rests
 REST_STEP_MM = 0.25  # how exactly a lifted part rests on what is below it
 TOUCH_MM3 = 1.0  # interference of a part that rests on another (meshes touching, not sunk into each other)
 
@@ -209,7 +209,7 @@ def _rest_lift(src: SynthPart, T: np.ndarray, up: np.ndarray, others: list[Synth
     hs = np.asarray(src.vertices, np.float64) @ T[:3, :3].T @ up + float(T[:3, 3] @ up)
     tops = [float(np.max(np.asarray(o.vertices, np.float64) @ up)) for o in others if o.present]
     clear = max(0.0, max(tops, default=0.0) - float(hs.min())) + 1.0
-    steps = [x for x in LIFTS_MM[1:] if x < clear]
+    steps = [x for x in LIFTS_MM if x < clear]
     while steps and steps[-1] * 2 < clear:
         steps.append(steps[-1] * 2)
     steps.append(clear)

@@ -105,6 +105,55 @@ def test_fit_shading_recovers_gain_and_highlight_with_saturation_and_an_outlier(
     assert fit.apparent_albedo(obs[i]) == pytest.approx(alb[i], abs=0.01)
 
 
+_SHAFT_LINE = [(70, 74, 80), (46, 92, 140), (176, 178, 182), (38, 38, 42), (38, 38, 42), (38, 38, 42),
+               (150, 40, 40), (150, 40, 40), (60, 150, 90), (214, 120, 30), (196, 186, 120)]
+
+
+@pytest.mark.parametrize("shadowed, pixels", [
+    # seven parts lit, three small ones in the housing's shadow, one of the lit ones repainted: least squares
+    # over all parts alike once gave a 0.25 gain with a 0.5 highlight (every part 15-90 ΔE off its own colour)
+    ([2, 4, 6], [17867, 11648, 291, 98, 92, 95, 59, 57, 206, 555, 69]),
+    # the plate and the housing lit, five small parts in shadow: the most parts are not the most surface
+    ([4, 5, 6, 7, 9, 10], [17052, 9147, 270, 65, 105, 60, 63, 60, 200, 2117, 69]),
+])
+def test_fit_shading_keeps_the_gain_of_most_of_the_seen_surface_where_parts_lie_in_shadow(shadowed, pixels):
+    alb = _albedo(_SHAFT_LINE)
+    light = np.array([0.72, 0.74, 0.74])
+    level = np.ones((len(alb), 1))
+    level[shadowed] = 0.27
+    nominal = alb.copy()
+    alb[3] = _albedo([(51, 153, 204)])[0]  # a dark grey bolt repainted light blue, lit
+    obs = alb * light * level
+    fit = fit_shading(nominal, obs, np.zeros(obs.shape, bool), pixels=np.array(pixels), delta_e_tolerance=20.0)
+    assert fit.gain == pytest.approx(light, rel=0.03)
+    assert fit.highlight <= 0.02
+    lit = [q for q in range(len(alb)) if q not in shadowed and q != 3]
+    assert fit.weights[3] == 0 and (fit.weights[lit] > 0.5).all()
+    assert shading_delta_e(fit, obs[3], np.zeros(3, bool), nominal[[3]])[0] > 40  # the repaint stands out
+    assert max(shading_delta_e(fit, obs[q], np.zeros(3, bool), nominal[[q]])[0] for q in lit) < 2.0
+    # without pixel counts every part is one vote (the first case still holds: most parts are lit)
+    if len(shadowed) == 3:
+        assert fit_shading(nominal, obs, np.zeros(obs.shape, bool)).gain == pytest.approx(light, rel=0.03)
+    with pytest.raises(FrameError, match="pixels"):
+        fit_shading(nominal, obs, pixels=np.ones(3))
+
+
+def test_fit_shading_keeps_the_compromise_where_the_dark_parts_shine_more():
+    # measured on an over-exposed view of the shaft line: the dark grey bolts carry more sheen than the plate,
+    # so no one highlight fits all; the fit of the plate alone leaves two bolts 19-20 ΔE off, the compromise
+    # every part within 13 (the plate, housing, bracket, shaft, four dark bolts, two brass bolts, bearing, pulley)
+    alb = _albedo([(70, 74, 80), (46, 92, 140), (214, 120, 30), (176, 178, 182), (38, 38, 42), (38, 38, 42),
+                   (38, 38, 42), (38, 38, 42), (196, 186, 120), (196, 186, 120), (150, 40, 40), (60, 150, 90)])
+    obs = _albedo([(110, 116, 112), (124, 185, 223), (255, 179, 56), (255, 255, 241), (127, 129, 120),
+                   (130, 132, 124), (97, 97, 93), (99, 100, 95), (255, 255, 162), (255, 255, 163), (229, 91, 81),
+                   (135, 248, 155)])
+    sat = obs >= 250 / 255
+    pixels = np.array([15850, 9739, 1170, 253, 43, 97, 76, 109, 42, 60, 52, 150])
+    fit = fit_shading(alb, obs, sat, pixels=pixels, delta_e_tolerance=20.0)
+    de = [shading_delta_e(fit, obs[q], sat[q], alb[[q]])[0] for q in range(len(alb))]
+    assert max(de) < 15.0
+
+
 def test_fit_shading_gain_only_with_few_parts_and_not_measured_rows():
     alb = _albedo(COIL_COLORS[:3])
     obs, sat = _observe(alb, [0.8, 0.9, 1.0], 0.0)

@@ -28,7 +28,7 @@ import numpy as np
 from twinspect.compare.deviation import delta_e, linear_to_srgb, rgb_to_lab, srgb_to_linear
 from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.errors import ConfigError, FrameError
-from twinspect.core.stats import counted_median, median, median_columns
+from twinspect.core.stats import counted_median, median_columns
 
 __all__ = [
     "ColorSpace",
@@ -289,6 +289,9 @@ def fit_shading(
     observed: np.ndarray,
     saturated: np.ndarray | None = None,
     *,
+    pixels: np.ndarray | None = None,
+    delta_e_tolerance: float | None = None,
+    lightness_weight: float = 1.0,
     space: ColorSpace = "srgb",
     max_highlight: float = 0.6,
     highlight_step: float = 0.01,
@@ -306,6 +309,12 @@ def fit_shading(
         are not used.
     saturated : (n, 3) bool, optional
         Censored channels (observed only as ``>= 1``).
+    pixels : (n,) int, optional
+        Pixels each part was measured on (default: one each). The fit treats every part as one data point;
+        the pixels rank its two starts (below).
+    delta_e_tolerance, lightness_weight : float, optional
+        With a tolerance, the start under which fewer parts lie farther than it from their own colour (ΔE of
+        :func:`shading_delta_e`) is kept, then the one under which fewer pixels do.
     space : {"srgb", "linear"}
         Recorded in the result.
     max_highlight, highlight_step : float
@@ -321,6 +330,18 @@ def fit_shading(
     Returns
     -------
     ShadingFit
+
+    Notes
+    -----
+    Two starts are reweighted: all parts alike (least squares), and the parts that the median gain explains (a
+    high-breakdown start, each part counted by its pixels). Where a third of the parts lie in shadow, least
+    squares bends every part's residual alike and the reweighting cannot tell the shadowed ones (a 0.25 gain
+    with a 0.5 highlight once "explained" a frame whose lit parts showed 0.72). Where the parts differ in
+    sheen, the compromise of least squares explains more of them than the exact fit of the largest. So the
+    start that leaves fewer parts off their own colour is kept (with ``delta_e_tolerance``), and otherwise, or
+    on a tie, the one with the smaller median residual over the measured pixels (least median of squares).
+    A repainted part that covers most of the view never sets the white balance: under the start it would set,
+    all the other parts are off.
     """
     alb = np.asarray(albedo, np.float64)
     obs = np.asarray(observed, np.float64)
@@ -329,6 +350,9 @@ def fit_shading(
     sat = np.zeros(alb.shape, bool) if saturated is None else np.asarray(saturated, bool)
     if sat.shape != alb.shape:
         raise FrameError(f"saturated must be {alb.shape}, got {sat.shape}")
+    px = np.ones(len(alb), np.int64) if pixels is None else np.asarray(pixels, np.int64)
+    if px.shape != (len(alb),):
+        raise FrameError(f"pixels must be ({len(alb)},), got {px.shape}")
     if space not in _SPACES:
         raise ConfigError(f"colour space must be one of {_SPACES}, got {space!r}")
     have = np.all(np.isfinite(obs), axis=1)
@@ -337,24 +361,76 @@ def fit_shading(
         return ShadingFit(np.ones(3), 0.0, w0, float("nan"), space)
     highlights = np.arange(0.0, max_highlight + 1e-9, highlight_step) if have.sum() >= min_parts_for_highlight \
         else np.zeros(1)
-    w = w0.copy()
+    one = np.ones(len(alb), np.int64)
+    fits = [_reweighted(alb, obs, sat, w0, w0, one, highlights, outlier_k, residual_floor, iterations)]
+    start = _median_gain_weights(alb, obs, sat, have, px, outlier_k, residual_floor)
+    if start is not None:
+        fits.append(_reweighted(alb, obs, sat, w0, start, px, highlights, outlier_k, residual_floor, iterations))
+
+    def rank(f: tuple[np.ndarray, float, np.ndarray, np.ndarray]) -> tuple[float, ...]:
+        lms = float(_weighted_median(f[3][have], px[have]))
+        if delta_e_tolerance is None:
+            return (lms,)
+        cand = ShadingFit(f[0], f[1], f[2], 0.0, space)
+        off = np.array([shading_delta_e(cand, obs[q], sat[q], alb[[q]], lightness_weight)[0] > delta_e_tolerance
+                        for q in np.flatnonzero(have)])
+        return float(off.sum()), float(px[have][off].sum()), lms
+
+    gain, hl, w, _ = min(fits, key=rank)
+    pred = gain * (alb + hl)
+    r = np.where(sat, np.maximum(0.0, 1.0 - pred), np.nan_to_num(obs) - pred)
+    res = float(np.sqrt(np.sum(w[:, None] * r * r) / max(3 * w.sum(), 1e-12)))
+    return ShadingFit(np.asarray(gain, np.float64), float(hl), w, res, space)
+
+
+def _part_residuals(alb: np.ndarray, obs: np.ndarray, sat: np.ndarray, gain: np.ndarray, hl: float) -> np.ndarray:
+    """(n,) RMS residual of every part under ``gain * (albedo + hl)`` (censored channels as lower bounds)."""
+    pred = gain * (alb + hl)
+    r = np.where(sat, np.maximum(0.0, 1.0 - pred), np.nan_to_num(obs) - pred)
+    return np.asarray(np.sqrt(np.mean(r * r, axis=1)))
+
+
+def _tukey_weights(rq: np.ndarray, w0: np.ndarray, have: np.ndarray, px: np.ndarray, outlier_k: float,
+                   residual_floor: float) -> np.ndarray:
+    """Tukey biweights of the parts' residuals, on a scale from their median (each part counted ``px`` times)."""
+    scale = max(1.4826 * _weighted_median(rq[have], px[have]), residual_floor)
+    u = rq / (outlier_k * scale)
+    w = w0 * np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
+    return w if w.any() else w0
+
+
+def _reweighted(alb: np.ndarray, obs: np.ndarray, sat: np.ndarray, w0: np.ndarray, w: np.ndarray, px: np.ndarray,
+                highlights: np.ndarray, outlier_k: float, residual_floor: float, iterations: int
+                ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """Iteratively reweighted fit from the weights ``w`` (residual scale: median with each part counted ``px``
+    times): gain, highlight, final weights, per-part residuals."""
+    have = w0 > 0
     gain, hl = np.ones(3), 0.0
     for _ in range(max(int(iterations), 1)):
         gains, costs = _best_gains(alb, obs, sat, w, highlights)
         i = int(np.argmin(costs))
         gain, hl = gains[i], float(highlights[i])
-        pred = gain * (alb + hl)
-        r = np.where(sat, np.maximum(0.0, 1.0 - pred), np.nan_to_num(obs) - pred)
-        rq = np.sqrt(np.mean(r * r, axis=1))
-        scale = max(1.4826 * float(median(rq[have])), residual_floor)
-        u = rq / (outlier_k * scale)
-        w = w0 * np.where(u < 1.0, (1.0 - u * u) ** 2, 0.0)
-        if not w.any():
-            w = w0
-    pred = gain * (alb + hl)
-    r = np.where(sat, np.maximum(0.0, 1.0 - pred), np.nan_to_num(obs) - pred)
-    res = float(np.sqrt(np.sum(w[:, None] * r * r) / max(3 * w.sum(), 1e-12)))
-    return ShadingFit(np.asarray(gain, np.float64), float(hl), w, res, space)
+        w = _tukey_weights(_part_residuals(alb, obs, sat, gain, hl), w0, have, px, outlier_k, residual_floor)
+    return gain, hl, w, _part_residuals(alb, obs, sat, gain, hl)
+
+
+def _weighted_median(values: np.ndarray, counts: np.ndarray) -> float:
+    """The median of ``values`` with ``counts[i]`` copies of ``values[i]``."""
+    order = np.argsort(values, kind="stable")
+    return float(counted_median(np.asarray(values, np.float64)[order], np.asarray(counts)[order]))
+
+
+def _median_gain_weights(alb: np.ndarray, obs: np.ndarray, sat: np.ndarray, have: np.ndarray, px: np.ndarray,
+                         outlier_k: float, residual_floor: float) -> np.ndarray | None:
+    """Robust weights of the parts under the per-channel median gain (observed over albedo, no highlight, each
+    part counted by its pixels), or None with fewer than three parts to take a median of."""
+    ok = have & np.all(~sat & (alb > 0.02), axis=1)
+    if ok.sum() < 3:
+        return None
+    ratio = obs[ok] / alb[ok]
+    gain = np.array([_weighted_median(ratio[:, c], px[ok]) for c in range(3)])
+    return _tukey_weights(_part_residuals(alb, obs, sat, gain, 0.0), have.astype(np.float64), have, px,
+                          outlier_k, residual_floor)
 
 
 def shading_delta_e(

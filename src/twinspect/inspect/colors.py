@@ -62,8 +62,9 @@ def _measure(st: JudgeState, win: tuple[slice, slice], mask: np.ndarray, fallbac
         ref = fit_obs[cfg.gain_reference_part].copy()
         fit_obs[:] = np.nan
         fit_obs[cfg.gain_reference_part] = ref
-    fit = fit_shading(meas.albedo, fit_obs, meas.saturated, space=cfg.color_space,
-                      max_highlight=cfg.color_max_highlight)
+    fit = fit_shading(meas.albedo, fit_obs, meas.saturated, pixels=meas.pixels,
+                      delta_e_tolerance=cfg.color_tolerance_delta_e, lightness_weight=cfg.color_lightness_weight,
+                      space=cfg.color_space, max_highlight=cfg.color_max_highlight)
     areas = np.bincount(model.face_part, weights=model.face_areas_mm2, minlength=st.n)
     measured: dict[int, tuple[float, dict[int, float]]] = {}
     for p in range(st.n):

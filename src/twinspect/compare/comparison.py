@@ -173,6 +173,8 @@ class Comparison:
         its place lies in the band (a missing part has nothing there to bleed).
     silhouette_jump_mm : float
         The depth step between neighbours that was an edge of the twin for the band (``CompareConfig``'s).
+    part_depth_thresholds_mm : mapping of part index to mm or None
+        The parts' own depth thresholds where they replaced ``depth_threshold_mm`` (``compare_frame``'s).
     """
 
     depth: DepthDeviation
@@ -196,6 +198,7 @@ class Comparison:
     edge_band: np.ndarray | None = None
     nearer_unbanded: np.ndarray | None = None
     silhouette_jump_mm: float = CompareConfig.silhouette_jump_mm
+    part_depth_thresholds_mm: Mapping[int, float] | None = None
 
     @property
     def depth_judgeable(self) -> np.ndarray:
@@ -290,6 +293,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
         edge_band=dc.bleed,
         nearer_unbanded=dc.nearer_unbanded if dc.bleed is not None else None,
         silhouette_jump_mm=float(cfg.silhouette_jump_mm),
+        part_depth_thresholds_mm=dict(part_thresholds_mm) if part_thresholds_mm else None,
     )
 
 

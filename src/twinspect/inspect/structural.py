@@ -6,6 +6,8 @@ after the logical existence / position rule (whose nearer and farther pixels the
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from twinspect.compare.deviation import deviation_volume_mm3
@@ -155,7 +157,7 @@ def judge_cracks(st: JudgeState) -> None:
             continue
         win = st.window(p, 1)
         exp = st.expected[p][win]
-        seeds = exp & cmp.farther_raw[win] & ~st.explained[win]
+        seeds = exp & (cmp.farther_raw[win] | _dips(st, p, win, exp)) & ~st.explained[win]
         min_px = max(st.area_px(cfg.crack_min_area_mm2, p), _CRACK_MIN_PX)
         if np.count_nonzero(seeds) < _SLOT_MIN_FAR_PX:
             continue
@@ -201,11 +203,49 @@ def judge_cracks(st: JudgeState) -> None:
 
 
 _SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth
+_DIP_RADIUS_PX = 3  # the neighbourhood a dip is measured against (a crack 2-3 px wide is a seventh of it or less)
 # the fewest farther pixels of a crack whatever the footprint: noise, flying pixels at depth edges and pose error
 # leave single pixels and pairs (on a coarse grid, such as a QVGA camera, crack_min_area_mm2 is under one pixel)
 _CRACK_MIN_PX = 4.0
 _SHADOW_PX = 2  # a sensor's shadow beside a depth step of the twin (its projector or second camera hidden)
 _SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a crack's measured area
+
+
+def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray) -> np.ndarray:
+    """(h, w) bool over ``win``: pixels of part ``p`` farther than its noise threshold both from the twin and
+    from the frame's own level around them (the median of its usable neighbours within :data:`_DIP_RADIUS_PX`),
+    where the twin is a plane within that radius (no crease, step or edge).
+
+    The farther tolerance adds what a misaligned twin can show on a slope (the slope times the pose's slack),
+    so a groove seen at a grazing angle (2-4 mm deep against a 1.4 mm noise threshold and a 3 mm slope term)
+    is not farther. But a rigid misalignment moves a plane by a smooth offset that its neighbours share (a
+    bracket's steep face 3.5 mm off shares it over 160 px), and a groove is narrower than their ring. On a plane
+    the twin's depth rises as far as it falls over a disk; at a crease or step it does not, and there the slope
+    term stands.
+    """
+    from twinspect.compare.regions import shift_deviation_bounds_mm
+
+    cmp = st.cmp
+    own = cmp.part_depth_thresholds_mm or {}
+    thr = float(own.get(p, cmp.depth_threshold_mm))
+    signed = st.signed[win]
+    usable = cmp.usable[win] & exp & np.isfinite(signed)
+    out = np.zeros(exp.shape, bool)
+    far, near = shift_deviation_bounds_mm(st.render.depth_mm[win], _DIP_RADIUS_PX)
+    with np.errstate(invalid="ignore"):
+        cand = usable & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > thr)
+    ys, xs = np.nonzero(cand)
+    if len(ys) == 0:
+        return out
+    r = _DIP_RADIUS_PX
+    values = np.pad(np.where(usable, signed, np.nan).astype(np.float32), r, constant_values=np.nan)
+    rings = np.lib.stride_tricks.sliding_window_view(values, (2 * r + 1, 2 * r + 1))[ys, xs].reshape(len(ys), -1)
+    enough = np.count_nonzero(np.isfinite(rings), axis=1) >= 0.5 * rings.shape[1]
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a ring without usable pixels: NaN, not a dip
+        level = np.nanmedian(rings, axis=1)
+    out[ys, xs] = enough & (signed[ys, xs] - level > thr)
+    return out
 
 
 def _off_edges(st: JudgeState, win: tuple[slice, slice]) -> np.ndarray:

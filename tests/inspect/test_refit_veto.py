@@ -173,6 +173,29 @@ def test_a_far_refit_counts_only_where_the_part_stands_out_at_its_new_place(mode
 
 
 
+def test_a_far_refit_stands_out_where_the_part_is_seen_far_in_front_of_the_twin(model, twin):
+    """Where the refit puts a part in front of a surface far behind it (a bearing slid along its shaft, seen
+    against the plate below), the frame is nearer than the twin by more than the occlusion threshold: the part
+    stands out there as much as where it is nearer by less. The coil is gone from its place and a block of its
+    size stands 70 mm above the plate, over its middle, where the refit finds it."""
+    pose = scenes.camera_pose()
+    centre = scenes.coil_center(MOVED - 1)
+    outward = centre[:2] / np.linalg.norm(centre[:2])
+    motion = np.array([-45.0 * outward[0], -45.0 * outward[1], 70.0])
+    mods = Mods(removed=(MOVED - 1,), boxes=((scenes.COIL_SIZE_MM, tuple(centre + motion), (200, 40, 40)),))
+    frame = scenes.simulate_frame(scenes.scene_model(mods), np.random.default_rng(13))
+    shift = pose.R @ motion
+    vs = judge_parts(twin, frame, model, sensor=measure_sensor(frame), local_fits=[_failed_local_fit(MOVED)],
+                     refit=lambda p: _shift(float(np.linalg.norm(motion)), shift))
+    assert vs[MOVED].verdict == "position", vs[MOVED].evidence["reason"]
+    assert vs[MOVED].evidence["refit_new_nearer"] >= 0.3
+    # without the part there (the same refit, nothing in front): the vacated place is a missing part
+    frame = scenes.simulate_frame(scenes.scene_model(Mods(removed=(MOVED - 1,))), np.random.default_rng(13))
+    vs = judge_parts(twin, frame, model, sensor=measure_sensor(frame), local_fits=[_failed_local_fit(MOVED)],
+                     refit=lambda p: _shift(float(np.linalg.norm(motion)), shift))
+    assert vs[MOVED].verdict == "existence"
+
+
 def test_the_vacated_strip_keeps_a_real_shift_whatever_the_refit_reads(model, twin):
     """A refit that reads 1.5 mm but not "in place" is asked to show the motion in the frame: a part moved by more
     than the unjudged edge band vacates a strip of its place, at least half a pixel wide along its least width.

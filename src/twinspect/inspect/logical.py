@@ -101,9 +101,13 @@ def _beyond_search(st: JudgeState, f: LocalFit, name: str) -> None:
         # from the wider search: a part that is missing also matches some surface further off (a bolt's head
         # sunk into the plate), but only a part that is there stands out of the twin where it went: where it
         # left its place (moved across), or all over where it is seen (a bolt lifted out of its hole, seen over
-        # its own place, nearer)
-        usable = seen & st.cmp.depth.valid & ~st.cmp.occluded
-        stands = max(_share(usable & ~st.expected[p], st.cmp.nearer), _share(usable, st.cmp.nearer))
+        # its own place, nearer). Nearer than the occlusion threshold is standing out too: a bearing slid 13 mm
+        # along its shaft, seen in front of the plate far below, is the twin's occluder there
+        cmp = st.cmp
+        ignored = cmp.ignored if cmp.ignored is not None else np.zeros(st.shape, bool)
+        usable = seen & cmp.depth.valid & ~ignored
+        out = cmp.nearer | (cmp.occluded & ~ignored)
+        stands = max(_share(usable & ~st.expected[p], out), _share(usable, out))
         st.evidence[p].update(refit_new_nearer=round(stands, 3))
         if stands < _MOVED_MIN_NEARER:
             return

@@ -19,14 +19,15 @@ def _box(size, centre):
     return np.asarray(m.vertices) + np.asarray(centre, float), np.asarray(m.faces)
 
 
-def _assembly(block_colour=(200, 180, 60)) -> TwinModel:
-    """A plate, a wall across it, a block in the wall's shadow and three blocks in the open."""
+def _assembly(block_colour=(200, 180, 60), extra=()) -> TwinModel:
+    """A plate, a wall across it, a block in the wall's shadow and three blocks in the open (and ``extra`` parts:
+    name, size, centre, colour)."""
     specs = [("plate", (300, 300, 10), (0, 0, -5), (150, 150, 155)),
              ("wall", (20, 220, 60), (0, 0, 30), (60, 120, 200)),
              ("block", (28, 40, 20), (-26, 0, 10), block_colour),
              ("b1", (40, 40, 20), (90, 90, 10), (200, 60, 60)),
              ("b2", (40, 40, 20), (90, -90, 10), (70, 170, 80)),
-             ("b3", (40, 40, 20), (-100, -100, 10), (220, 220, 215))]
+             ("b3", (40, 40, 20), (-100, -100, 10), (220, 220, 215)), *extra]
     parts = []
     for i, (name, size, centre, colour) in enumerate(specs):
         v, f = _box(size, centre)
@@ -160,3 +161,43 @@ def test_without_shadows_in_the_frame_a_darker_repaint_is_not_excused():
     assert out[SHADED].verdict == "color"
     assert "shadow" not in out[SHADED].evidence
     assert [v.verdict for i, v in enumerate(out) if i != SHADED] == ["ok"] * (len(model.parts) - 1)
+
+
+
+
+def test_a_part_half_in_shadow_is_its_own_colour_on_each_half():
+    """30 pixels of a red bearing, 15 lit and 15 in shadow: their median lies between the lit and the shadow
+    level (22.8 ΔE off at the lit level on the shaft line), too few lit pixels to judge them alone; each half at
+    its own level is the bearing's red. A repaint fails on the lit half whatever the other does."""
+    from types import SimpleNamespace
+
+    from twinspect.compare.light import LightFit
+    from twinspect.compare.shading import ShadingFit, shading_delta_e, to_space
+    from twinspect.core.stats import median_columns
+    from twinspect.inspect.config import VerdictConfig
+    from twinspect.inspect.shadows import shadow_delta_e
+
+    albedo_rgb = np.array([150, 40, 40], np.uint8)
+    gain = np.array([0.97, 0.97, 0.97])
+    fit = ShadingFit(gain, 0.0, np.ones(1), 0.01, "srgb")
+    light = LightFit(np.array([0.0, 0.0, -1.0]), 0.29, 0.7, 0.29, 0.97, 2000, 3000, np.zeros(1, bool))
+
+    def case(colour):
+        render = np.tile(albedo_rgb, (1, 30, 1))
+        frame = np.empty((1, 30, 3), np.uint8)
+        frame[0, :15] = np.clip(np.rint(np.array(colour) * 0.97), 0, 255)
+        frame[0, 15:] = np.clip(np.rint(np.array(colour) * 0.29), 0, 255)
+        st = SimpleNamespace(frame=SimpleNamespace(rgb=frame), render=SimpleNamespace(rgb=render),
+                             cfg=VerdictConfig())
+        values = to_space(frame.reshape(-1, 3), "srgb")
+        observed = median_columns(values)
+        own = float(shading_delta_e(fit, observed, np.zeros(3, bool), to_space(albedo_rgb[None], "srgb"))[0])
+        de, figures = shadow_delta_e(st, fit, light, np.ones((1, 30), bool), to_space(albedo_rgb[None], "srgb")[0],
+                                     np.zeros(3, bool), observed)
+        return own, de, figures
+
+    own, de, figures = case((150, 40, 40))
+    assert own > 20.0 and figures["lit_px"] == 15 and figures["delta_e_in_shadow"] > 20.0
+    assert de == pytest.approx(figures["delta_e_split"], abs=1e-3) and de < 3.0
+    _, de, figures = case((60, 150, 160))  # repainted teal, half in the same shadow
+    assert de > 40.0

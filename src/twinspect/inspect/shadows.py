@@ -26,6 +26,9 @@ Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 _MAX_FIT_PX = 6000
 # a shadow darkens by at least this much against the lit co-facing surfaces (as LightFit.shows_shadows asks)
 _MAX_SHADOW_SCALE = 0.75
+# a part measured on enough pixels (min_color_px) but split between light and shadow: each side's median needs
+# at least this many pixels
+_MIN_SPLIT_PX = 10
 
 
 def frame_light(st: JudgeState, win: tuple[slice, slice], normals: np.ndarray, agreeing: np.ndarray,
@@ -90,7 +93,9 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
         The smaller of: the ΔE of its pixels brighter than midway (geometric mean) between the shadow level and
         the lit co-facing level (when there are ``min_color_px`` of them), and the ΔE of its measured colour
         with the shading gain scaled to the shadow level (no highlight in shadow; only where that level is at
-        most 0.75 of the lit co-facing one). ``inf`` when neither holds.
+        most 0.75 of the lit co-facing one). With fewer lit pixels than ``min_color_px`` but at least
+        :data:`_MIN_SPLIT_PX` on either side of midway, also the larger of the lit side's ΔE at the lit level and
+        the dark side's at the shadow level (a part half in shadow). ``inf`` when none holds.
     figures : dict
     """
     space = fit.space
@@ -109,9 +114,18 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     ratio = shading_ratio(values, to_space(st.render.rgb[ys, xs], space))
     lit = np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * lit_level))
     figures["lit_px"] = int(lit.sum())
+    no_sat = np.zeros(3, bool)
     if lit.sum() >= st.cfg.min_color_px:
-        de = float(shading_delta_e(fit, median_columns(values[lit]), np.zeros(3, bool), albedo,
-                                   st.cfg.color_lightness_weight)[0])
+        de = float(shading_delta_e(fit, median_columns(values[lit]), no_sat, albedo, st.cfg.color_lightness_weight)[0])
         figures["delta_e_lit"] = round(de, 3)
+        best = min(best, de)
+    elif min(int(lit.sum()), int((~lit).sum())) >= _MIN_SPLIT_PX and 0.0 < scale <= _MAX_SHADOW_SCALE:
+        # half in the light, half not (a bearing half under the housing's shadow): each half its own level
+        dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, space)
+        de = max(float(shading_delta_e(fit, median_columns(values[lit]), no_sat, albedo,
+                                       st.cfg.color_lightness_weight)[0]),
+                 float(shading_delta_e(dark, median_columns(values[~lit]), no_sat, albedo,
+                                       st.cfg.color_lightness_weight)[0]))
+        figures["delta_e_split"] = round(de, 3)
         best = min(best, de)
     return best, figures

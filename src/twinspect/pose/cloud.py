@@ -176,17 +176,18 @@ def stride_for(voxel_mm: float, intr: CameraIntrinsics, z_mm: float) -> int:
 
 def visible_source(
     render_depth: np.ndarray, intr: CameraIntrinsics, pose: Pose, box: tuple[int, int, int, int], stride: int,
-    max_incidence_deg: float, max_points: int,
+    max_incidence_deg: float, max_points: int, balanced: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) model-frame points and unit normals of the rendered visible surface, every ``stride`` px, grazing
     points dropped.
 
     The stride grows when the rendered area holds more than ``max_points`` samples (no normals wasted on points
-    that the budget would drop).
+    that the budget would drop). ``balanced``: from :data:`_POOL` times as many candidates, the points are drawn
+    evenly over the directions of their normals (:func:`_normal_space_sample`).
     """
     x0, y0, x1, y1 = box
     n_px = int(np.count_nonzero(render_depth[y0:y1, x0:x1]))
-    stride = max(int(stride), int(np.sqrt(n_px / max(max_points, 1))))
+    stride = max(int(stride), int(np.sqrt(n_px / max(max_points * (_POOL if balanced else 1), 1))))
     pts, nrm, ok = depth_normals(render_depth, intr, box, stride=stride, step=1, smooth=1, max_jump_mm=6.0,
                                  max_bend_deg=10.0)
     p = pts[ok].astype(np.float64)
@@ -195,6 +196,32 @@ def visible_source(
         keep = -np.einsum("ij,ij->i", n, p) / np.linalg.norm(p, axis=1) > np.cos(np.deg2rad(max_incidence_deg))
         p, n = p[keep], n[keep]
     if len(p) > max_points:
-        idx = np.linspace(0, len(p) - 1, max_points).astype(np.int64)
+        idx = (_normal_space_sample(n @ pose.R, max_points) if balanced
+               else np.linspace(0, len(p) - 1, max_points).astype(np.int64))
         p, n = p[idx], n[idx]
     return (p - pose.t_mm) @ pose.R, n @ pose.R  # R^T (p - t), R^T n
+
+
+_POOL = 4  # candidates per kept source point, for the normal-space draw
+
+
+def _normal_space_sample(normals: np.ndarray, k: int) -> np.ndarray:
+    """Indices of ``k`` of the points, drawn evenly over the six directions of their normals (the model's axes,
+    both ways), every direction as much as it has up to an equal share (normal-space sampling, Rusinkiewicz and
+    Levoy 2001).
+
+    A plate and a housing's tops hold most of an assembly's visible surface, and a point-to-plane fit of their
+    normals hardly holds the assembly along them: a carried pose 1.3 mm off along a shaft line's length stayed
+    there (the walls and end faces, drawn as often as the tops, took it to 0.2 mm).
+    """
+    n = np.asarray(normals)
+    axis = np.argmax(np.abs(n), axis=1)
+    sign = np.take_along_axis(n, axis[:, None], axis=1)[:, 0] > 0
+    bins = [b for b in (np.flatnonzero(2 * axis + sign == d) for d in range(6)) if len(b)]
+    quota = [0] * len(bins)
+    left = k
+    for j, i in enumerate(np.argsort([len(b) for b in bins], kind="stable")):
+        quota[i] = min(len(bins[i]), left // (len(bins) - j))
+        left -= quota[i]
+    picks = [b[np.linspace(0, len(b) - 1, q).astype(np.int64)] for b, q in zip(bins, quota, strict=True) if q > 0]
+    return np.sort(np.concatenate(picks))

@@ -231,8 +231,9 @@ def _depth_check(frame: RGBDFrame, model: TwinModel, renderer: Renderer, pose: P
 
 
 def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_pose: Pose, d0: DepthMM,
-                target: ICPTarget, config: ICPConfig, noise_mm: float) -> _Fit:
-    """ICP over the scales (re-rendering the visible source when the pose moved), then the final checks' inputs."""
+                target: ICPTarget, config: ICPConfig, noise_mm: float, balanced: bool = False) -> _Fit:
+    """ICP over the scales (re-rendering the visible source when the pose moved), then the final checks' inputs;
+    ``balanced``: the source drawn evenly over its normals' directions."""
     intr = frame.intrinsics
     radius = 0.5 * model.diameter_mm
     # sampling range: the model origin's, unless it lies outside the rendered surface (an assembly framed elsewhere)
@@ -257,7 +258,7 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
         if rbox == (0, 0, 0, 0):
             break
         src = visible_source(render, intr, render_pose, rbox, stride_for(scale.voxel_mm, intr, z_mm),
-                             config.max_incidence_deg, config.max_source_points)
+                             config.max_incidence_deg, config.max_source_points, balanced)
         if len(src[0]) < 6:
             break
         R, t, n_it, converged = icp(src, R, t, target, scale, config)
@@ -277,6 +278,26 @@ def _run_scales(frame: RGBDFrame, model: TwinModel, renderer: Renderer, initial_
                          dc.spread_mm, dc.occluded_fraction, dc.parts_judged, dc.parts_passing,
                          dc.passing_px_fraction)
     return _Fit(estimate, check, iterations, converged)
+
+
+def _polish(frame: RGBDFrame, model: TwinModel, renderer: Renderer, fit: _Fit, target: ICPTarget,
+            config: ICPConfig, noise_mm: float) -> _Fit:
+    """``fit``, or its refit over the finest two scales from a source balanced over its normals' directions where
+    ``fit`` leaves free space violated (``ICPConfig.polish_above_violation``) and the refit leaves less of it while
+    supporting at least as much."""
+    c = fit.check
+    if c.lost or c.violation <= config.polish_above_violation:
+        return fit
+    try:
+        d = render_depth(renderer, fit.estimate, frame.intrinsics)
+    except RenderError:
+        return fit
+    alt = _run_scales(frame, model, renderer, fit.estimate, d, target, replace(config, scales=config.scales[-2:]),
+                      noise_mm, balanced=True)
+    a = alt.check
+    if a.lost or not (a.violation < c.violation and a.support >= c.support):
+        return fit
+    return replace(alt, iterations=fit.iterations + alt.iterations)
 
 
 def _rescue(frame: RGBDFrame, model: TwinModel, renderer: Renderer, fit: _Fit, target: ICPTarget,
@@ -373,6 +394,7 @@ def refine_pose(
     z0 = float(median(d0[d0 > 0]))
     config = for_sensor(config, sensor, z0)
     fit = _run_scales(frame, model, renderer, initial_pose, d0, target, config, sensor.noise_at(z0))
+    fit = _polish(frame, model, renderer, fit, target, config, sensor.noise_at(z0))
     follow_up = _rescue(frame, model, renderer, fit, target, config, sensor)
     if follow_up is None:
         follow_up = _twin(frame, model, renderer, initial_pose, fit, target, config, sensor)

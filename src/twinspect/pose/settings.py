@@ -65,6 +65,14 @@ class ICPConfig:
         see the frame's depth *behind* the model (free space the model would fill). A defect changes a few
         percent of a part's pixels; a wrong local minimum (e.g. a ring of coils half a slot off) far more, so
         ``min_support`` 0.8 turns such poses into a clear failure instead of a silently wrong pose.
+    polish_above_violation : float
+        A fit that leaves more of its rendered pixels than this seeing the frame behind the model is refined once
+        more over the finest two scales, from source points drawn evenly over the directions of their normals
+        (:func:`~twinspect.pose.cloud.visible_source` ``balanced``), and that fit is kept where it leaves fewer
+        such pixels and supports at least as many. The tops of a plate and a housing outweigh their walls in
+        the plain sample, which barely holds an assembly along them (a shaft line's carried pose stayed 1.3 mm
+        off along its length, 0.6 % of its pixels in violation; 0.2 mm and 0.09 % after). A well-fitted frame
+        leaves under 0.1 %, so the trigger costs nothing there (1 disables).
     target_smooth_px : int
         Box filter (px) on the depth before the target's normals (with ``plane="source"`` they only gate pairs).
     target_max_bend_deg : float or None
@@ -133,6 +141,7 @@ class ICPConfig:
     check_erode_px: int = 2
     min_support: float = 0.8
     max_violation: float = 0.2
+    polish_above_violation: float = 0.001
     target_smooth_px: int = 1
     target_max_bend_deg: float | None = None
     subpixel_association: bool = False
@@ -160,7 +169,7 @@ class ICPConfig:
         check_choice(self, "plane", ("source", "target"))
         check_choice(self, "solver", ("numpy", "open3d"))
         check_fractions(self, "min_fitness", "min_support", "max_violation", "yaw_rescue_below_support",
-                        "twin_check_yaw_fraction")
+                        "twin_check_yaw_fraction", "polish_above_violation")
         check_positive(self, "kernel_scale", "max_incidence_deg", "max_normal_angle_deg", "check_tolerance_mm",
                        "yaw_rescue_step_deg")
         check_positive(self, "max_rmse_mm", "target_max_bend_deg", allow_none=True)

@@ -232,8 +232,8 @@ def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray) -> 
     usable = cmp.usable[win] & exp & np.isfinite(signed)
     out = np.zeros(exp.shape, bool)
     far, near = shift_deviation_bounds_mm(st.render.depth_mm[win], _DIP_RADIUS_PX)
-    with np.errstate(invalid="ignore"):
-        cand = usable & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > thr)
+    with np.errstate(invalid="ignore"):  # the farther pixels are seeds anyway
+        cand = usable & ~cmp.farther_raw[win] & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > thr)
     ys, xs = np.nonzero(cand)
     if len(ys) == 0:
         return out

@@ -212,8 +212,6 @@ def _prepare_scene(frame: RGBDFrame, model: TwinModel, box: Box, config: Initial
 
 def _refine_and_score(scene: _Scene, model: TwinModel, renderer: Renderer, pose: Pose, icp: ICPConfig,
                       config: InitialPoseConfig, method: str) -> PoseCandidate | None:
-    # hypotheses are ranked, not kept: the polish (a wrong one violates free space by far) is the final fit's
-    icp = replace(icp, polish_above_violation=1.0)
     res = safe_refine(scene.frame, model, renderer, pose, config=icp, target=scene.target, sensor=scene.sensor)
     if res is None:
         return None

@@ -71,9 +71,10 @@ class ICPConfig:
         (:func:`~twinspect.pose.cloud.visible_source` ``balanced``), and that fit is kept where it leaves fewer
         such pixels and supports at least as many. The tops of a plate and a housing outweigh their walls in
         the plain sample, which barely holds an assembly along them (a shaft line's carried pose stayed 1.3 mm
-        off along its length, 0.6 % of its pixels in violation; 0.2 mm and 0.09 % after). A well-fitted frame
-        leaves under 0.1 %, so the trigger costs nothing there (1 disables; the initial pose's hypotheses, ranked
-        and not kept, are not polished: only its final fit is).
+        off along its length, 0.6 % of its pixels in violation; 0.04 mm and 0.08 % polished). A well-fitted frame
+        leaves under 0.1 %, so the trigger costs nothing there (1 disables). The initial pose's hypotheses are
+        polished too (their ranking decides which pose a scene starts from): a shaft line's first frame takes
+        0.9-1.2 s longer for it (1.4 -> 2.3-2.6 s median; the motor's 0.32 s is unchanged).
     target_smooth_px : int
         Box filter (px) on the depth before the target's normals (with ``plane="source"`` they only gate pairs).
     target_max_bend_deg : float or None
@@ -184,9 +185,7 @@ class ICPConfig:
 
 GENERATORS = ("plane", "global")
 
-# a hypothesis' brief fit ranks it; the polish is the final fit's (a wrong hypothesis violates free space by far)
-_SHORT_ICP = ICPConfig(scales=(ICPScale(4.0, 20.0, 8), ICPScale(2.0, 6.0, 4, projective=True)), max_source_points=1200,
-                       polish_above_violation=1.0)
+_SHORT_ICP = ICPConfig(scales=(ICPScale(4.0, 20.0, 8), ICPScale(2.0, 6.0, 4, projective=True)), max_source_points=1200)
 
 
 @dataclass(frozen=True)

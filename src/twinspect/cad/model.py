@@ -289,15 +289,12 @@ class TwinModel:
 
         out: list[Spin | None] = []
         for p in range(len(self.parts)):
-            sub = self.faces[self.face_part == p]
-            if not len(sub):
+            mine = self.face_part == p
+            sub, area = self.faces[mine], self.face_areas_mm2[mine]
+            if not len(sub) or area.sum() <= 0:
                 out.append(None)
                 continue
             tri = self.vertices_mm[sub].astype(np.float64)
-            area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-            if area.sum() <= 0:
-                out.append(None)
-                continue
             pts, _ = _sample_triangles(self.vertices_mm, sub, area, _SPIN_SAMPLES, np.random.default_rng(p))
             centre = (area[:, None] * tri.mean(1)).sum(0) / area.sum()
             out.append(part_spin(pts, centre_mm=centre))

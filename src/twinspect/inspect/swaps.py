@@ -79,11 +79,16 @@ def _agreement(frame: RGBDFrame, depth: np.ndarray, region: np.ndarray, usable: 
     return float(np.count_nonzero(ok) / n)
 
 
+def _painted(v: PartVerdict) -> str | None:
+    """The type of another shape whose colour a ``color`` part shows (the colour rule's ``color_matches_type``)."""
+    return v.evidence.get("color_matches_type") if v.verdict == "color" else None
+
+
 def may_hold_swaps(verdicts: list[PartVerdict]) -> bool:
     """Whether :func:`resolve_swaps` has anything to try: a part missing, moved or deformed, one showing another
     shape's colour, or two hidden places (a large part put on a small one's place hides both)."""
-    return (any(v.verdict in _GEOMETRIC or (v.verdict == "color" and "color_matches_type" in v.evidence)
-                for v in verdicts) or sum(v.verdict == "unknown" for v in verdicts) >= 2)
+    return (any(v.verdict in _GEOMETRIC or _painted(v) is not None for v in verdicts)
+            or sum(v.verdict == "unknown" for v in verdicts) >= 2)
 
 
 def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render, comparison: Comparison,
@@ -163,7 +168,7 @@ def resolve_swaps(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Render
 
     for v in verdicts:
         p = v.part_index
-        painted = v.evidence.get("color_matches_type") if v.verdict == "color" else None
+        painted = _painted(v)
         if v.verdict not in _GEOMETRIC and painted is None:
             continue
         best = best_other(p, [q for q in range(n) if swappable(p, q)
@@ -223,7 +228,7 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                  for v in verdicts]
     # painted: the colour of another shape's type where the part should stand (a smaller part of that type sits
     # in its place and passes the depth check there); tried only with parts of that type
-    painted = [v.evidence.get("color_matches_type") if v.verdict == "color" else None for v in verdicts]
+    painted = [_painted(v) for v in verdicts]
     flagged = [g or h or c is not None for g, h, c in zip(geometric, hidden, painted, strict=True)]
 
     def may_trade(p: int, q: int) -> bool:

@@ -148,3 +148,55 @@ def test_a_thinner_part_of_another_type_in_a_place_is_type_by_its_colour_and_sha
     assert v.evidence["swapped_with"] in ("thin_0", "thin_1"), v.evidence["reason"]
     assert "colour and shape" in v.evidence["reason"]
     assert [w.verdict for i, w in enumerate(res.verdicts) if i != 1] == ["ok"] * 4
+
+
+def _through_bolts() -> TwinModel:
+    """A base, a raised bracket plate on a pillar and four bolts up through the plate, heads under it: two short
+    ones (their tips end inside the plate, out of sight) and two long ones (their shanks stand 12 mm out of it)."""
+    def bolt(shank: float):
+        import trimesh
+
+        head = trimesh.creation.cylinder(radius=7.0, height=8.0, sections=24)
+        head.apply_translation((0, 0, 4.0))
+        body = trimesh.creation.cylinder(radius=4.0, height=shank, sections=24)
+        body.apply_translation((0, 0, 8.0 + shank / 2))
+        m = trimesh.util.concatenate([head, body])
+        return np.asarray(m.vertices), np.asarray(m.faces)
+
+    pv, pf = box_part((160, 110, 10), (0, 0, 45))
+    qv, qf = box_part((40, 40, 30), (0, 0, 25))
+    bracket = (np.concatenate([pv, qv]), np.concatenate([pf, np.asarray(qf) + len(pv)]))
+    spec = [("base", "base", box_part((200, 150, 10), (0, 0, 5)), (0, 0, 0), (120, 120, 125)),
+            ("bracket", "bracket", bracket, (0, 0, 0), (90, 130, 170)),
+            ("long_0", "long", bolt(22.0), (-50, -30, 32), (40, 40, 45)),
+            ("long_1", "long", bolt(22.0), (-50, 30, 32), (40, 40, 45)),
+            ("short_0", "short", bolt(8.0), (50, -30, 32), (40, 40, 45)),
+            ("short_1", "short", bolt(8.0), (50, 30, 32), (40, 40, 45))]
+    items = []
+    for i, (name, typ, (v, f), at, col) in enumerate(spec):
+        frame = tuple(tuple(float(x) for x in row) for row in Pose(np.eye(3), at).matrix)
+        items.append((Part(i, name, typ, col, None if i < 2 else Tolerance(1.0, 5.0), frame),
+                      np.asarray(v, float) + np.asarray(at, float), f, np.tile(col, (len(v), 1))))
+    return TwinModel.merge(items, "through_bolts")
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_long_bolt_traded_with_a_hidden_short_one_is_a_trade_not_extra_material(seed):
+    """A long bolt and a short one traded holes: the short one's place is out of sight (its tip ends inside the
+    plate) and looks sound, the long one's shank now stands out of the plate there. The single check finds the
+    short shape in the long bolt's place; the bolt it came from is looked for among the short ones: the trade is
+    named and the plate is not called deformed."""
+    from twinspect.inspect.placing import mounted
+
+    nominal = _through_bolts()
+    seen = nominal.with_parts_placed({2: (4, mounted(nominal, 2, 4)), 4: (2, mounted(nominal, 4, 2))})
+    with SceneSimulator(seen) as sim:
+        sc = sim.scene(seed, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0))
+    with Inspector(nominal) as ins:
+        res = ins.inspect(sc.frame, initial_pose=sc.pose_gt)
+    got = [(w.part_name, w.verdict, w.evidence.get("reason")) for w in res.verdicts]
+    assert res.verdicts[2].verdict == "type" and res.verdicts[4].verdict == "type", got
+    assert res.verdicts[2].evidence["swapped_with"] == "short_0", got
+    assert res.verdicts[4].evidence["swapped_with"] == "long_0", got
+    assert [res.verdicts[p].verdict for p in (0, 1, 3)] == ["ok"] * 3, got
+    assert res.verdicts[5].verdict in ("ok", "unknown"), got

@@ -40,6 +40,9 @@ _MAX_CACHED_FACES = 1_000_000
 _MAX_TRADES = 6
 # usable pixels where a swapped shape would be seen below which it is taken as hidden (not checked there)
 _MIN_SEEN_PX = 20
+# a trade with a part taken for its type alone (its own place looks sound or hidden) is not named where another
+# trade of one of the two explains this share of as many pixels (two hidden bolts of that type: either may be it)
+_RIVAL_SHARE = 0.95
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -230,10 +233,18 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
     # in its place and passes the depth check there); tried only with parts of that type
     painted = [_painted(v) for v in verdicts]
     flagged = [g or h or c is not None for g, h, c in zip(geometric, hidden, painted, strict=True)]
+    # the type whose shape a part's place was found to hold: where that part went, a part of that type may have
+    # come from (its own place can look sound: a longer bolt in a shorter one's hole shows the same head, its
+    # shank standing out of the part behind is taken for that part's extra material)
+    partner = [_partner_type(model, v) for v in verdicts]
+
+    def pairs(p: int, q: int) -> bool:
+        return (flagged[p] and flagged[q]) or (flagged[p] and partner[p] == model.parts[q].type) or (
+            flagged[q] and partner[q] == model.parts[p].type)
 
     def may_trade(p: int, q: int) -> bool:
         tp, tq = model.parts[p].type, model.parts[q].type
-        return (flagged[p] and flagged[q] and tp != tq and shapes[p] != shapes[q]
+        return (pairs(p, q) and tp != tq and shapes[p] != shapes[q]
                 and (geometric[p] or geometric[q] or painted[p] is not None or painted[q] is not None
                      or (hidden[p] and hidden[q]))  # a large part put on a small one's place hides both
                 and painted[p] in (None, tq) and painted[q] in (None, tp)
@@ -251,7 +262,8 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
         return verdicts
     valid = frame.depth_mm > 0
     tol = 2.0 * float(comparison.depth_threshold_mm)
-    best: tuple[float, float, int, int, Render] | None = None
+    best: tuple[float, float, float, int, int, Render] | None = None
+    gains: dict[tuple[int, int], float] = {}
     for p, q in tries[:_MAX_TRADES]:
         # each mounted or dropped (resting on the assembly without the other): a bearing fits a pulley's seat on
         # the shaft, the pulley does not fit the bearing's and lies on the housing
@@ -262,12 +274,19 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
             region = np.isin(render.part_id, (p, q)) | np.isin(rv.part_id, (p, q))
             a_trade = _agreement(frame, rv.depth_mm, region, valid, tol)
             a_own = _agreement(frame, render.depth_mm, region, valid, tol)
-            if best is None or a_trade - a_own > best[0] - best[1]:
-                best = (a_trade, a_own, p, q, rv)
+            # ranked by the pixels the trade explains beyond the twin: a share alone favours the pair with the
+            # smaller places (a hidden bolt traded with the one whose shank stands out explains that shank too)
+            gained = float((a_trade - a_own) * np.count_nonzero(region & valid))
+            gains[(p, q)] = max(gains.get((p, q), -np.inf), gained)
+            if best is None or gained > best[0]:
+                best = (gained, a_trade, a_own, p, q, rv)
     assert best is not None
-    a_trade, a_own, p, q, rv = best
+    top, a_trade, a_own, p, q, rv = best
     if a_trade < cfg.min_agreement or a_trade - a_own < cfg.min_gain:
         return verdicts
+    if not (flagged[p] and flagged[q]) and any(
+            g >= _RIVAL_SHARE * top for pq, g in gains.items() if pq != (p, q) and set(pq) & {p, q}):
+        return verdicts  # a partner taken for its type alone, and another explains as much: which one is unknown
     out = list(verdicts)
     score = float(np.clip(0.5 + (a_trade - a_own), 0.0, 1.0))
     for a, b in ((p, q), (q, p)):
@@ -287,6 +306,15 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                                           f"{model.parts[q].name} traded, overhanging their places"}
             out[o] = replace(v, verdict="ok", score=1.0, evidence=MappingProxyType(ev), mask=np.zeros_like(v.mask))
     return out
+
+
+def _partner_type(model: TwinModel, v: PartVerdict) -> str | None:
+    """The type of the shape that a ``type`` verdict found in the part's place (None for any other verdict)."""
+    other = v.evidence.get("swapped_with") if v.verdict == "type" else None
+    if not other:
+        return None
+    names = {q.name: q.type for q in model.parts}
+    return names.get(str(other))
 
 
 def _seen(frame: RGBDFrame, rv: Render, p: int, usable: np.ndarray, tol_mm: float, least: float) -> bool:

@@ -201,3 +201,32 @@ def test_a_part_half_in_shadow_is_its_own_colour_on_each_half():
     assert de == pytest.approx(figures["delta_e_split"], abs=1e-3) and de < 3.0
     _, de, figures = case((60, 150, 160))  # repainted teal, half in the same shadow
     assert de > 40.0
+
+
+def test_a_dark_part_repainted_light_and_in_shadow_is_a_colour_defect():
+    """A dark bolt-like block in the wall's shadow painted olive: in shadow it shows close to its own dark grey
+    (within the colour tolerance at the lit level), but the light puts it in shadow and there its own colour would
+    be far darker: ``color``. Unpainted, in the same shadow, it is ``ok``."""
+    from twinspect.compare.light import ShadowCaster
+    from twinspect.inspect.verdicts import judge_parts
+
+    def rig(colour):
+        return _assembly(extra=[("dark", (24, 24, 16), (-30, 70, 8), colour)])
+
+    model = rig((38, 38, 42))
+    frame, pose, _, shadow, render = _frame(model)
+    dark = len(model.parts) - 1
+    assert shadow[render.part_id == dark].mean() > 0.9  # the rig does what the test needs
+    caster = ShadowCaster(model)
+
+    def occluder(p, d):
+        return caster.occluded(p, d, pose)
+
+    assert [v.verdict for v in judge_parts(render, frame, model, occluder=occluder)] == ["ok"] * len(model.parts)
+    painted = _frame(rig((110, 110, 55)))[0]
+    out = judge_parts(render, painted, model, occluder=occluder)
+    v = out[dark]
+    assert v.evidence["delta_e_own"] <= v.evidence["color_tolerance_delta_e"]  # lit, it would pass
+    assert v.verdict == "color", dict(v.evidence)
+    assert v.evidence["shadow"]["in_shadow"] > 0.9 and "in the frame's shadow" in v.evidence["reason"]
+    assert [w.verdict for i, w in enumerate(out) if i != dark] == ["ok"] * (len(model.parts) - 1)

@@ -23,9 +23,15 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, ramp
-from twinspect.inspect.shadows import frame_light, lit_pixels, shadow_delta_e
+from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, shadow_delta_e
 
 __all__ = ["judge_colors"]
+
+# a part within its colour tolerance but this share of it away from its own colour is looked at again where the
+# frame shows shadows: repainted and in shadow, a dark bolt painted light blue reads 12 ΔE from its own
+_SUSPECT_SHARE = 0.5
+# ... and judged at the frame's shadow level where the light puts this share of its measured pixels in shadow
+_SHADOWED_SHARE = 0.8
 
 
 def _colour_tolerance(base: float, factor: float, own: list[float]) -> float:
@@ -156,6 +162,12 @@ def judge_colors(st: JudgeState) -> None:
             info.update(best_match_part=model.parts[best].name, delta_e_best_match=de_other[best])
         st.evidence[p].update(info)
         if de_own <= tol:
+            if st.occluder is not None and de_own >= _SUSPECT_SHARE * tol:
+                if light is None and not light_tried:
+                    light_tried = True
+                    light = frame_light(st, win, normals, base[win], st.occluder)
+                if light is not None:
+                    _judge_in_shadow(st, fit, meas, light, p, normals, win, cofacing, tol, de_own, de_other)
             continue
         if st.occluder is not None:
             if light is None and not light_tried:
@@ -191,3 +203,37 @@ def judge_colors(st: JudgeState) -> None:
         if best_of.get(q) == p:  # each shows the other's colour: a swap
             verdict, score, mask, extra = st.verdict[p]
             st.verdict[p] = (verdict, score, mask, {**extra, "swapped_with": model.parts[q].name})
+
+
+def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: LightFit, p: int,
+                     normals: np.ndarray, win: tuple[slice, slice], cofacing: np.ndarray, tol: float, de_own: float,
+                     de_other: dict[int, float]) -> None:
+    """A part near enough its own lit colour that the light puts in shadow: it is judged at the frame's shadow
+    level (its own colour there, and an interchangeable part's). Brighter than its own colour in shadow by more
+    than the tolerance, it is ``color`` (``type`` where another part's colour in shadow matches)."""
+    cfg = st.cfg
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    scale = light.shadow_level / max(float(fit.gain @ lum), 1e-9)
+    if not 0.0 < scale <= 0.75:
+        return
+    measured = np.zeros(st.shape, bool)
+    measured[win] = cofacing & (st.cmp.judged_part_id[win] == p)
+    assert st.occluder is not None
+    share = in_shadow(st, light, measured, normals, win, st.occluder)
+    dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
+    others = list(de_other)
+    des = shading_delta_e(dark, meas.observed[p], meas.saturated[p], meas.albedo[[p, *others]],
+                          cfg.color_lightness_weight)
+    de_dark = float(des[0])
+    st.evidence[p].update(shadow={"in_shadow": round(share, 3), "shadow_level": round(light.shadow_level, 4),
+                                  "delta_e_in_shadow": round(de_dark, 3)})
+    if share < _SHADOWED_SHARE or de_dark <= tol:
+        return
+    said = f"in the frame's shadow its colour is ΔE {de_dark:.1f} from its own (lit, ΔE {de_own:.1f})"
+    k = int(np.argmin(des[1:])) if others else -1
+    if k >= 0 and des[1 + k] <= tol and des[1 + k] <= cfg.type_match_ratio * de_dark:
+        q = others[k]
+        st.decide(p, "type", ramp(de_dark - float(des[1 + k]), 0.0, 2 * tol), st.expected[p],
+                  reason=f"{said}, and matches {st.model.parts[q].name}'s there (ΔE {float(des[1 + k]):.1f})")
+    else:
+        st.decide(p, "color", ramp(de_dark, tol, 3 * tol), st.expected[p], reason=f"{said}, matches no other part")

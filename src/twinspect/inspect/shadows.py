@@ -18,7 +18,7 @@ from twinspect.core.geometry import backproject_pixels
 from twinspect.core.stats import median_columns
 from twinspect.inspect.judging import JudgeState
 
-__all__ = ["Occluder", "frame_light", "lit_pixels", "shadow_delta_e"]
+__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "shadow_delta_e"]
 
 # ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -71,6 +71,32 @@ def lit_pixels(st: JudgeState, win: tuple[slice, slice], light: LightFit) -> np.
     ratio = shading_ratio(to_space(f.reshape(-1, 3), space), to_space(a.reshape(-1, 3), space)).reshape(f.shape[:2])
     with np.errstate(invalid="ignore"):
         return np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * max(light.lit_level, 0.0)))
+
+
+def in_shadow(st: JudgeState, light: LightFit, measured: np.ndarray, normals: np.ndarray, win: tuple[slice, slice],
+              occluded: Occluder, offset_mm: float = 0.5) -> float:
+    """The share of a part's measured pixels that ``light`` puts in shadow: facing away from it, or cast on by the
+    twin (rays from the surface, lifted ``offset_mm`` along its normal, towards the light); 0 with none.
+
+    Parameters
+    ----------
+    measured : (H, W) bool
+        The part's pixels its colour was measured on (inside ``win``).
+    normals : (h, w, 3) float
+        The twin's normals over ``win``.
+    """
+    ys, xs = np.nonzero(measured)
+    if not len(ys):
+        return 0.0
+    n = normals[ys - win[0].start, xs - win[1].start].astype(np.float64)
+    ok = np.all(np.isfinite(n), axis=1)
+    if not ok.any():
+        return 0.0
+    n, ys, xs = n[ok], ys[ok], xs[ok]
+    pts = backproject_pixels(st.render.depth_mm, st.frame.intrinsics, ys, xs) + offset_mm * n
+    d = np.asarray(light.direction, np.float64)
+    shadowed = (n @ d <= 0) | occluded(pts, d)
+    return float(np.count_nonzero(shadowed) / len(shadowed))
 
 
 def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,

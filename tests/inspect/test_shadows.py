@@ -230,3 +230,13 @@ def test_a_dark_part_repainted_light_and_in_shadow_is_a_colour_defect():
     assert v.verdict == "color", dict(v.evidence)
     assert v.evidence["shadow"]["in_shadow"] > 0.9 and "in the frame's shadow" in v.evidence["reason"]
     assert [w.verdict for i, w in enumerate(out) if i != dark] == ["ok"] * (len(model.parts) - 1)
+    # brighter than its shadow allows but in its own hue (a highlight, light bounced off a neighbour): ok
+    from twinspect.core import RGBDFrame
+
+    glare = frame.rgb.astype(np.float64)
+    on = render.part_id == dark
+    glare[on] = np.clip(glare[on] * 6.0, 0, 255)
+    lit = RGBDFrame(np.rint(glare).astype(np.uint8), frame.depth_mm, frame.intrinsics)
+    out = judge_parts(render, lit, model, occluder=occluder)
+    assert out[dark].verdict == "ok", dict(out[dark].evidence)
+    assert out[dark].evidence["shadow"]["delta_e_in_shadow"] > out[dark].evidence["color_tolerance_delta_e"]

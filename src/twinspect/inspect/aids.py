@@ -24,6 +24,7 @@ from twinspect.render.base import Render, Renderer
 if TYPE_CHECKING:
     from twinspect.compare.comparison import Comparison
     from twinspect.compare.light import ShadowCaster
+    from twinspect.inspect.unseen import UnseenFitter
     from twinspect.pose.local import LocalFit
     from twinspect.sensor.model import SensorModel
 
@@ -40,11 +41,14 @@ class JudgingAids:
     search_model : callable
         ``search_model() -> (model, renderer)``: the inspector's lighter copy of the model (made once), which the
         shadow rays and the swap twins use (neither needs the dense mesh).
+    renderer : Renderer, optional
+        The inspector's renderer of ``model``: parts out of sight are rendered alone with it and refitted
+        (:mod:`~twinspect.inspect.unseen`; not without one).
     """
 
     def __init__(self, model: TwinModel, config: InspectConfig,
-                 search_model: Callable[[], tuple[TwinModel, Renderer]]) -> None:
-        self.model, self.config = model, config
+                 search_model: Callable[[], tuple[TwinModel, Renderer]], renderer: Renderer | None = None) -> None:
+        self.model, self.config, self.renderer = model, config, renderer
         self._search_model = search_model
         self._shadows: ShadowCaster | None = None
         self._reach_mm: list[float] | None = None  # per part, half the way to the nearest part of its type
@@ -83,6 +87,18 @@ class JudgingAids:
         cfg = self.config
         return search_refitter(frame, self.model, render, pose, sensor, cfg.icp, cfg.local,
                                cfg.verdicts.position_search_mm, self._reach_mm, self.up)
+
+    def unseen(self, frame: RGBDFrame, pose: Pose, sensor: SensorModel | None) -> UnseenFitter | None:
+        """Renders a part alone and refits it (:class:`~twinspect.inspect.unseen.UnseenFitter`); None without a
+        sensor model or a renderer."""
+        if sensor is None or self.renderer is None:
+            return None
+        from twinspect.inspect.unseen import UnseenFitter
+        from twinspect.pose.local import part_reach_mm
+
+        if self._reach_mm is None:
+            self._reach_mm = part_reach_mm(self.model)
+        return UnseenFitter(frame, self.model, pose, sensor, self.config, self.renderer, self._reach_mm, self.up)
 
     def up(self) -> np.ndarray:
         """The assembly's up in its frame (:func:`~twinspect.cad.resting.resting_up`), found on first use."""

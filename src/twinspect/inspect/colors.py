@@ -210,7 +210,8 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
                      de_other: dict[int, float]) -> None:
     """A part near enough its own lit colour that the light puts in shadow: it is judged at the frame's shadow
     level (its own colour there, and an interchangeable part's). Brighter than its own colour in shadow by more
-    than the tolerance, it is ``color`` (``type`` where another part's colour in shadow matches)."""
+    than the tolerance, and of another hue (half the tolerance away in chroma alone), it is ``color`` (``type``
+    where another part's colour in shadow matches)."""
     cfg = st.cfg
     lum = np.array([0.2126, 0.7152, 0.0722])
     scale = light.shadow_level / max(float(fit.gain @ lum), 1e-9)
@@ -219,15 +220,19 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
     measured = np.zeros(st.shape, bool)
     measured[win] = cofacing & (st.cmp.judged_part_id[win] == p)
     assert st.occluder is not None
-    share = in_shadow(st, light, measured, normals, win, st.occluder)
+    _, shadowed = in_shadow(st, light, measured, normals, win, st.occluder)
+    share = float(np.count_nonzero(shadowed) / max(len(shadowed), 1))
     dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
     others = list(de_other)
     des = shading_delta_e(dark, meas.observed[p], meas.saturated[p], meas.albedo[[p, *others]],
                           cfg.color_lightness_weight)
     de_dark = float(des[0])
+    # the hue must differ too: only brighter than its shadow allows, in its own hue, a part may catch light the
+    # twin does not know of (a highlight, light bounced off a neighbour)
+    de_hue = float(shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p]], 0.0)[0])
     st.evidence[p].update(shadow={"in_shadow": round(share, 3), "shadow_level": round(light.shadow_level, 4),
-                                  "delta_e_in_shadow": round(de_dark, 3)})
-    if share < _SHADOWED_SHARE or de_dark <= tol:
+                                  "delta_e_in_shadow": round(de_dark, 3), "delta_e_hue": round(de_hue, 3)})
+    if share < _SHADOWED_SHARE or de_dark <= tol or de_hue < _SUSPECT_SHARE * tol:
         return
     said = f"in the frame's shadow its colour is ΔE {de_dark:.1f} from its own (lit, ΔE {de_own:.1f})"
     k = int(np.argmin(des[1:])) if others else -1

@@ -21,6 +21,7 @@ from twinspect.render.base import Render
 from twinspect.sensor.model import DetectionLimits, SensorModel, detection_limits
 
 if TYPE_CHECKING:  # verdicts imports this module
+    from twinspect.inspect.unseen import UnseenFitter
     from twinspect.inspect.verdicts import Verdict
     from twinspect.pose.local import LocalFit
 
@@ -110,6 +111,7 @@ class JudgeState:
         self.evidence = self._part_evidence()
         self.colour_tolerances: dict[int, float] = {}
         self.refit: Callable[[int], LocalFit | None] | None = None
+        self.unseen: UnseenFitter | None = None  # a part refitted from its whole surface (inspect.unseen)
         # occluder(points_cam, direction_cam) -> bool: the twin blocks the way to the light (colour rule's shadows)
         self.occluder: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
         self.limits: list[DetectionLimits | None] = []

@@ -84,7 +84,7 @@ class Inspector:
         self.renderer: Renderer = create_renderer(model, self.config.renderer)
         self._search: tuple[TwinModel, Renderer] | None = None  # lighter copy for the pose search (made once)
         self._clutter: ClutterDetector | None = None
-        self._aids = JudgingAids(model, self.config, self.search_model)  # what the verdict rules ask for
+        self._aids = JudgingAids(model, self.config, self.search_model, self.renderer)  # what the verdict rules ask for
         self._given_detector = detector
         if detector is not None:
             self.detector: Detector = detector
@@ -346,7 +346,8 @@ class Inspector:
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
                                local_fits=fits, observed=observed, colour_tolerances=colour_tol,
                                refit=self._aids.refitter(frame, pose, render, sensor),
-                               occluder=self._aids.occluder(pose))
+                               occluder=self._aids.occluder(pose),
+                               unseen=self._aids.unseen(frame, pose, sensor))
         verdicts = self._aids.resolve_swaps(frame, pose, render, comparison, verdicts)
         timings["compare_and_judge"] = (time.perf_counter() - t0) * 1000
         return render, comparison, verdicts, twin

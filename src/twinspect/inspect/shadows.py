@@ -73,30 +73,33 @@ def lit_pixels(st: JudgeState, win: tuple[slice, slice], light: LightFit) -> np.
         return np.isfinite(ratio) & (ratio >= np.sqrt(max(light.shadow_level, 0.0) * max(light.lit_level, 0.0)))
 
 
-def in_shadow(st: JudgeState, light: LightFit, measured: np.ndarray, normals: np.ndarray, win: tuple[slice, slice],
-              occluded: Occluder, offset_mm: float = 0.5) -> float:
-    """The share of a part's measured pixels that ``light`` puts in shadow: facing away from it, or cast on by the
-    twin (rays from the surface, lifted ``offset_mm`` along its normal, towards the light); 0 with none.
+def in_shadow(st: JudgeState, light: LightFit, pixels: np.ndarray, normals: np.ndarray, win: tuple[slice, slice],
+              occluded: Occluder, offset_mm: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Which of the twin's ``pixels`` the frame's ``light`` puts in shadow: facing away from it, or cast on by the
+    twin (rays from the surface, lifted ``offset_mm`` along its normal, towards the light).
 
     Parameters
     ----------
-    measured : (H, W) bool
-        The part's pixels its colour was measured on (inside ``win``).
+    pixels : (H, W) bool
+        Twin pixels (inside ``win``).
     normals : (h, w, 3) float
         The twin's normals over ``win``.
+
+    Returns
+    -------
+    at : (2, n) int
+        (ys, xs) of the pixels with a normal.
+    shadowed : (n,) bool
     """
-    ys, xs = np.nonzero(measured)
-    if not len(ys):
-        return 0.0
+    ys, xs = np.nonzero(pixels)
     n = normals[ys - win[0].start, xs - win[1].start].astype(np.float64)
     ok = np.all(np.isfinite(n), axis=1)
-    if not ok.any():
-        return 0.0
     n, ys, xs = n[ok], ys[ok], xs[ok]
+    if not len(ys):
+        return np.zeros((2, 0), np.intp), np.zeros(0, bool)
     pts = backproject_pixels(st.render.depth_mm, st.frame.intrinsics, ys, xs) + offset_mm * n
     d = np.asarray(light.direction, np.float64)
-    shadowed = (n @ d <= 0) | occluded(pts, d)
-    return float(np.count_nonzero(shadowed) / len(shadowed))
+    return np.stack([ys, xs]), (n @ d <= 0) | occluded(pts, d)
 
 
 def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,

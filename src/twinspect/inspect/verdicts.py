@@ -46,10 +46,12 @@ from twinspect.inspect.config import VerdictConfig
 from twinspect.inspect.judging import JudgeState
 from twinspect.inspect.logical import judge_local_fits, judge_missing_or_moved
 from twinspect.inspect.structural import judge_cracks, judge_deformations
+from twinspect.inspect.unseen import judge_unseen_moves
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
 
 if TYPE_CHECKING:
+    from twinspect.inspect.unseen import UnseenFitter
     from twinspect.pose.local import LocalFit
 
 __all__ = ["VERDICTS", "Verdict", "PartVerdict", "judge_parts", "verdicts_to_annotations"]
@@ -172,6 +174,7 @@ def judge_parts(
     colour_tolerances: Mapping[int, float] | None = None,
     refit: Callable[[int], LocalFit | None] | None = None,
     occluder: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    unseen: UnseenFitter | None = None,
 ) -> list[PartVerdict]:
     """Judge every part of ``model`` in ``frame`` against the twin ``render`` at the estimated pose.
 
@@ -209,6 +212,9 @@ def judge_parts(
         way from camera-space points to a light in a direction (:meth:`~twinspect.compare.light.ShadowCaster.
         occluded`). With it, a part whose colour fails is not a colour defect where the frame's shadows explain
         it (:mod:`~twinspect.inspect.shadows`); without it shadows are not reasoned about.
+    unseen : UnseenFitter, optional
+        Renders a part alone and refits it from its whole surface: a part out of sight at its place is looked
+        for where it moved (:mod:`~twinspect.inspect.unseen`); without it such a part stays ``unknown``.
 
     Returns
     -------
@@ -232,9 +238,11 @@ def judge_parts(
     st.colour_tolerances = dict(colour_tolerances or {})
     st.refit = refit
     st.occluder = occluder
+    st.unseen = unseen
     _mark_unjudgeable(st)
     judge_local_fits(st, local_fits, observed)
     judge_missing_or_moved(st)
+    judge_unseen_moves(st)
     judge_deformations(st)
     judge_cracks(st)
     judge_colors(st)

@@ -139,6 +139,28 @@ def test_occlusion_mask_seeds_grow_and_outside_twin():
     assert occlusion_mask(render, render, 40.0).sum() == 0
 
 
+def test_an_occluder_grown_out_of_the_twin_is_material_not_an_occluder():
+    """A housing's top (500 mm) beside a plate far below (600 mm): a blob grown out of the housing's edge hangs
+    over the plate (100 mm nearer than the plate there: an occluder's seed). Its border with the housing's top
+    continues that surface's depth, so with ``attached_share`` it is not an occluder; a box floating 50 mm above
+    the housing steps away from the surface it covers and stays one, and so does a speck along an edge."""
+    yy, xx = np.mgrid[0:60, 0:80]
+    render = np.where(xx < 40, 500.0, 600.0).astype(np.float32)
+    frame = render.copy()
+    r = np.hypot(yy - 40.0, xx - 40.0)
+    blob = r < 18.0  # a sphere of 25 px fused into the face: a cap 7.3 mm high meeting it at 46 deg
+    frame[blob] = (500.0 - (np.sqrt(25.0**2 - r[blob] ** 2) - np.sqrt(25.0**2 - 18.0**2))).astype(np.float32)
+    frame[2:14, 25:55] = 450.0  # a box in front of the housing and the plate
+    frame[2, 70:72] = 495.0  # a speck over the plate
+    kw = {"occlusion_mm": 60.0, "grow_mm": 1.5, "margin_px": 0}
+    plain = occlusion_mask(render, frame, **kw)
+    assert plain[blob & (xx >= 40)].all() and plain[blob].sum() > 0.9 * blob.sum()  # taken for an occluder
+    occ = occlusion_mask(render, frame, attached_share=0.5, **kw)
+    assert not occ[blob].any()
+    assert occ[2:14, 25:55].all() and occ[2, 70:72].all()
+    assert occ.sum() == 12 * 30 + 2
+
+
 def test_deviation_volume_of_a_block():
     k = CameraIntrinsics(fx=1000.0, fy=1000.0, cx=9.5, cy=9.5, width=20, height=20)
     depth = np.full((20, 20), 500.0, np.float32)

@@ -27,7 +27,7 @@ from twinspect.compare.regions import (
     silhouette_bleed_band_px,
     silhouette_distance_px,
 )
-from twinspect.core.config import check_choice, check_ints, check_non_negative, check_positive
+from twinspect.core.config import check_choice, check_fractions, check_ints, check_non_negative, check_positive
 from twinspect.core.errors import ConfigError, FrameError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.stats import median
@@ -78,6 +78,12 @@ class CompareConfig:
         coil 12 mm above the plate, seen at 50 deg elevation over the plate, deviates by about 45 mm.
     occlusion_margin_px : int
         Dilation of the occluder mask, px.
+    occluder_attached_share : float or None
+        An occluder whose border with the twin's agreeing surface continues that surface's depth (within the
+        noise threshold) on this share of it is taken for material grown out of the twin (a blob hanging over a
+        surface far below), not an occluder (:func:`~twinspect.compare.deviation.occlusion_mask`); only where the
+        frame shows no edge band (a sensor that bleeds depth across edges ramps every occluder's border); None:
+        off.
     edge_band_px : int
         Band along every part's silhouette that is not judged, px.
     silhouette_band_px : int, optional
@@ -109,6 +115,7 @@ class CompareConfig:
     lightness_weight: float = 1.0
     occlusion_mm: float = 60.0
     occlusion_margin_px: int = 2
+    occluder_attached_share: float | None = 0.5
     edge_band_px: int = 2
     silhouette_band_px: int | None = None
     max_silhouette_band_px: int = 6
@@ -130,6 +137,8 @@ class CompareConfig:
         check_ints(self, "occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px",
                    "min_region_px")
         check_choice(self, "color_mode", ("lab", "normalized"))
+        if self.occluder_attached_share is not None:
+            check_fractions(self, "occluder_attached_share")
 
 
 @dataclass(frozen=True, eq=False)
@@ -259,8 +268,15 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     ignored = np.zeros(render.depth_mm.shape, bool) if ignore is None else np.asarray(ignore, bool)
     if ignore is not None:
         judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
-    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, _depth_bounds(render, cfg, sensor),
-                           part_thresholds_mm)
+    bounds = _depth_bounds(render, cfg, sensor)
+    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, bounds, part_thresholds_mm)
+    if cfg.occluder_attached_share is not None and dc.band_px == 0 and dc.occluded.any():
+        # where the sensor does not mix depths across edges (no band measured), an occluder whose border
+        # continues the twin's surface is material grown out of it (judged), not something in front
+        grown = _depth_candidates(render, frame, dd, judged, ignored, cfg, bounds, part_thresholds_mm,
+                                  attached_share=cfg.occluder_attached_share)
+        if grown.band_px == 0:
+            dc = grown
     nearer = clean_mask(dc.nearer_raw, cfg.open_px, cfg.close_px) & dc.usable
     farther = clean_mask(dc.farther_raw, cfg.open_px, cfg.close_px) & dc.usable
     agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
@@ -339,8 +355,11 @@ def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig,
 
 def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
                       cfg: CompareConfig, bounds: tuple[float, float, float],
-                      part_thresholds_mm: Mapping[int, float] | None = None) -> _DepthCandidates:
-    """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped)."""
+                      part_thresholds_mm: Mapping[int, float] | None = None, attached_share: float | None = None
+                      ) -> _DepthCandidates:
+    """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped);
+    ``attached_share``: occluders attached to the twin are not (:func:`~twinspect.compare.deviation.
+    occlusion_mask`)."""
     k = frame.intrinsics
     twin = render.mask
     # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
@@ -348,7 +367,7 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
     grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k, floor,
                                                       ceiling)
     occluded = occlusion_mask(render.depth_mm, frame.depth_mm, cfg.occlusion_mm, grow_mm=grow,
-                              margin_px=cfg.occlusion_margin_px)
+                              margin_px=cfg.occlusion_margin_px, attached_share=attached_share)
     occluded |= ignored  # judged like hidden pixels; ``ignored`` tells them apart from real occluders
     usable = dd.valid & ~occluded
     if cfg.depth_threshold_mm is not None:

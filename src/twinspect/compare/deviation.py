@@ -309,6 +309,7 @@ def occlusion_mask(
     occlusion_mm: float = 40.0,
     grow_mm: float | None = None,
     margin_px: int = 2,
+    attached_share: float | None = None,
 ) -> np.ndarray:
     """Pixels where something other than the part is seen in front of the twin (an occluder, a distractor).
 
@@ -328,6 +329,10 @@ def occlusion_mask(
         Nearer-than-twin distance through which seeds grow, mm; no growing when ``None``.
     margin_px : int
         Final dilation radius in pixels.
+    attached_share : float, optional
+        With ``grow_mm``: an occluder whose border with the twin's agreeing surface continues that surface's depth
+        (within twice ``grow_mm``) on at least this share of it is material grown out of the twin, not an occluder (a
+        blob on a housing, hanging over the plate far below). None: every seeded component is an occluder.
 
     Returns
     -------
@@ -352,11 +357,42 @@ def occlusion_mask(
         keep = np.zeros(n, bool)
         keep[np.unique(labels[seeds])] = True
         keep[0] = False
+        if attached_share is not None:
+            # two neighbours' depths, each within the noise threshold of its surface, differ by up to twice it
+            keep &= ~_attached(labels, n, fd, have & twin & ~region, 2.0 * grow_mm, occlusion_mm, attached_share)
         seeds = keep[labels]
     if margin_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))
         seeds = cv2.dilate(seeds.astype(np.uint8), k).astype(bool)
     return seeds
+
+
+def _attached(labels: np.ndarray, n: int, fd: np.ndarray, agreeing: np.ndarray, step_mm: float, reach_mm: float,
+              share: float, min_border_px: int = 5, min_body_px: int = 20) -> np.ndarray:
+    """(n,) bool per component of ``labels``: a body (``min_body_px`` pixels 2 px or more inside its outline, not
+    a sliver or speck along an edge) whose border with ``agreeing`` twin pixels (its 8-neighbours there, less
+    than ``reach_mm`` behind it) continues the frame's depth within ``step_mm`` of the component's own depth
+    beside it on ``share`` of at least ``min_border_px`` pixels (an occluder in front steps away from the
+    surface it covers)."""
+    import cv2
+
+    inside = labels > 0
+    depth_in = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3)
+    body = np.bincount(labels[depth_in >= 2.0], minlength=n)[:n]
+    k = np.ones((3, 3), np.uint8)
+    big = np.float32(1e9)
+    lo = cv2.erode(np.where(inside, fd, big).astype(np.float32), k)  # the nearest component depth beside
+    hi = cv2.dilate(np.where(inside, fd, -big).astype(np.float32), k)  # the farthest
+    owner = cv2.dilate(labels.astype(np.float32), k).astype(np.int64)  # the (largest) component label beside
+    # the border where the component lies beside the surface at a depth it could reach (not its outline against a
+    # surface far behind it, which says nothing of what it is fused to)
+    border = agreeing & (owner > 0) & (hi > -big) & (fd - hi < reach_mm)
+    cont = border & (fd >= lo - step_mm) & (fd <= hi + step_mm)
+    total = np.bincount(owner[border], minlength=n)[:n]
+    near = np.bincount(owner[cont], minlength=n)[:n]
+    out = (body >= min_body_px) & (total >= min_border_px) & (near >= share * np.maximum(total, 1))
+    out[0] = False
+    return out
 
 
 def deviation_volume_mm3(

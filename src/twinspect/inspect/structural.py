@@ -57,6 +57,7 @@ def judge_deformations(st: JudgeState) -> None:
     found: dict[int, list[tuple[np.ndarray, float, float]]] = {}
     regions = [r for r in cmp.regions_of("nearer") if r.main_part >= 0]
     for r, p in zip(regions, _owners_across_band(st, regions), strict=True):
+        p = _fused_to(st, r, p)
         if p in st.verdict:
             continue
         if np.count_nonzero(r.mask & st.explained) > 0.5 * r.area_px:
@@ -119,6 +120,33 @@ def _owners_across_band(st: JudgeState, regions: list[DefectRegion]) -> list[int
         for i in idx:
             owners[i] = front
     return owners
+
+
+def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
+    """The part a nearer region is fused to: of the agreeing twin pixels around it, the part whose surface it
+    continues (the frame's depth across the border within twice the noise threshold) on the most of them, at least
+    :data:`_MIN_FUSED_PX`; else ``owner``. A blob on a pulley's rim hangs over the plate far below: most of its
+    pixels are the plate's, but it continues the pulley's surface."""
+    import cv2
+
+    cmp = st.cmp
+    m = r.mask.astype(np.uint8)
+    k = np.ones((3, 3), np.uint8)
+    ring = cv2.dilate(m, k).astype(bool) & ~r.mask & cmp.agreeing & (cmp.judged_part_id >= 0)
+    if np.count_nonzero(ring) < _MIN_FUSED_PX:
+        return owner
+    fd = st.frame.depth_mm.astype(np.float32)
+    big = np.float32(1e9)
+    lo = cv2.erode(np.where(r.mask, fd, big), k)
+    hi = cv2.dilate(np.where(r.mask, fd, -big), k)
+    step = 2.0 * float(cmp.depth_threshold_mm)
+    cont = ring & (fd >= lo - step) & (fd <= hi + step)
+    counts = np.bincount(cmp.judged_part_id[cont].astype(np.int64), minlength=st.n)
+    best = int(np.argmax(counts))
+    return best if counts[best] >= _MIN_FUSED_PX and counts[best] > counts[owner] else owner
+
+
+_MIN_FUSED_PX = 5
 
 
 def _resolved(st: JudgeState, p: int, keep: np.ndarray, labels: np.ndarray, seeds: np.ndarray) -> np.ndarray:

@@ -332,7 +332,8 @@ def occlusion_mask(
     attached_share : float, optional
         With ``grow_mm``: an occluder whose border with the twin's agreeing surface continues that surface's depth
         (within twice ``grow_mm``) on at least this share of it is material grown out of the twin, not an occluder (a
-        blob on a housing, hanging over the plate far below). None: every seeded component is an occluder.
+        blob on a housing, hanging over the plate far below); one seeded outside the twin, above all of it, stays an
+        occluder (an object beside the part, touching it). None: every seeded component is an occluder.
 
     Returns
     -------
@@ -347,8 +348,10 @@ def occlusion_mask(
     twin = rd > 0
     have = fd > 0
     seeds = have & twin & (fd < rd - occlusion_mm)
+    above = np.zeros_like(seeds)
     if twin.any():
-        seeds |= have & ~twin & (fd < float(rd[twin].min()) - occlusion_mm)
+        above = have & ~twin & (fd < float(rd[twin].min()) - occlusion_mm)
+        seeds |= above
     if not seeds.any():
         return seeds
     if grow_mm is not None:
@@ -359,7 +362,10 @@ def occlusion_mask(
         keep[0] = False
         if attached_share is not None:
             # two neighbours' depths, each within the noise threshold of its surface, differ by up to twice it
-            keep &= ~_attached(labels, n, fd, have & twin & ~region, 2.0 * grow_mm, occlusion_mm, attached_share)
+            # (not one seen above the whole twin outside it: an object standing beside the part, touching it)
+            fused = _attached(labels, n, fd, have & twin & ~region, 2.0 * grow_mm, occlusion_mm, attached_share)
+            fused[np.unique(labels[above])] = False
+            keep &= ~fused
         seeds = keep[labels]
     if margin_px > 0:
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_px + 1, 2 * margin_px + 1))

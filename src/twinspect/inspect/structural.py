@@ -123,10 +123,11 @@ def _owners_across_band(st: JudgeState, regions: list[DefectRegion]) -> list[int
 
 
 def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
-    """The part a nearer region is fused to: of the agreeing twin pixels around it, the part whose surface it
-    continues (the frame's depth across the border within twice the noise threshold) on the most of them, at least
-    :data:`_MIN_FUSED_PX`; else ``owner``. A blob on a pulley's rim hangs over the plate far below: most of its
-    pixels are the plate's, but it continues the pulley's surface."""
+    """The part a nearer region is fused to: where it continues the surface of ``owner`` (the part of most of its
+    pixels) on fewer than :data:`_MIN_FUSED_PX` of the agreeing twin pixels around it (the frame's depth across the
+    border within twice the noise threshold), the part whose surface it continues on the most of them, at least
+    that many; else ``owner``. A blob on a pulley's rim hangs over the plate far below: most of its pixels are the
+    plate's, but it continues the pulley's surface."""
     import cv2
 
     cmp = st.cmp
@@ -143,7 +144,9 @@ def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     cont = ring & (fd >= lo - step) & (fd <= hi + step)
     counts = np.bincount(cmp.judged_part_id[cont].astype(np.int64), minlength=st.n)
     best = int(np.argmax(counts))
-    return best if counts[best] >= _MIN_FUSED_PX and counts[best] > counts[owner] else owner
+    # only a region that does not continue its owner's surface at all hangs over it (a blob on a part in a tray's
+    # pocket continues both the part and the pocket's floor: its pixels' owner keeps it)
+    return best if counts[owner] < _MIN_FUSED_PX <= counts[best] else owner
 
 
 _MIN_FUSED_PX = 5

@@ -156,7 +156,8 @@ def _near_enough(st: JudgeState, fitter: UnseenFitter, p: int, loose: np.ndarray
 
 def judge_unseen_moves(st: JudgeState) -> None:
     """``position`` for parts out of sight at their place (``unknown``: too few judged pixels) seen moved next to
-    it (see the module docstring); the figures of every try go into the part's evidence as ``unseen_fit``."""
+    it (see the module docstring); the figures of the best try go into the part's evidence as ``unseen_fit``
+    (offset, turn, the shares matched, standing out and covered, and the lift along the assembly's up)."""
     fitter = st.unseen
     if fitter is None:
         return

@@ -269,14 +269,16 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     if ignore is not None:
         judged = np.where(ignored, np.int16(-1), judged).astype(judged.dtype)
     bounds = _depth_bounds(render, cfg, sensor)
-    dc = _depth_candidates(render, frame, dd, judged, ignored, cfg, bounds, part_thresholds_mm)
-    if cfg.occluder_attached_share is not None and dc.band_px == 0 and dc.occluded.any():
+    occluded = _occluders(render, frame, dd, judged, ignored, cfg, bounds)
+    dc = _depth_candidates(render, frame, dd, judged, cfg, bounds, occluded, part_thresholds_mm)
+    if cfg.occluder_attached_share is not None and dc.band_px == 0 and occluded.any():
         # where the sensor does not mix depths across edges (no band measured), an occluder whose border
         # continues the twin's surface is material grown out of it (judged), not something in front
-        grown = _depth_candidates(render, frame, dd, judged, ignored, cfg, bounds, part_thresholds_mm,
-                                  attached_share=cfg.occluder_attached_share)
-        if grown.band_px == 0:
-            dc = grown
+        fewer = _occluders(render, frame, dd, judged, ignored, cfg, bounds, cfg.occluder_attached_share)
+        if not np.array_equal(fewer, occluded):
+            grown = _depth_candidates(render, frame, dd, judged, cfg, bounds, fewer, part_thresholds_mm)
+            if grown.band_px == 0:
+                dc = grown
     nearer = clean_mask(dc.nearer_raw, cfg.open_px, cfg.close_px) & dc.usable
     farther = clean_mask(dc.farther_raw, cfg.open_px, cfg.close_px) & dc.usable
     agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
@@ -353,22 +355,27 @@ def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig,
     return max(cfg.pose_tolerance_mm, min(spread, spread_cap_mm))
 
 
-def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
-                      cfg: CompareConfig, bounds: tuple[float, float, float],
-                      part_thresholds_mm: Mapping[int, float] | None = None, attached_share: float | None = None
-                      ) -> _DepthCandidates:
-    """Occluders, the noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped);
-    ``attached_share``: occluders attached to the twin are not (:func:`~twinspect.compare.deviation.
-    occlusion_mask`)."""
-    k = frame.intrinsics
-    twin = render.mask
-    # occluders first (they would inflate the noise estimate), grown through pixels nearer than a first threshold
-    floor, ceiling, spread_cap = bounds
+def _occluders(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray, ignored: np.ndarray,
+               cfg: CompareConfig, bounds: tuple[float, float, float], attached_share: float | None = None
+               ) -> np.ndarray:
+    """Occluders and don't-care pixels, grown through pixels nearer than a first threshold; ``attached_share``:
+    occluders attached to the twin are not (:func:`~twinspect.compare.deviation.occlusion_mask`)."""
+    floor, ceiling, _ = bounds
     grow = cfg.depth_threshold_mm or robust_threshold(dd.signed_mm, dd.valid & (judged >= 0), cfg.noise_k, floor,
                                                       ceiling)
     occluded = occlusion_mask(render.depth_mm, frame.depth_mm, cfg.occlusion_mm, grow_mm=grow,
                               margin_px=cfg.occlusion_margin_px, attached_share=attached_share)
-    occluded |= ignored  # judged like hidden pixels; ``ignored`` tells them apart from real occluders
+    return occluded | ignored  # judged like hidden pixels; ``ignored`` tells them apart from real occluders
+
+
+def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judged: np.ndarray,
+                      cfg: CompareConfig, bounds: tuple[float, float, float], occluded: np.ndarray,
+                      part_thresholds_mm: Mapping[int, float] | None = None) -> _DepthCandidates:
+    """The noise threshold, per-pixel tolerances and the raw nearer / farther masks (edge band dropped) outside
+    the ``occluded`` pixels (:func:`_occluders`: first, they would inflate the noise estimate)."""
+    k = frame.intrinsics
+    twin = render.mask
+    floor, ceiling, spread_cap = bounds
     usable = dd.valid & ~occluded
     if cfg.depth_threshold_mm is not None:
         thr = float(cfg.depth_threshold_mm)

@@ -23,6 +23,7 @@ from twinspect.core.stats import counted_median
 __all__ = [
     "DepthDeviation",
     "ColorMode",
+    "depth_beside",
     "depth_deviation",
     "color_deviation",
     "fit_channel_gain",
@@ -373,6 +374,32 @@ def occlusion_mask(
     return seeds
 
 
+def depth_beside(inside: np.ndarray, depth_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest and the farthest depth of the ``inside`` pixels among each pixel's 8 neighbours and itself.
+
+    Parameters
+    ----------
+    inside : (H, W) bool
+    depth_mm : (H, W) float
+
+    Returns
+    -------
+    lo, hi : (H, W) float32
+        mm; NaN where no such pixel is beside (with them, a border pixel continues a region's depth within ``t``
+        mm when ``lo - t <= depth <= hi + t``).
+    """
+    import cv2
+
+    k = np.ones((3, 3), np.uint8)
+    big = np.float32(1e9)
+    d = np.asarray(depth_mm, np.float32)
+    lo = cv2.erode(np.where(inside, d, big).astype(np.float32), k)
+    hi = cv2.dilate(np.where(inside, d, -big).astype(np.float32), k)
+    none = hi <= -big
+    lo[none], hi[none] = np.nan, np.nan
+    return lo, hi
+
+
 def _attached(labels: np.ndarray, n: int, fd: np.ndarray, agreeing: np.ndarray, step_mm: float, reach_mm: float,
               share: float, min_border_px: int = 5, min_body_px: int = 20) -> np.ndarray:
     """(n,) bool per component of ``labels``: a body (``min_body_px`` pixels 2 px or more inside its outline, not
@@ -385,15 +412,13 @@ def _attached(labels: np.ndarray, n: int, fd: np.ndarray, agreeing: np.ndarray, 
     inside = labels > 0
     depth_in = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3)
     body = np.bincount(labels[depth_in >= 2.0], minlength=n)[:n]
-    k = np.ones((3, 3), np.uint8)
-    big = np.float32(1e9)
-    lo = cv2.erode(np.where(inside, fd, big).astype(np.float32), k)  # the nearest component depth beside
-    hi = cv2.dilate(np.where(inside, fd, -big).astype(np.float32), k)  # the farthest
-    owner = cv2.dilate(labels.astype(np.float32), k).astype(np.int64)  # the (largest) component label beside
+    lo, hi = depth_beside(inside, fd)
+    owner = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)  # the label beside
     # the border where the component lies beside the surface at a depth it could reach (not its outline against a
     # surface far behind it, which says nothing of what it is fused to)
-    border = agreeing & (owner > 0) & (hi > -big) & (fd - hi < reach_mm)
-    cont = border & (fd >= lo - step_mm) & (fd <= hi + step_mm)
+    with np.errstate(invalid="ignore"):
+        border = agreeing & (owner > 0) & (fd - hi < reach_mm)
+        cont = border & (fd >= lo - step_mm) & (fd <= hi + step_mm)
     total = np.bincount(owner[border], minlength=n)[:n]
     near = np.bincount(owner[cont], minlength=n)[:n]
     out = (body >= min_body_px) & (total >= min_border_px) & (near >= share * np.maximum(total, 1))

@@ -23,7 +23,7 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, ramp
-from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, shadow_delta_e
+from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, shadow_delta_e, shadow_fit
 
 __all__ = ["judge_colors"]
 
@@ -213,16 +213,14 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
     than the tolerance, and of another hue (half the tolerance away in chroma alone), it is ``color`` (``type``
     where another part's colour in shadow matches)."""
     cfg = st.cfg
-    lum = np.array([0.2126, 0.7152, 0.0722])
-    scale = light.shadow_level / max(float(fit.gain @ lum), 1e-9)
-    if not 0.0 < scale <= 0.75:
+    dark = shadow_fit(fit, light)
+    if dark is None:
         return
     measured = np.zeros(st.shape, bool)
     measured[win] = cofacing & (st.cmp.judged_part_id[win] == p)
     assert st.occluder is not None
     _, shadowed = in_shadow(st, light, measured, normals, win, st.occluder)
     share = float(np.count_nonzero(shadowed) / max(len(shadowed), 1))
-    dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
     others = list(de_other)
     des = shading_delta_e(dark, meas.observed[p], meas.saturated[p], meas.albedo[[p, *others]],
                           cfg.color_lightness_weight)

@@ -18,7 +18,7 @@ from twinspect.core.geometry import backproject_pixels
 from twinspect.core.stats import median_columns
 from twinspect.inspect.judging import JudgeState
 
-__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "shadow_delta_e"]
+__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "shadow_delta_e", "shadow_fit"]
 
 # ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -26,6 +26,8 @@ Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 _MAX_FIT_PX = 6000
 # a shadow darkens by at least this much against the lit co-facing surfaces (as LightFit.shows_shadows asks)
 _MAX_SHADOW_SCALE = 0.75
+# Rec. 709 luma weights: a shading gain's level
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
 # a part measured on enough pixels (min_color_px) but split between light and shadow: each side's median needs
 # at least this many pixels
 _MIN_SPLIT_PX = 10
@@ -102,6 +104,15 @@ def in_shadow(st: JudgeState, light: LightFit, pixels: np.ndarray, normals: np.n
     return np.stack([ys, xs]), (n @ d <= 0) | occluded(pts, d)
 
 
+def shadow_fit(fit: ShadingFit, light: LightFit) -> ShadingFit | None:
+    """The frame's shading fit darkened to its shadow level (no highlight in shadow); None unless that level is
+    at most :data:`_MAX_SHADOW_SCALE` of the lit co-facing one (``fit``'s gain)."""
+    scale = light.shadow_level / max(float(fit.gain @ _LUMA), 1e-9)
+    if not 0.0 < scale <= _MAX_SHADOW_SCALE:
+        return None
+    return ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
+
+
 def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,
                    saturated: np.ndarray, observed: np.ndarray) -> tuple[float, dict[str, float | int]]:
     """A part's least ΔE from its own colour where shadow explains its darkness, with the figures.
@@ -128,13 +139,11 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     figures : dict
     """
     space = fit.space
-    lum = np.array([0.2126, 0.7152, 0.0722])
-    lit_level = float(fit.gain @ lum)  # the ratio of a lit co-facing surface under the fit
-    scale = light.shadow_level / max(lit_level, 1e-9)
+    lit_level = float(fit.gain @ _LUMA)  # the ratio of a lit co-facing surface under the fit
+    dark = shadow_fit(fit, light)
     figures: dict[str, float | int] = {"shadow_level": round(light.shadow_level, 4), "lit_level": round(lit_level, 4)}
     best = float("inf")
-    if 0.0 < scale <= _MAX_SHADOW_SCALE:
-        dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, space)
+    if dark is not None:
         de = float(shading_delta_e(dark, observed, saturated, albedo, st.cfg.color_lightness_weight)[0])
         figures["delta_e_in_shadow"] = round(de, 3)
         best = de
@@ -148,9 +157,8 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
         de = float(shading_delta_e(fit, median_columns(values[lit]), no_sat, albedo, st.cfg.color_lightness_weight)[0])
         figures["delta_e_lit"] = round(de, 3)
         best = min(best, de)
-    elif min(int(lit.sum()), int((~lit).sum())) >= _MIN_SPLIT_PX and 0.0 < scale <= _MAX_SHADOW_SCALE:
+    elif min(int(lit.sum()), int((~lit).sum())) >= _MIN_SPLIT_PX and dark is not None:
         # half in the light, half not (a bearing half under the housing's shadow): each half its own level
-        dark = ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, space)
         de = max(float(shading_delta_e(fit, median_columns(values[lit]), no_sat, albedo,
                                        st.cfg.color_lightness_weight)[0]),
                  float(shading_delta_e(dark, median_columns(values[~lit]), no_sat, albedo,

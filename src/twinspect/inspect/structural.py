@@ -10,7 +10,7 @@ import warnings
 
 import numpy as np
 
-from twinspect.compare.deviation import deviation_volume_mm3
+from twinspect.compare.deviation import depth_beside, deviation_volume_mm3
 from twinspect.compare.regions import DefectRegion
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, dilate, ramp
@@ -137,11 +137,10 @@ def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     if np.count_nonzero(ring) < _MIN_FUSED_PX:
         return owner
     fd = st.frame.depth_mm.astype(np.float32)
-    big = np.float32(1e9)
-    lo = cv2.erode(np.where(r.mask, fd, big), k)
-    hi = cv2.dilate(np.where(r.mask, fd, -big), k)
+    lo, hi = depth_beside(r.mask, fd)
     step = 2.0 * float(cmp.depth_threshold_mm)
-    cont = ring & (fd >= lo - step) & (fd <= hi + step)
+    with np.errstate(invalid="ignore"):
+        cont = ring & (fd >= lo - step) & (fd <= hi + step)
     counts = np.bincount(cmp.judged_part_id[cont].astype(np.int64), minlength=st.n)
     best = int(np.argmax(counts))
     # only a region that does not continue its owner's surface at all hangs over it (a blob on a part in a tray's

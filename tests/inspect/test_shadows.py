@@ -240,3 +240,34 @@ def test_a_dark_part_repainted_light_and_in_shadow_is_a_colour_defect():
     out = judge_parts(render, lit, model, occluder=occluder)
     assert out[dark].verdict == "ok", dict(out[dark].evidence)
     assert out[dark].evidence["shadow"]["delta_e_in_shadow"] > out[dark].evidence["color_tolerance_delta_e"]
+
+
+@pytest.mark.parametrize("x_mm", [-36.0, -38.0])
+def test_a_dark_part_repainted_and_mostly_in_shadow_is_found_on_its_lit_side(x_mm):
+    """The olive bolt-like block straddling the wall's shadow edge, a third of it lit: the median of all of it
+    is the shadow's, as dark as its own dark grey lit (within the tolerance), and the light puts too little of it
+    in shadow to judge it at the shadow level; its lit side, judged alone at the lit level, is not its colour.
+    Unpainted, across the same edge, it is ``ok``."""
+    from twinspect.compare.light import ShadowCaster
+    from twinspect.inspect.verdicts import judge_parts
+
+    def rig(colour):
+        return _assembly(extra=[("dark", (24, 24, 16), (x_mm, 70, 8), colour)])
+
+    model = rig((38, 38, 42))
+    frame, pose, _, shadow, render = _frame(model)
+    dark = len(model.parts) - 1
+    share = shadow[render.part_id == dark].mean()
+    assert 0.45 < share < 0.8, share  # the rig does what the test needs: mostly, not all, in shadow
+    caster = ShadowCaster(model)
+
+    def occluder(p, d):
+        return caster.occluded(p, d, pose)
+
+    assert [v.verdict for v in judge_parts(render, frame, model, occluder=occluder)] == ["ok"] * len(model.parts)
+    out = judge_parts(render, _frame(rig((110, 110, 55)))[0], model, occluder=occluder)
+    v = out[dark]
+    assert v.verdict == "color", dict(v.evidence)
+    assert "lit side" in v.evidence["reason"], v.evidence["reason"]
+    assert v.evidence["shadow"]["delta_e_lit_side"] > v.evidence["color_tolerance_delta_e"]
+    assert [w.verdict for i, w in enumerate(out) if i != dark] == ["ok"] * (len(model.parts) - 1)

@@ -200,3 +200,59 @@ def test_a_long_bolt_traded_with_a_hidden_short_one_is_a_trade_not_extra_materia
     assert res.verdicts[4].evidence["swapped_with"] == "long_0", got
     assert [res.verdicts[p].verdict for p in (0, 1, 3)] == ["ok"] * 3, got
     assert res.verdicts[5].verdict in ("ok", "unknown"), got
+
+
+def _array_case(vacated: bool):
+    """Arrays of a 40 x 60 view: a bolt (part 3) at 500 mm beside a place (part 1) at 480 mm; traded, part 2's
+    wider shape there hides the bolt's left third. The frame shows the traded twin, or with ``vacated`` also the
+    surface behind the bolt (520 mm) on its right third: the bolt moved."""
+    from twinspect.core import CameraIntrinsics, RGBDFrame
+    from twinspect.inspect.verdicts import PartVerdict
+    from twinspect.render.base import Render
+
+    h, w = 40, 60
+    depth = np.full((h, w), 520.0, np.float32)
+    part = np.zeros((h, w), np.int16)
+    depth[5:35, 5:20], part[5:35, 5:20] = 480.0, 1  # the place
+    depth[10:30, 21:36], part[10:30, 21:36] = 500.0, 3  # the bolt, just beside it
+    render = Render(np.zeros((h, w, 3), np.uint8), depth, part)
+    tdepth, tpart = depth.copy(), part.copy()
+    tdepth[5:35, 5:26], tpart[5:35, 5:26] = 480.0, 2  # the wider shape traded in
+    rv = Render(np.zeros((h, w, 3), np.uint8), tdepth, tpart)
+    seen = tdepth.copy()
+    if vacated:
+        seen[10:30, 31:36] = 520.0
+    frame = RGBDFrame(np.zeros((h, w, 3), np.uint8), seen, CameraIntrinsics(50.0, 50.0, w / 2, h / 2, w, h))
+    names = ["plate", "place", "wide", "bolt"]
+    verdicts = [PartVerdict(i, n, n, "position" if i == 3 else "type", 0.8, {"reason": "x"}, part == i)
+                for i, n in enumerate(names)]
+    verdicts[0] = PartVerdict(0, "plate", "plate", "ok", 1.0, {"reason": "ok"}, np.zeros((h, w), bool))
+    return frame, render, rv, verdicts, names
+
+
+def test_a_neighbour_read_moved_beside_a_trade_is_ok_where_the_trade_explains_its_place():
+    """A bolt read moved beside two parts that traded places: where the traded shape hides a third of it and the
+    frame agrees with the traded twin over its place, its move was the traded part (a pulley in a bearing's seat
+    on the shaft line); where its other side is vacated, it stays moved."""
+    from twinspect.cad.model import TwinModel
+    from twinspect.inspect.config import SwapConfig
+    from twinspect.inspect.swaps import _beside_trade
+    from twinspect.synth.scenes import box_part
+
+    def model(names):
+        items = []
+        for i, n in enumerate(names):
+            v, f = box_part((10, 10, 10), (20 * i, 0, 5))
+            items.append((Part(i, n, n, (100, 100, 100)), v, f, np.tile((100, 100, 100), (len(v), 1))))
+        return TwinModel.merge(items, "rig")
+
+    for vacated, want in ((False, "ok"), (True, "position")):
+        frame, render, rv, verdicts, names = _array_case(vacated)
+        out = _beside_trade(frame, model(names), render, rv, verdicts, (1, 2), frame.depth_mm > 0, 2.0,
+                            SwapConfig())
+        assert out[3].verdict == want, out[3].evidence["reason"]
+        assert [v.verdict for v in out[:3]] == ["ok", "type", "type"]
+    frame, render, rv, verdicts, names = _array_case(False)
+    out = _beside_trade(frame, model(names), render, rv, verdicts, (1, 2), frame.depth_mm > 0, 2.0, SwapConfig())
+    assert out[3].evidence["agreement_traded"] == pytest.approx(1.0)
+    assert out[3].evidence["agreement_own"] == pytest.approx(1 - 5 / 15, abs=0.01)

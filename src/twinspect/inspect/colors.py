@@ -23,7 +23,7 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, ramp
-from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, shadow_delta_e, shadow_fit
+from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, lit_side, shadow_delta_e, shadow_fit
 
 __all__ = ["judge_colors"]
 
@@ -211,7 +211,8 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
     """A part near enough its own lit colour that the light puts in shadow: it is judged at the frame's shadow
     level (its own colour there, and an interchangeable part's). Brighter than its own colour in shadow by more
     than the tolerance, and of another hue (half the tolerance away in chroma alone), it is ``color`` (``type``
-    where another part's colour in shadow matches)."""
+    where another part's colour in shadow matches). Partly lit, its lit side (:func:`~twinspect.inspect.shadows.
+    lit_side`) is judged alone at the lit level, with the same two conditions."""
     cfg = st.cfg
     dark = shadow_fit(fit, light)
     if dark is None:
@@ -219,7 +220,7 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
     measured = np.zeros(st.shape, bool)
     measured[win] = cofacing & (st.cmp.judged_part_id[win] == p)
     assert st.occluder is not None
-    _, shadowed = in_shadow(st, light, measured, normals, win, st.occluder)
+    at, shadowed = in_shadow(st, light, measured, normals, win, st.occluder)
     share = float(np.count_nonzero(shadowed) / max(len(shadowed), 1))
     others = list(de_other)
     des = shading_delta_e(dark, meas.observed[p], meas.saturated[p], meas.albedo[[p, *others]],
@@ -228,15 +229,39 @@ def _judge_in_shadow(st: JudgeState, fit: ShadingFit, meas: PartColors, light: L
     # the hue must differ too: only brighter than its shadow allows, in its own hue, a part may catch light the
     # twin does not know of (a highlight, light bounced off a neighbour)
     de_hue = float(shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p]], 0.0)[0])
-    st.evidence[p].update(shadow={"in_shadow": round(share, 3), "shadow_level": round(light.shadow_level, 4),
-                                  "delta_e_in_shadow": round(de_dark, 3), "delta_e_hue": round(de_hue, 3)})
-    if share < _SHADOWED_SHARE or de_dark <= tol or de_hue < _SUSPECT_SHARE * tol:
+    figures: dict[str, float] = {"in_shadow": round(share, 3), "shadow_level": round(light.shadow_level, 4),
+                                 "delta_e_in_shadow": round(de_dark, 3), "delta_e_hue": round(de_hue, 3)}
+    st.evidence[p].update(shadow=figures)
+    if share >= _SHADOWED_SHARE and de_dark > tol and de_hue >= _SUSPECT_SHARE * tol:
+        _decide_colour(st, p, des, others, tol,
+                       f"in the frame's shadow its colour is ΔE {de_dark:.1f} from its own (lit, ΔE {de_own:.1f})")
         return
-    said = f"in the frame's shadow its colour is ΔE {de_dark:.1f} from its own (lit, ΔE {de_own:.1f})"
+    # mostly in shadow, the rest lit: the median is the shadow's, and a repaint shows on the lit side alone (an
+    # olive bolt in the housing's shadow but for a corner reads as its own dark grey darkened)
+    cast = np.zeros(st.shape, bool)
+    cast[at[0][shadowed], at[1][shadowed]] = True
+    side = lit_side(st, fit, light, measured, cast)
+    if side is None:
+        return
+    lit, sat = side
+    des_lit = shading_delta_e(fit, lit, sat, meas.albedo[[p, *others]], cfg.color_lightness_weight)
+    hue_lit = float(shading_delta_e(fit, lit, sat, meas.albedo[[p]], 0.0)[0])
+    figures.update(delta_e_lit_side=round(float(des_lit[0]), 3), delta_e_lit_side_hue=round(hue_lit, 3))
+    if des_lit[0] <= tol or hue_lit < _SUSPECT_SHARE * tol:
+        return
+    _decide_colour(st, p, des_lit, others, tol,
+                   f"its lit side is ΔE {float(des_lit[0]):.1f} from its own colour (all of it, mostly in the "
+                   f"frame's shadow, ΔE {de_own:.1f})")
+
+
+def _decide_colour(st: JudgeState, p: int, des: np.ndarray, others: list[int], tol: float, said: str) -> None:
+    """``color`` for part ``p`` at ΔE ``des[0]`` from its own colour, or ``type`` where another part's colour
+    (``des[1:]``, of the parts ``others``) matches (within ``tol`` and ``type_match_ratio`` of its own ΔE)."""
     k = int(np.argmin(des[1:])) if others else -1
-    if k >= 0 and des[1 + k] <= tol and des[1 + k] <= cfg.type_match_ratio * de_dark:
+    if k >= 0 and des[1 + k] <= tol and des[1 + k] <= st.cfg.type_match_ratio * float(des[0]):
         q = others[k]
-        st.decide(p, "type", ramp(de_dark - float(des[1 + k]), 0.0, 2 * tol), st.expected[p],
+        st.decide(p, "type", ramp(float(des[0]) - float(des[1 + k]), 0.0, 2 * tol), st.expected[p],
                   reason=f"{said}, and matches {st.model.parts[q].name}'s there (ΔE {float(des[1 + k]):.1f})")
     else:
-        st.decide(p, "color", ramp(de_dark, tol, 3 * tol), st.expected[p], reason=f"{said}, matches no other part")
+        st.decide(p, "color", ramp(float(des[0]), tol, 3 * tol), st.expected[p],
+                  reason=f"{said}, matches no other part")

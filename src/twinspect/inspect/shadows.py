@@ -13,12 +13,12 @@ from collections.abc import Callable
 import numpy as np
 
 from twinspect.compare.light import LightFit, fit_light, shading_ratio
-from twinspect.compare.shading import ShadingFit, shading_delta_e, to_space
+from twinspect.compare.shading import SATURATED_U8, ShadingFit, shading_delta_e, to_space
 from twinspect.core.geometry import backproject_pixels
-from twinspect.core.stats import median_columns
+from twinspect.core.stats import median, median_columns
 from twinspect.inspect.judging import JudgeState
 
-__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "shadow_delta_e", "shadow_fit"]
+__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "lit_side", "shadow_delta_e", "shadow_fit"]
 
 # ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -31,6 +31,8 @@ _LUMA = np.array([0.2126, 0.7152, 0.0722])
 # a part measured on enough pixels (min_color_px) but split between light and shadow: each side's median needs
 # at least this many pixels
 _MIN_SPLIT_PX = 10
+# the lit side of a part straddling a shadow's edge holds at least this share of its pixels (a highlight does not)
+_MIN_LIT_SHARE = 0.25
 
 
 def frame_light(st: JudgeState, win: tuple[slice, slice], normals: np.ndarray, agreeing: np.ndarray,
@@ -111,6 +113,53 @@ def shadow_fit(fit: ShadingFit, light: LightFit) -> ShadingFit | None:
     if not 0.0 < scale <= _MAX_SHADOW_SCALE:
         return None
     return ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
+
+
+def lit_side(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, shadowed: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The median colour (working space) of the lit side of a part straddling a shadow's edge, or None.
+
+    The part's pixels are split at midway (geometric mean) between its bright level (the 90th percentile of its
+    shading ratio) and that level darkened by the frame's shadow contrast (lit co-facing level of ``fit`` over
+    the light's shadow level). Measured against the twin's albedo, not the frame's levels: a repainted part's
+    own brightness is not the twin's. It is a split where each side holds :data:`_MIN_SPLIT_PX` pixels, the lit
+    one :data:`_MIN_LIT_SHARE` of them (not a highlight), the sides differ by the frame's shadow contrast
+    (within its square root either way), and the light casts shadow on that share of the dark side too (a part
+    it lights all over is not across a shadow's edge, however its shading varies).
+
+    Parameters
+    ----------
+    measured : (H, W) bool
+        The part's pixels its colour was measured on.
+    shadowed : (H, W) bool
+        Where the frame's light casts shadow (:func:`in_shadow`).
+
+    Returns
+    -------
+    (colour, saturated) : (3,) float, (3,) bool; or None
+        The lit side's median and its channels at the white level on half its pixels (a lower bound only).
+    """
+    contrast = float(fit.gain @ _LUMA) / max(light.shadow_level, 1e-9)
+    if contrast <= 1.0:
+        return None
+    ys, xs = np.nonzero(measured)
+    raw = st.frame.rgb[ys, xs]
+    values = to_space(raw, fit.space)
+    ratio = shading_ratio(values, to_space(st.render.rgb[ys, xs], fit.space))
+    fin = np.isfinite(ratio)
+    if fin.sum() < 2 * _MIN_SPLIT_PX:
+        return None
+    raw, values, ratio, dark_cast = raw[fin], values[fin], ratio[fin], shadowed[ys[fin], xs[fin]]
+    lit = ratio >= float(np.percentile(ratio, 90)) / np.sqrt(contrast)
+    n_lit, n_dark = int(lit.sum()), int((~lit).sum())
+    if (min(n_lit, n_dark) < _MIN_SPLIT_PX or n_lit < _MIN_LIT_SHARE * len(ratio)
+            or np.count_nonzero(dark_cast[~lit]) < _MIN_LIT_SHARE * n_dark):
+        return None
+    sides = float(median(ratio[lit])) / max(float(median(ratio[~lit])), 1e-9)
+    if not np.sqrt(contrast) <= sides <= contrast * np.sqrt(contrast):
+        return None
+    saturated = 2 * np.count_nonzero(raw[lit] >= SATURATED_U8, axis=0) >= n_lit
+    return median_columns(values[lit]), saturated
 
 
 def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, albedo: np.ndarray,

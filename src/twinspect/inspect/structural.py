@@ -177,7 +177,8 @@ def judge_cracks(st: JudgeState) -> None:
     ``crack_min_depth_mm``. A slot too deep and narrow for the sensor to see into is mostly dropout, its few
     farther pixels deep: :func:`_slots` counts its dropouts in the interior as its area, and they are its mask.
     A crack is grown into its walls (farther by more than ``crack_grow_mm``) and the dropouts next to it, within the
-    part.
+    part. Its pixels connect through dips of half the threshold (a groove seen edge-on, one pixel wide), and a
+    component that is only a step of the twin seen a pixel off (:func:`_edge_shifted`) is none.
     """
     import cv2
 
@@ -187,31 +188,38 @@ def judge_cracks(st: JudgeState) -> None:
             continue
         win = st.window(p, 1)
         exp = st.expected[p][win]
-        seeds = exp & (cmp.farther_raw[win] | _dips(st, p, win, exp)) & ~st.explained[win]
+        strong = exp & (cmp.farther_raw[win] | _dips(st, p, win, exp)) & ~st.explained[win]
         min_px = max(st.area_px(cfg.crack_min_area_mm2, p), _CRACK_MIN_PX)
-        if np.count_nonzero(seeds) < _SLOT_MIN_FAR_PX:
+        if np.count_nonzero(strong) < _SLOT_MIN_FAR_PX:
             continue
+        # a groove seen edge-on is a line one pixel wide, farther by 1-3 mm against a 1.7 mm threshold: its pixels
+        # over the threshold are specks, joined by its dips of half the threshold (hysteresis, as Canny's)
+        seeds = strong | (exp & _dips(st, p, win, exp, _WEAK_DIP) & ~st.explained[win])
         drop = exp & st.dropout[win]
         # far pixels of one crack connect through the dropouts along a deep slot's edges
         n, labels = cv2.connectedComponents((seeds | drop).astype(np.uint8), connectivity=8)
         signed = st.signed[win]
         # counted inside the judged interior: a shifted silhouette leaves thin farther lines along it
         judged = st.judged[p][win]
-        inner = seeds & judged
-        far_px = np.bincount(labels[inner], minlength=n)
-        depth_sum = np.bincount(labels[seeds], weights=signed[seeds], minlength=n)
-        far_px[0] = 0
+        far_px = np.bincount(labels[seeds & judged], minlength=n)
+        # the depth and a slot's count are the pixels' over the threshold: the weak dips only join them
+        strong_px = np.bincount(labels[strong & judged], minlength=n)
+        depth_sum = np.bincount(labels[strong], weights=signed[strong], minlength=n)
+        far_px[0] = strong_px[0] = 0
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean_depth = depth_sum / far_px
-        deep = mean_depth >= cfg.crack_min_depth_mm
-        slots = _slots(labels, n, far_px, drop & judged, min_px) & (far_px < min_px) & deep
+            mean_depth = depth_sum / strong_px
+        # a component whose pixels are nearly all a step of the twin seen a pixel or two off is that step
+        shifted = np.bincount(labels[_edge_shifted(st, p, win, strong)], minlength=n)
+        along_step = shifted >= _EDGE_SHIFT_SHARE * np.bincount(labels[strong], minlength=n)
+        deep = (mean_depth >= cfg.crack_min_depth_mm) & (strong_px >= _SLOT_MIN_FAR_PX) & ~along_step
+        slots = _slots(labels, n, strong_px, drop & judged, min_px) & (strong_px < min_px) & deep
         if slots.any():  # counted again without the dropouts that are the sensor's shadow of an edge
-            slots &= _slots(labels, n, far_px, drop & judged & _off_edges(st, win), min_px)
+            slots &= _slots(labels, n, strong_px, drop & judged & _off_edges(st, win), min_px)
         keep = _resolved(st, p, ((far_px >= min_px) & deep) | slots, labels, seeds)
         if not keep.any():
             continue
         depth = float(mean_depth[keep].max())
-        core = keep[labels] & seeds
+        core = keep[labels] & strong  # the mask grows from the pixels over the threshold, as before the weak joined
         lost = (keep & slots)[labels] & drop  # a slot: where the sensor lost its depth
         width = st.width_mm(core | lost, p)
         low_mm, steps = _growth(st, p, cfg.crack_grow_mm)
@@ -232,7 +240,10 @@ def judge_cracks(st: JudgeState) -> None:
                   reason=f"missing material {depth:.1f} mm deep, {width:.1f} mm wide{seen}")
 
 
-_SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth
+_SLOT_MIN_FAR_PX = 3  # a slot's farther pixels: enough for a mean depth (and a crack's over the threshold)
+_WEAK_DIP = 0.5  # a crack's pixels continue through dips of this share of the noise threshold
+_EDGE_SHIFT_PX = 2  # a step of the twin seen this far off is the pose's slack, not a crack along it ...
+_EDGE_SHIFT_SHARE = 0.8  # ... where it makes this share of a component (a groove across a coil's edge is not)
 _DIP_RADIUS_PX = 3  # the neighbourhood a dip is measured against (a crack 2-3 px wide is a seventh of it or less)
 # the fewest farther pixels of a crack whatever the footprint: noise, flying pixels at depth edges and pose error
 # leave single pixels and pairs (on a coarse grid, such as a QVGA camera, crack_min_area_mm2 is under one pixel)
@@ -241,10 +252,10 @@ _SHADOW_PX = 2  # a sensor's shadow beside a depth step of the twin (its project
 _SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a crack's measured area
 
 
-def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray) -> np.ndarray:
-    """(h, w) bool over ``win``: pixels of part ``p`` farther than its noise threshold both from the twin and
-    from the frame's own level around them (the median of its usable neighbours within :data:`_DIP_RADIUS_PX`),
-    where the twin is a plane within that radius (no crease, step or edge).
+def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """(h, w) bool over ``win``: pixels of part ``p`` farther than its noise threshold (times ``scale``) both from
+    the twin and from the frame's own level around them (the median of its usable neighbours within
+    :data:`_DIP_RADIUS_PX`), where the twin is a plane within that radius (no crease, step or edge).
 
     The farther tolerance adds what a misaligned twin can show on a slope (the slope times the pose's slack),
     so a groove seen at a grazing angle (2-4 mm deep against a 1.4 mm noise threshold and a 3 mm slope term)
@@ -258,12 +269,13 @@ def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray) -> 
     cmp = st.cmp
     own = cmp.part_depth_thresholds_mm or {}
     thr = float(own.get(p, cmp.depth_threshold_mm))
+    low = scale * thr
     signed = st.signed[win]
     usable = cmp.usable[win] & exp & np.isfinite(signed)
     out = np.zeros(exp.shape, bool)
     far, near = shift_deviation_bounds_mm(st.render.depth_mm[win], _DIP_RADIUS_PX)
     with np.errstate(invalid="ignore"):  # the farther pixels are seeds anyway
-        cand = usable & ~cmp.farther_raw[win] & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > thr)
+        cand = usable & ~cmp.farther_raw[win] & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > low)
     ys, xs = np.nonzero(cand)
     if len(ys) == 0:
         return out
@@ -274,8 +286,33 @@ def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray) -> 
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a ring without usable pixels: NaN, not a dip
         level = np.nanmedian(rings, axis=1)
-    out[ys, xs] = enough & (signed[ys, xs] - level > thr)
+    out[ys, xs] = enough & (signed[ys, xs] - level > low)
     return out
+
+
+def _edge_shifted(st: JudgeState, p: int, win: tuple[slice, slice], far: np.ndarray) -> np.ndarray:
+    """(h, w) bool over ``win``: the pixels of ``far`` beside a step of the twin (a neighbour within
+    :data:`_EDGE_SHIFT_PX` farther than it by more than the comparison's ``silhouette_jump_mm``) whose depth is that
+    neighbour's, within the noise threshold: the step seen a pixel or two off (the pose's slack, an edge's mixed
+    pixels). A block's top edge over its flange 60 mm below reads as a line one pixel wide, 60 mm deep: a
+    component made of such pixels (:data:`_EDGE_SHIFT_SHARE`) is not missing material; a groove that crosses
+    a step keeps all its pixels (its bottom may lie at the depth of the surface beyond)."""
+    cmp = st.cmp
+    out = np.zeros(far.shape, bool)
+    if not far.any():
+        return out
+    thr = float((cmp.part_depth_thresholds_mm or {}).get(p, cmp.depth_threshold_mm))
+    r = _EDGE_SHIFT_PX
+    twin = np.pad(st.render.depth_mm[win].astype(np.float32), r, constant_values=0.0)
+    seen = st.frame.depth_mm[win]
+    own = twin[r:-r, r:-r]
+    h, w = far.shape
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dy or dx:
+                nb = twin[r + dy:r + dy + h, r + dx:r + dx + w]
+                out |= (nb > 0) & (nb - own > cmp.silhouette_jump_mm) & (np.abs(seen - nb) <= thr)
+    return out & far
 
 
 def _off_edges(st: JudgeState, win: tuple[slice, slice]) -> np.ndarray:

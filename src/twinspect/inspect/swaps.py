@@ -27,6 +27,7 @@ from twinspect.core.frame import RGBDFrame
 from twinspect.core.geometry import comparable_extents, extent_ratio
 from twinspect.core.pose import Pose
 from twinspect.inspect.config import SwapConfig
+from twinspect.inspect.judging import dilate
 from twinspect.inspect.verdicts import PartVerdict
 from twinspect.render.base import Render, Renderer, create_renderer
 
@@ -43,6 +44,8 @@ _MIN_SEEN_PX = 20
 # a trade with a part taken for its type alone (its own place looks sound or hidden) is not named where another
 # trade of one of the two explains this share of as many pixels (two hidden bolts of that type: either may be it)
 _RIVAL_SHARE = 0.95
+# a neighbour's place within this many pixels of the traded parts may be read moved because of them
+_BESIDE_PX = 2
 
 
 def _shape_key(model: TwinModel, part: int) -> tuple[int, tuple[float, ...]]:
@@ -296,14 +299,50 @@ def _resolve_trades(frame: RGBDFrame, model: TwinModel, pose: Pose, render: Rend
                         f"with the trade against {a_own:.0%} with the twin)"}
         mask = (render.part_id == a) | (rv.part_id == a)
         out[a] = replace(v, verdict="type", score=score, evidence=MappingProxyType(ev), mask=mask)
-    # material a neighbour was blamed for that is the traded part overhanging its new place (too big for it)
+    return _beside_trade(frame, model, render, rv, out, (p, q), valid, tol, cfg)
+
+
+def _beside_trade(frame: RGBDFrame, model: TwinModel, render: Render, rv: Render, verdicts: list[PartVerdict],
+                  pq: tuple[int, int], valid: np.ndarray, tol: float, cfg: SwapConfig) -> list[PartVerdict]:
+    """``verdicts`` with the neighbours' defects that the trade of ``pq`` explains made ``ok``.
+
+    Parameters
+    ----------
+    render, rv : Render
+        The twin, and the twin with the two parts traded.
+    valid : (H, W) bool
+        Pixels with depth.
+    tol : float
+        Depth agreement tolerance, mm.
+    """
+    p, q = pq
+    out = list(verdicts)
     traded = np.isin(rv.part_id, (p, q))
+    # material a neighbour was blamed for that is the traded part overhanging its new place (too big for it)
     for o, v in enumerate(out):
         if o in (p, q) or v.verdict != "deformation" or not v.mask.any():
             continue
         if np.count_nonzero(v.mask & traded) >= 0.5 * np.count_nonzero(v.mask):
             ev = {**v.evidence, "reason": f"ok: its extra material is {model.parts[p].name} and "
                                           f"{model.parts[q].name} traded, overhanging their places"}
+            out[o] = replace(v, verdict="ok", score=1.0, evidence=MappingProxyType(ev), mask=np.zeros_like(v.mask))
+    # a neighbour read moved where the traded parts hide or border its place, and the frame agrees with the traded
+    # twin over that place clearly better than with its own: its local fit slid on the traded part (a pulley in a
+    # bearing's seat hides a third of a bolt on the housing's flange; the bolt read 4.6 mm off)
+    near = dilate(traded, _BESIDE_PX)
+    for o, v in enumerate(out):
+        if o in (p, q) or v.verdict != "position":
+            continue
+        own = render.part_id == o
+        if not np.count_nonzero(own & near):
+            continue
+        place = own | (rv.part_id == o)
+        a_o = _agreement(frame, rv.depth_mm, place, valid, tol)
+        a_n = _agreement(frame, render.depth_mm, place, valid, tol)
+        if a_o >= cfg.min_agreement and a_o - a_n >= cfg.min_gain:
+            ev = {**v.evidence, "agreement_traded": a_o, "agreement_own": a_n,
+                  "reason": f"ok: {model.parts[p].name} and {model.parts[q].name} traded places beside it; its place "
+                            f"agrees with that on {a_o:.0%} (with the twin {a_n:.0%})"}
             out[o] = replace(v, verdict="ok", score=1.0, evidence=MappingProxyType(ev), mask=np.zeros_like(v.mask))
     return out
 

@@ -30,10 +30,10 @@ from twinspect.core.errors import FrameError
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
 
-__all__ = ["LightFit", "ShadowCaster", "fit_light", "shading_ratio"]
+__all__ = ["LUMA", "LightFit", "ShadowCaster", "fit_light", "shading_ratio"]
 
 # luminance weights of the working space's channels (Rec. 709, as CIELAB's L)
-_LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
 def shading_ratio(frame_values: np.ndarray, albedo_values: np.ndarray, min_albedo: float = 0.04) -> np.ndarray:
@@ -48,9 +48,9 @@ def shading_ratio(frame_values: np.ndarray, albedo_values: np.ndarray, min_albed
     a = np.asarray(albedo_values, np.float32)
     if f.shape != a.shape or f.ndim != 2 or f.shape[1] != 3:
         raise FrameError(f"frame and albedo values must both be (n, 3), got {f.shape} and {a.shape}")
-    ya = a @ _LUMA
+    ya = a @ LUMA
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(ya >= min_albedo, (f @ _LUMA) / ya, np.float32(np.nan))
+        return np.where(ya >= min_albedo, (f @ LUMA) / ya, np.float32(np.nan))
 
 
 class ShadowCaster:

@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from twinspect.compare.light import LightFit, fit_light, shading_ratio
+from twinspect.compare.light import LUMA, LightFit, fit_light, shading_ratio
 from twinspect.compare.shading import SATURATED_U8, ShadingFit, shading_delta_e, to_space
 from twinspect.core.geometry import backproject_pixels
 from twinspect.core.stats import median, median_columns
@@ -26,8 +26,6 @@ Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
 _MAX_FIT_PX = 6000
 # a shadow darkens by at least this much against the lit co-facing surfaces (as LightFit.shows_shadows asks)
 _MAX_SHADOW_SCALE = 0.75
-# Rec. 709 luma weights: a shading gain's level
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 # a part measured on enough pixels (min_color_px) but split between light and shadow: each side's median needs
 # at least this many pixels
 _MIN_SPLIT_PX = 10
@@ -109,7 +107,7 @@ def in_shadow(st: JudgeState, light: LightFit, pixels: np.ndarray, normals: np.n
 def shadow_fit(fit: ShadingFit, light: LightFit) -> ShadingFit | None:
     """The frame's shading fit darkened to its shadow level (no highlight in shadow); None unless that level is
     at most :data:`_MAX_SHADOW_SCALE` of the lit co-facing one (``fit``'s gain)."""
-    scale = light.shadow_level / max(float(fit.gain @ _LUMA), 1e-9)
+    scale = light.shadow_level / max(float(fit.gain @ LUMA), 1e-9)
     if not 0.0 < scale <= _MAX_SHADOW_SCALE:
         return None
     return ShadingFit(fit.gain * scale, 0.0, fit.weights, fit.residual, fit.space)
@@ -139,7 +137,7 @@ def lit_side(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndar
     (colour, saturated) : (3,) float, (3,) bool; or None
         The lit side's median and its channels at the white level on half its pixels (a lower bound only).
     """
-    contrast = float(fit.gain @ _LUMA) / max(light.shadow_level, 1e-9)
+    contrast = float(fit.gain @ LUMA) / max(light.shadow_level, 1e-9)
     if contrast <= 1.0:
         return None
     ys, xs = np.nonzero(measured)
@@ -188,7 +186,7 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     figures : dict
     """
     space = fit.space
-    lit_level = float(fit.gain @ _LUMA)  # the ratio of a lit co-facing surface under the fit
+    lit_level = float(fit.gain @ LUMA)  # the ratio of a lit co-facing surface under the fit
     dark = shadow_fit(fit, light)
     figures: dict[str, float | int] = {"shadow_level": round(light.shadow_level, 4), "lit_level": round(lit_level, 4)}
     best = float("inf")

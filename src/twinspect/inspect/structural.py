@@ -188,13 +188,14 @@ def judge_cracks(st: JudgeState) -> None:
             continue
         win = st.window(p, 1)
         exp = st.expected[p][win]
-        strong = exp & (cmp.farther_raw[win] | _dips(st, p, win, exp)) & ~st.explained[win]
+        dips, weak = _dips(st, p, win, exp, _WEAK_DIP)
+        strong = exp & (cmp.farther_raw[win] | dips) & ~st.explained[win]
         min_px = max(st.area_px(cfg.crack_min_area_mm2, p), _CRACK_MIN_PX)
         if np.count_nonzero(strong) < _SLOT_MIN_FAR_PX:
             continue
         # a groove seen edge-on is a line one pixel wide, farther by 1-3 mm against a 1.7 mm threshold: its pixels
         # over the threshold are specks, joined by its dips of half the threshold (hysteresis, as Canny's)
-        seeds = strong | (exp & _dips(st, p, win, exp, _WEAK_DIP) & ~st.explained[win])
+        seeds = strong | (exp & weak & ~st.explained[win])
         drop = exp & st.dropout[win]
         # far pixels of one crack connect through the dropouts along a deep slot's edges
         n, labels = cv2.connectedComponents((seeds | drop).astype(np.uint8), connectivity=8)
@@ -252,10 +253,12 @@ _SHADOW_PX = 2  # a sensor's shadow beside a depth step of the twin (its project
 _SLOT_AREA_FACTOR = 4.0  # a slot seen mostly as dropout needs this many times a crack's measured area
 
 
-def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray, scale: float = 1.0) -> np.ndarray:
-    """(h, w) bool over ``win``: pixels of part ``p`` farther than its noise threshold (times ``scale``) both from
-    the twin and from the frame's own level around them (the median of its usable neighbours within
-    :data:`_DIP_RADIUS_PX`), where the twin is a plane within that radius (no crease, step or edge).
+def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray, weak: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """Two (h, w) bool over ``win``: pixels of part ``p`` farther than its noise threshold both from the twin and
+    from the frame's own level around them (the median of its usable neighbours within :data:`_DIP_RADIUS_PX`),
+    where the twin is a plane within that radius (no crease, step or edge); and those farther than ``weak``
+    times the threshold (the same rings, measured once).
 
     The farther tolerance adds what a misaligned twin can show on a slope (the slope times the pose's slack),
     so a groove seen at a grazing angle (2-4 mm deep against a 1.4 mm noise threshold and a 3 mm slope term)
@@ -269,16 +272,17 @@ def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray, sca
     cmp = st.cmp
     own = cmp.part_depth_thresholds_mm or {}
     thr = float(own.get(p, cmp.depth_threshold_mm))
-    low = scale * thr
+    low = weak * thr
     signed = st.signed[win]
     usable = cmp.usable[win] & exp & np.isfinite(signed)
     out = np.zeros(exp.shape, bool)
+    out_weak = np.zeros(exp.shape, bool)
     far, near = shift_deviation_bounds_mm(st.render.depth_mm[win], _DIP_RADIUS_PX)
     with np.errstate(invalid="ignore"):  # the farther pixels are seeds anyway
         cand = usable & ~cmp.farther_raw[win] & np.isfinite(far) & (np.abs(far - near) <= thr) & (signed > low)
     ys, xs = np.nonzero(cand)
     if len(ys) == 0:
-        return out
+        return out, out_weak
     r = _DIP_RADIUS_PX
     values = np.pad(np.where(usable, signed, np.nan).astype(np.float32), r, constant_values=np.nan)
     rings = np.lib.stride_tricks.sliding_window_view(values, (2 * r + 1, 2 * r + 1))[ys, xs].reshape(len(ys), -1)
@@ -286,8 +290,10 @@ def _dips(st: JudgeState, p: int, win: tuple[slice, slice], exp: np.ndarray, sca
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a ring without usable pixels: NaN, not a dip
         level = np.nanmedian(rings, axis=1)
-    out[ys, xs] = enough & (signed[ys, xs] - level > low)
-    return out
+    excess = signed[ys, xs] - level
+    out_weak[ys, xs] = enough & (excess > low)
+    out[ys, xs] = enough & (excess > thr) & (signed[ys, xs] > thr)
+    return out, out_weak
 
 
 def _edge_shifted(st: JudgeState, p: int, win: tuple[slice, slice], far: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from twinspect.compare import (
     robust_threshold,
     shift_deviation_bounds_mm,
 )
-from twinspect.core import FrameError
+from twinspect.core import ConfigError, FrameError
 
 
 def test_robust_threshold_follows_noise_and_ignores_outliers():
@@ -101,6 +101,28 @@ def test_find_regions_components_and_stats():
     color = find_regions(cand, dev, "color", min_area_px=10)
     assert color[0].unit == "delta_e" and color[0].parts == {-1: 100}
     assert find_regions(np.zeros((5, 5), bool), np.zeros((5, 5)), "farther") == []
+
+
+def test_a_region_mostly_in_the_edge_band_is_kept_and_owned_by_its_judged_pixels():
+    # a blob on a small part's rim: 12 px, 3 of them judged (the rest in the part's edge band), a region of the
+    # frame's resolution; one with no judged pixel says nothing of a part and is dropped
+    cand = np.zeros((20, 20), bool)
+    cand[2:5, 2:6] = True  # 12 px
+    cand[12:15, 12:15] = True  # 9 px, all in a band
+    pid = np.full((20, 20), -1, np.int16)
+    pid[4, 3:6] = 2
+    regions = find_regions(cand, np.where(cand, 9.0, np.nan), "nearer", pid, min_area_px=9)
+    assert [(r.area_px, r.parts, r.main_part) for r in regions] == [(12, {2: 3}, 2)]
+    assert find_regions(cand, np.where(cand, 9.0, np.nan), "nearer", pid, min_area_px=13) == []
+
+
+def test_the_smallest_region_is_what_the_frame_resolves():
+    from twinspect.compare import CompareConfig
+
+    assert CompareConfig().min_region_px is None  # derived: (2 open + 1)^2 and (2 + band)^2 px
+    assert CompareConfig(min_region_px=20).min_region_px == 20
+    with pytest.raises(ConfigError):
+        CompareConfig(min_region_px=0)
 
 
 def test_find_regions_bad_input():

@@ -98,8 +98,10 @@ class CompareConfig:
         Depth step between neighbouring twin pixels that counts as an occluding edge for the band, mm.
     open_px, close_px : int
         Morphological opening / closing radii of the candidate masks, px.
-    min_region_px : int
-        Fewest judged pixels of a region.
+    min_region_px : int, optional
+        Fewest pixels of a region; None: what the frame resolves, the larger of the smallest region the opening
+        leaves (``(2 * open_px + 1)^2``) and the smallest extra material the sensor model resolves (``(lateral +
+        1)^2`` px with a lateral resolution of ``1 + band`` px: :func:`~twinspect.sensor.model.detection_limits`).
     """
 
     depth_threshold_mm: float | None = None
@@ -122,7 +124,7 @@ class CompareConfig:
     silhouette_jump_mm: float = 10.0
     open_px: int = 1
     close_px: int = 1
-    min_region_px: int = 20
+    min_region_px: int | None = None
 
     def __post_init__(self) -> None:
         check_positive(self, "depth_threshold_mm", "delta_e_threshold", allow_none=True)
@@ -134,8 +136,8 @@ class CompareConfig:
                               f"{self.depth_floor_mm}-{self.depth_ceiling_mm} mm, ΔE "
                               f"{self.delta_e_floor}-{self.delta_e_ceiling}")
         check_ints(self, "silhouette_band_px", allow_none=True)
-        check_ints(self, "occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px",
-                   "min_region_px")
+        check_ints(self, "min_region_px", minimum=1, allow_none=True)
+        check_ints(self, "occlusion_margin_px", "edge_band_px", "max_silhouette_band_px", "open_px", "close_px")
         check_choice(self, "color_mode", ("lab", "normalized"))
         if self.occluder_attached_share is not None:
             check_fractions(self, "occluder_attached_share")
@@ -284,10 +286,12 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     agree = dc.usable & ~dc.nearer_raw & ~dc.farther_raw
     de, de_thr, gain, colour = _colour_candidates(render, frame, judged, dc.occluded, agree, nearer | farther,
                                                   dc.bleed, cfg)
+    min_px = (cfg.min_region_px if cfg.min_region_px is not None
+              else max((2 * cfg.open_px + 1) ** 2, (dc.band_px + 2) ** 2))
     regions = (
-        find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=cfg.min_region_px)
-        + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=cfg.min_region_px)
-        + find_regions(colour, de, "color", judged, min_area_px=cfg.min_region_px)
+        find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=min_px)
+        + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=min_px)
+        + find_regions(colour, de, "color", judged, min_area_px=min_px)
     )
     return Comparison(
         depth=dd,

@@ -242,7 +242,8 @@ def find_regions(
         Part map of the pixels that may be judged (:func:`part_interiors`); counts ``parts``. Without it
         every pixel counts as part -1.
     min_area_px : int
-        Regions with fewer judged pixels (or, without a part map, fewer pixels) are dropped.
+        Regions with fewer pixels are dropped, and with a part map those with no judged pixel (the judged ones
+        say which part a region is on).
 
     Returns
     -------
@@ -274,8 +275,8 @@ def find_regions(
             keep = ids >= 0
             order = np.argsort(-counts[keep], kind="stable")
             parts = {int(i): int(c) for i, c in zip(ids[keep][order], counts[keep][order], strict=True)}
-            if sum(parts.values()) < min_area_px:
-                continue
+            if not parts:
+                continue  # nothing in it may be judged
         else:
             if area < min_area_px:
                 continue

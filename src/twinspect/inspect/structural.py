@@ -124,16 +124,19 @@ def _owners_across_band(st: JudgeState, regions: list[DefectRegion]) -> list[int
 
 def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     """The part a nearer region is fused to: where it continues the surface of ``owner`` (the part of most of its
-    pixels) on fewer than :data:`_MIN_FUSED_PX` of the agreeing twin pixels around it (the frame's depth across the
-    border within twice the noise threshold), the part whose surface it continues on the most of them, at least
-    that many; else ``owner``. A blob on a pulley's rim hangs over the plate far below: most of its pixels are the
-    plate's, but it continues the pulley's surface."""
+    judged pixels) on fewer than :data:`_MIN_FUSED_PX` of the agreeing twin pixels around it, edge bands included
+    (the frame's depth across the border within twice the noise threshold), the part whose surface it continues on
+    the most of them, at least that many; else ``owner``. A blob on a pulley's rim hangs over the plate far below:
+    most of its pixels are the plate's, but it continues the pulley's surface. A region that continues a part
+    found moved (``position``) on more of them than its owner is that part's material where its refit left it."""
     import cv2
 
     cmp = st.cmp
     m = r.mask.astype(np.uint8)
     k = np.ones((3, 3), np.uint8)
-    ring = cv2.dilate(m, k).astype(bool) & ~r.mask & cmp.agreeing & (cmp.judged_part_id >= 0)
+    # the twin's part map, not the judged one: a blob on a small part's rim is beside its edge band only
+    pid = st.render.part_id
+    ring = cv2.dilate(m, k).astype(bool) & ~r.mask & cmp.agreeing & (pid >= 0)
     if np.count_nonzero(ring) < _MIN_FUSED_PX:
         return owner
     fd = st.frame.depth_mm.astype(np.float32)
@@ -141,11 +144,15 @@ def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     step = 2.0 * float(cmp.depth_threshold_mm)
     with np.errstate(invalid="ignore"):
         cont = ring & (fd >= lo - step) & (fd <= hi + step)
-    counts = np.bincount(cmp.judged_part_id[cont].astype(np.int64), minlength=st.n)
+    counts = np.bincount(pid[cont].astype(np.int64), minlength=st.n)
     best = int(np.argmax(counts))
+    if counts[best] < _MIN_FUSED_PX:
+        return owner
+    if best != owner and counts[best] > counts[owner] and st.verdict.get(best, ("ok",))[0] == "position":
+        return best  # a can moved further than its refit says overhangs the tray's floor beside it
     # only a region that does not continue its owner's surface at all hangs over it (a blob on a part in a tray's
     # pocket continues both the part and the pocket's floor: its pixels' owner keeps it)
-    return best if counts[owner] < _MIN_FUSED_PX <= counts[best] else owner
+    return best if counts[owner] < _MIN_FUSED_PX else owner
 
 
 _MIN_FUSED_PX = 5

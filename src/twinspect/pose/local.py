@@ -279,7 +279,8 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
     it). That fit is kept where it is seen where it went on most of the part's pixels (:data:`_LIFTED_SEEN`: a
     lift moves all of it, a blob on its top explains only where it sits) and ranks above the other: ok first,
     then standing out of the twin where it is seen (a flat head also "fits" the plate it sank into), then
-    fitness."""
+    fitness. With ``up`` too, a part whose silhouette is seen shifted along its support is fitted from there
+    (:func:`_slide_start`), ranked the same way."""
     factor = config.search_factor
     bound = Tolerance(search_mm / factor, 10.0)
 
@@ -290,6 +291,12 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
             fit = refit_part(frame, model, render, pose, p, sensor, icp, config, Tolerance(wide / factor, 10.0))
         if fit is not None and up is not None:
             u = np.asarray(up(), np.float64)
+            slide = _slide_start(frame, render, pose, p, sensor, u, max(wide, search_mm))
+            if slide is not None:
+                bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
+                slid = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, slide)
+                if slid is not None and slid.ok and _rank(frame, render, p, slid) > _rank(frame, render, p, fit):
+                    fit = slid
             lift = _lift_mm(frame, render, pose, p, sensor, u)
             if lift is not None and lift <= max(wide, search_mm):
                 start = np.eye(4)
@@ -304,6 +311,64 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
 
     return refit
 
+
+def _slide_start(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: SensorModel, up: np.ndarray,
+                 reach_mm: float, max_pixels: int = 600) -> np.ndarray | None:
+    """A (4, 4) model-frame start for the refit of part ``p`` slid along its support (across ``up``): where the
+    frame shows the part's depth pattern (its twin pixels shifted in the image, up to ``reach_mm`` at its range,
+    matching the frame's depth up to one offset within 3 x the sensor's noise) on :data:`_SLID_GAIN` more of its
+    pixels than in place; None otherwise. A flat top slid further than the fit's correspondences reach reads in
+    place to ICP (point-to-plane on a plane holds no lateral force); its silhouette says where it went."""
+    ys, xs = np.nonzero((render.part_id == p) & (render.depth_mm > 0))
+    if len(ys) < 20:
+        return None
+    if len(ys) > max_pixels:
+        keep = np.linspace(0, len(ys) - 1, max_pixels).astype(np.int64)
+        ys, xs = ys[keep], xs[keep]
+    k = frame.intrinsics
+    zt = render.depth_mm[ys, xs].astype(np.float64)
+    z = float(median(zt))
+    r = int(math.ceil(reach_mm * math.sqrt(k.fx * k.fy) / z))
+    if r < 1:
+        return None
+    tol = 3.0 * max(sensor.noise_at(z) + sensor.step_at(z), 1e-3)
+    fd = frame.depth_mm
+    h, w = fd.shape
+
+    def agree(dy: int, dx: int) -> tuple[float, float]:
+        yy, xx = ys + dy, xs + dx
+        inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+        d = np.where(inside, fd[np.clip(yy, 0, h - 1), np.clip(xx, 0, w - 1)], 0).astype(np.float64)
+        ok = d > 0
+        if np.count_nonzero(ok) < 0.5 * len(ys):
+            return 0.0, 0.0
+        off = float(median(d[ok] - zt[ok]))
+        return float(np.count_nonzero(ok & (np.abs(d - zt - off) < tol))) / len(ys), off
+
+    step = max(1, r // 8)
+    grid = [(dy, dx) for dy in range(-r, r + 1, step) for dx in range(-r, r + 1, step) if dy * dy + dx * dx <= r * r]
+    scores = {c: agree(*c) for c in grid}
+    best = max(scores, key=lambda c: scores[c][0])
+    for _ in range(2):  # then pixel by pixel around the best
+        around = [(best[0] + a, best[1] + b) for a in range(-step, step + 1) for b in range(-step, step + 1)]
+        scores.update({c: agree(*c) for c in around if c not in scores})
+        best = max(scores, key=lambda c: scores[c][0])
+    here = scores.get((0, 0)) or agree(0, 0)
+    if best == (0, 0) or scores[best][0] < here[0] + _SLID_GAIN:
+        return None
+    # the shift of the part's visible points in the camera, across up in the model frame
+    off = scores[best][1]
+    a = np.stack([(xs - k.cx) * zt / k.fx, (ys - k.cy) * zt / k.fy, zt], 1)
+    zb = zt + off
+    b = np.stack([(xs + best[1] - k.cx) * zb / k.fx, (ys + best[0] - k.cy) * zb / k.fy, zb], 1)
+    t = pose.R.T @ (b.mean(0) - a.mean(0))
+    u = np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
+    start = np.eye(4)
+    start[:3, 3] = t - float(t @ u) * u
+    return start
+
+
+_SLID_GAIN = 0.15  # share of the part's pixels that must agree more slid than in place for the slid start
 
 _STANDS_OUT = 0.3  # share of a moved part's pixels that must stand out of the twin for a refit to be taken as seen
 # ... for the fit from the lifted start: bolts lifted 11-13 mm out of their holes stand out on 0.81-0.88 of their

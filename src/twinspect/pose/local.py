@@ -19,7 +19,7 @@ from twinspect.cad.symmetry import reduce_spin
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
-from twinspect.core.geometry import grow_box, moved_pixels
+from twinspect.core.geometry import backproject_pixels, grow_box, moved_pixels
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
@@ -291,17 +291,17 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
             fit = refit_part(frame, model, render, pose, p, sensor, icp, config, Tolerance(wide / factor, 10.0))
         if fit is not None and up is not None:
             u = np.asarray(up(), np.float64)
-            slide = _slide_start(frame, render, pose, p, sensor, u, max(wide, search_mm))
+            far = max(wide, search_mm)
+            bounds = Tolerance(far / factor, 10.0)
+            slide = _slide_start(frame, render, pose, p, sensor, u, far)
             if slide is not None:
-                bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
                 slid = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, slide)
                 if slid is not None and slid.ok and _rank(frame, render, p, slid) > _rank(frame, render, p, fit):
                     fit = slid
             lift = _lift_mm(frame, render, pose, p, sensor, u)
-            if lift is not None and lift <= max(wide, search_mm):
+            if lift is not None and lift <= far:
                 start = np.eye(4)
                 start[:3, 3] = lift * u
-                bounds = Tolerance(max(wide, search_mm) / factor, 10.0)
                 lifted = refit_part(frame, model, render, pose, p, sensor, icp, config, bounds, start)
                 # seen on _LIFTED_SEEN of its pixels, it stands out (_STANDS_OUT below that): its rank is that
                 if (lifted is not None and lifted.ok and _stands_out(frame, render, p, lifted) >= _LIFTED_SEEN
@@ -358,7 +358,7 @@ def _slide_start(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: S
         return None
     # the shift of the part's visible points in the camera, across up in the model frame
     off = scores[best][1]
-    a = np.stack([(xs - k.cx) * zt / k.fx, (ys - k.cy) * zt / k.fy, zt], 1)
+    a = backproject_pixels(render.depth_mm, k, ys, xs)
     zb = zt + off
     b = np.stack([(xs + best[1] - k.cx) * zb / k.fx, (ys + best[0] - k.cy) * zb / k.fy, zb], 1)
     t = pose.R.T @ (b.mean(0) - a.mean(0))

@@ -12,16 +12,19 @@ AMBIENT, DIFFUSE = 0.3, 0.8
 SHADED = 2  # the block beside the wall, in its shadow
 
 
-def _box(size, centre):
+def _box(size, centre, tilt_deg=0.0):
+    """A box of ``size`` (mm) at ``centre``, turned by ``tilt_deg`` about the y axis (its top towards +x)."""
     import trimesh
 
     m = trimesh.creation.box(extents=size)
-    return np.asarray(m.vertices) + np.asarray(centre, float), np.asarray(m.faces)
+    t = np.deg2rad(tilt_deg)
+    turn = np.array([[np.cos(t), 0.0, np.sin(t)], [0.0, 1.0, 0.0], [-np.sin(t), 0.0, np.cos(t)]])
+    return np.asarray(m.vertices) @ turn.T + np.asarray(centre, float), np.asarray(m.faces)
 
 
 def _assembly(block_colour=(200, 180, 60), extra=()) -> TwinModel:
     """A plate, a wall across it, a block in the wall's shadow and three blocks in the open (and ``extra`` parts:
-    name, size, centre, colour)."""
+    name, size, centre, colour and optionally a tilt, :func:`_box`)."""
     specs = [("plate", (300, 300, 10), (0, 0, -5), (150, 150, 155)),
              ("wall", (20, 220, 60), (0, 0, 30), (60, 120, 200)),
              ("block", (28, 40, 20), (-26, 0, 10), block_colour),
@@ -29,18 +32,18 @@ def _assembly(block_colour=(200, 180, 60), extra=()) -> TwinModel:
              ("b2", (40, 40, 20), (90, -90, 10), (70, 170, 80)),
              ("b3", (40, 40, 20), (-100, -100, 10), (220, 220, 215)), *extra]
     parts = []
-    for i, (name, size, centre, colour) in enumerate(specs):
-        v, f = _box(size, centre)
+    for i, (name, size, centre, colour, *tilt) in enumerate(specs):
+        v, f = _box(size, centre, *tilt)
         parts.append((Part(i, name, name, colour), v, f, np.tile(np.array(colour, np.uint8), (len(v), 1))))
     return TwinModel.merge(parts, "shadow_rig")
 
 
-def _light_world():
-    el, az = np.deg2rad(55.0), 0.0  # from +x: the wall shadows the block on its -x side
+def _light_world(elevation_deg=55.0):
+    el, az = np.deg2rad(elevation_deg), 0.0  # from +x: the wall shadows the block on its -x side
     return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
 
 
-def _frame(model: TwinModel, seed: int = 0):
+def _frame(model: TwinModel, seed: int = 0, elevation_deg: float = 55.0):
     """The twin lit by one directional light with cast shadows (ray cast independently of the library's
     caster) plus ambient, in sRGB values; returns the frame, the pose, the light in the camera frame and the
     true shadow map."""
@@ -58,7 +61,8 @@ def _frame(model: TwinModel, seed: int = 0):
     with create_renderer(model) as r:
         render = r.render(pose, intr)
     normals = surface_normals(render.depth_mm, intr)
-    light_cam = pose.R @ _light_world()
+    light_world = _light_world(elevation_deg)
+    light_cam = pose.R @ light_world
     ys, xs = np.nonzero(render.mask)
     pts = backproject_pixels(render.depth_mm, intr, ys, xs)
     world = (pts - pose.t_mm) @ pose.R  # camera to world
@@ -67,7 +71,7 @@ def _frame(model: TwinModel, seed: int = 0):
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(model.vertices_mm.astype(np.float32)),
                         o3d.core.Tensor(model.faces.astype(np.uint32)))
-    rays = np.c_[world + 0.5 * n_world, np.broadcast_to(_light_world(), world.shape)].astype(np.float32)
+    rays = np.c_[world + 0.5 * n_world, np.broadcast_to(light_world, world.shape)].astype(np.float32)
     hit = scene.test_occlusions(o3d.core.Tensor(rays)).numpy().astype(bool)
     ndl = np.clip(n_cam @ light_cam, 0.0, None)
     shade = AMBIENT + DIFFUSE * ndl * ~hit
@@ -271,3 +275,35 @@ def test_a_dark_part_repainted_and_mostly_in_shadow_is_found_on_its_lit_side(x_m
     assert "lit side" in v.evidence["reason"], v.evidence["reason"]
     assert v.evidence["shadow"]["delta_e_lit_side"] > v.evidence["color_tolerance_delta_e"]
     assert [w.verdict for i, w in enumerate(out) if i != dark] == ["ok"] * (len(model.parts) - 1)
+
+
+def test_a_part_facing_a_low_light_more_squarely_is_its_own_colour():
+    """A grey block tilted 14 deg towards a low light (8 deg over the plate) takes 1.45 times the light of the
+    co-facing surfaces the shading is fitted on: its lit colour reads over 20 ΔE too bright (a false ``color``,
+    as a bottle's side on the LM-O tray). The fitted light predicts its share from its facing: ``ok``. Painted
+    blue or red, it is still ``color``."""
+    from twinspect.compare.light import ShadowCaster
+    from twinspect.inspect.verdicts import judge_parts
+
+    def rig(colour):
+        return _assembly(extra=[("tilted", (50, 50, 20), (40, -150, 20), colour, 14.0)])
+
+    model = rig((140, 140, 145))
+    frame, pose, _, _, render = _frame(model, elevation_deg=8.0)
+    tilted = len(model.parts) - 1
+    caster = ShadowCaster(model)
+
+    def occluder(p, d):
+        return caster.occluded(p, d, pose)
+
+    seen = judge_parts(render, frame, model, occluder=occluder)
+    assert [v.verdict for v in seen] == ["ok"] * len(model.parts), [(v.part_name, v.verdict) for v in seen]
+    ev = seen[tilted].evidence
+    # lit as the co-facing surfaces are, it is too bright: the rig does what the test needs
+    assert ev["shadow"]["delta_e_lit"] > ev["color_tolerance_delta_e"], dict(ev)
+    assert "faces the frame's light" in ev["color_reason"], dict(ev)
+    assert ev["shadow"]["facing_scale"] > 1.3 and ev["shadow"]["delta_e_facing"] < 5.0
+    for colour in ((60, 90, 200), (170, 50, 50)):
+        out = judge_parts(render, _frame(rig(colour), elevation_deg=8.0)[0], model, occluder=occluder)
+        assert out[tilted].verdict == "color", (colour, dict(out[tilted].evidence))
+        assert [w.verdict for i, w in enumerate(out) if i != tilted] == ["ok"] * (len(model.parts) - 1)

@@ -23,7 +23,15 @@ from twinspect.compare.shading import (
 from twinspect.core.errors import ModelError
 from twinspect.core.stats import median
 from twinspect.inspect.judging import JudgeState, ramp
-from twinspect.inspect.shadows import frame_light, in_shadow, lit_pixels, lit_side, shadow_delta_e, shadow_fit
+from twinspect.inspect.shadows import (
+    facing_delta_e,
+    frame_light,
+    in_shadow,
+    lit_pixels,
+    lit_side,
+    shadow_delta_e,
+    shadow_fit,
+)
 
 __all__ = ["judge_colors"]
 
@@ -125,7 +133,7 @@ def judge_colors(st: JudgeState) -> None:
     ys, xs = np.nonzero(render.mask)
     win = (slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1))
     normals = surface_normals(render.depth_mm[win], frame.intrinsics, offset=(int(ys.min()), int(xs.min())))
-    cofacing, _ = cofacing_mask(normals, base[win], cfg.color_normal_tolerance_deg)
+    cofacing, dominant = cofacing_mask(normals, base[win], cfg.color_normal_tolerance_deg)
     meas, fit, measured = _measure(st, win, cofacing)
     tol = _colour_tolerance(cfg.color_tolerance_delta_e, cfg.color_spread_factor, [m[0] for m in measured.values()])
     light: LightFit | None = None  # the frame's light, fitted once when a part's colour fails
@@ -186,6 +194,18 @@ def judge_colors(st: JudgeState) -> None:
                     st.evidence[p].update(color_reason=f"colour ΔE {de_own:.1f} from its own, but it is in shadow "
                                                        f"(ΔE {de_shadow:.1f} at the frame's shadow level)")
                     continue
+                others = list(de_other)
+                facing = facing_delta_e(st, fit, light, measured_px, normals, win, dominant,
+                                        meas.albedo[[p, *others]])
+                if facing is not None:
+                    des, facing_figures = facing
+                    st.evidence[p]["shadow"].update(facing_figures)
+                    if des[0] <= min(tol, cfg.color_tolerance_delta_e) and (not others or des[0] < des[1:].min()):
+                        st.evidence[p].update(color_reason=f"colour ΔE {de_own:.1f} from its own, but it faces the "
+                                                           f"frame's light more or less than the surfaces the "
+                                                           f"shading is fitted on (ΔE {des[0]:.1f} where lit as "
+                                                           f"it faces)")
+                        continue
         if best is not None and de_other[best] <= tol and de_other[best] <= cfg.type_match_ratio * de_own:
             best_of[p] = best
             st.decide(p, "type", ramp(de_own - de_other[best], 0.0, 2 * tol), st.expected[p],

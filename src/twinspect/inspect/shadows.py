@@ -18,7 +18,8 @@ from twinspect.core.geometry import backproject_pixels
 from twinspect.core.stats import median, median_columns
 from twinspect.inspect.judging import JudgeState
 
-__all__ = ["Occluder", "frame_light", "in_shadow", "lit_pixels", "lit_side", "shadow_delta_e", "shadow_fit"]
+__all__ = ["Occluder", "facing_delta_e", "frame_light", "in_shadow", "lit_pixels", "lit_side", "shadow_delta_e",
+           "shadow_fit"]
 
 # ``occluded(points_cam, direction_cam) -> (n,) bool``: the twin at the frame's pose blocks the way to the light
 Occluder = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -213,3 +214,50 @@ def shadow_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
         figures["delta_e_split"] = round(de, 3)
         best = min(best, de)
     return best, figures
+
+
+def facing_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: np.ndarray, normals: np.ndarray,
+                   win: tuple[slice, slice], dominant: np.ndarray, albedos: np.ndarray
+                   ) -> tuple[np.ndarray, dict[str, float | int]] | None:
+    """A part's ΔE from each of ``albedos`` on its pixels that the frame's light reaches, under the shading of
+    surfaces that face the light as they do.
+
+    The shading fit holds for the co-facing surfaces (normal ``dominant``); a part turned more squarely towards
+    a low light (the side of a bottle standing on a tray) takes more of it, one turned away less. The fitted
+    light predicts by how much: its gain is scaled by ``ambient + diffuse * cos`` at the part's median incidence
+    over the same at the co-facing surfaces' (Lambert, :class:`~twinspect.compare.light.LightFit`). Only the
+    part's pixels facing the light and not in its cast shadow count, at least ``min_color_px`` of them.
+
+    Parameters
+    ----------
+    measured : (H, W) bool
+        The part's pixels its colour was measured on.
+    normals : (h, w, 3) float
+        The twin's normals over ``win``.
+    dominant : (3,) float
+        The co-facing surfaces' normal (:func:`~twinspect.compare.shading.cofacing_mask`).
+    albedos : (m, 3) float
+        Reference albedos in the fit's space (the part's own first).
+
+    Returns
+    -------
+    (delta_e, figures) : (m,) float, dict; or None where too few pixels are lit or the light predicts no shading
+    """
+    assert st.occluder is not None  # the callers check
+    d = np.asarray(light.direction, np.float64)
+    ref = light.ambient + light.diffuse * max(float(np.asarray(dominant, np.float64) @ d), 0.0)
+    at, shadowed = in_shadow(st, light, measured, normals, win, st.occluder)
+    if not np.isfinite(ref) or ref <= 0 or np.count_nonzero(~shadowed) < st.cfg.min_color_px:
+        return None
+    ys, xs = at[0][~shadowed], at[1][~shadowed]
+    cos = normals[ys - win[0].start, xs - win[1].start].astype(np.float64) @ d
+    own = light.ambient + light.diffuse * float(median(np.clip(cos, 0.0, None)))
+    if own <= 0:
+        return None
+    scale = own / ref
+    raw = st.frame.rgb[ys, xs]
+    observed = median_columns(to_space(raw, fit.space))
+    saturated = 2 * np.count_nonzero(raw >= SATURATED_U8, axis=0) >= len(ys)
+    facing = ShadingFit(fit.gain * scale, fit.highlight, fit.weights, fit.residual, fit.space)
+    des = shading_delta_e(facing, observed, saturated, albedos, st.cfg.color_lightness_weight)
+    return des, {"facing_scale": round(scale, 4), "facing_px": len(ys), "delta_e_facing": round(float(des[0]), 3)}

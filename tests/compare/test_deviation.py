@@ -184,3 +184,18 @@ def test_srgb_table_equals_the_formula():
     out = srgb_to_linear(x)
     assert out.dtype == np.float32 and np.array_equal(out, ref)
     assert np.array_equal(srgb_to_linear(x.astype(np.float32) / 255.0), ref)
+
+
+def test_material_fused_to_the_twin_needs_a_body_of_2_x_2_px_one_pixel_inside():
+    """A 4 x 4 px blob continuing the surface around it has a 2 x 2 px body 2 px inside its outline (exact distances:
+    the smallest extra material the frame resolves, with a pixel of rim): fused. A sliver 2 px wide has none."""
+    from twinspect.compare.deviation import _attached
+
+    def attached(rows, cols):
+        labels = np.zeros((20, 20), np.int32)
+        labels[rows, cols] = 1
+        fd = np.where(labels > 0, 995.0, 1000.0).astype(np.float32)  # 5 mm proud of the surface around it
+        return bool(_attached(labels, 2, fd, labels == 0, 10.0, 50.0, 0.5)[1])
+
+    assert attached(slice(8, 12), slice(8, 12))
+    assert not attached(slice(8, 10), slice(4, 16))

@@ -52,3 +52,39 @@ def test_a_blob_hanging_over_a_far_surface_is_the_housing_s_extra_material():
     assert [v.verdict for v in res.verdicts] == ["ok", "deformation", "ok"], got
     v = res.verdicts[1]
     assert np.count_nonzero(v.mask & lump) >= 0.7 * np.count_nonzero(lump), got
+
+
+def _ring_state(block_depth_mm: float, verdicts=None):
+    """A 24 x 24 px view of a tray floor (part 0, 1400 mm) and a block (part 1, columns 12 on) standing on it, and
+    a 2 x 2 px blob (rows 9-10, columns 10-11) against the block's left edge, the frame's block at
+    ``block_depth_mm``: the blob's ring holds 4 block pixels and 8 of the floor."""
+    from types import SimpleNamespace
+
+    pid = np.zeros((24, 24), np.int32)
+    pid[:, 12:] = 1
+    frame = np.where(pid == 1, block_depth_mm, 1400.0).astype(np.float32)
+    blob = np.zeros((24, 24), bool)
+    blob[9:11, 10:12] = True
+    frame[blob] = 1299.0
+    st = SimpleNamespace(render=SimpleNamespace(part_id=pid), frame=SimpleNamespace(depth_mm=frame),
+                         cmp=SimpleNamespace(agreeing=np.ones((24, 24), bool), depth_threshold_mm=5.0),
+                         verdict=dict(verdicts or {}), n=2)
+    return st, SimpleNamespace(mask=blob)
+
+
+def test_a_small_blob_on_a_part_s_rim_with_a_short_ring_is_that_part_s():
+    """A blob whose ring continues the block on all of its 4 pixels there and none of the floor's (100 mm below)
+    is the block's, though most of its pixels (and its ring) are the floor's; where the frame's block steps away
+    from it (an occluder in front of the block), it stays the floor's; a region that continues a moved part is
+    that part's however much of the floor it continues too."""
+    from twinspect.inspect.structural import _fused_to
+
+    st, blob = _ring_state(1300.0)
+    assert _fused_to(st, blob, 0) == 1
+    st, blob = _ring_state(1340.0)  # the block 40 mm behind the blob: not fused to it
+    assert _fused_to(st, blob, 0) == 0
+    st, blob = _ring_state(1300.0)
+    st.frame.depth_mm[st.render.part_id == 0] = 1299.0  # the floor continues it too: its owner keeps it
+    assert _fused_to(st, blob, 0) == 0
+    st.verdict[1] = ("position", 1.0, None, {})  # unless the block was found moved: its overhang
+    assert _fused_to(st, blob, 0) == 1

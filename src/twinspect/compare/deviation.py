@@ -402,16 +402,17 @@ def depth_beside(inside: np.ndarray, depth_mm: np.ndarray) -> tuple[np.ndarray, 
 
 def _attached(labels: np.ndarray, n: int, fd: np.ndarray, agreeing: np.ndarray, step_mm: float, reach_mm: float,
               share: float, min_border_px: int = 5, min_body_px: int = 4) -> np.ndarray:
-    """(n,) bool per component of ``labels``: a body (``min_body_px`` pixels 2 px or more inside its outline, not
-    a sliver or speck along an edge; 2 x 2 px, the smallest extra material the frame resolves where no edge band is
-    measured: :func:`~twinspect.sensor.model.detection_limits`) whose border with ``agreeing`` twin pixels (its
+    """(n,) bool per component of ``labels``: a body (``min_body_px`` pixels 2 px or more inside its outline, exact
+    distances to the nearest pixel outside: not a sliver or speck along an edge; 2 x 2 px within a pixel of rim,
+    the smallest extra material the frame resolves where no edge band is measured:
+    :func:`~twinspect.sensor.model.detection_limits`) whose border with ``agreeing`` twin pixels (its
     8-neighbours there, less than ``reach_mm`` behind it) continues the frame's depth within ``step_mm`` of the
     component's own depth beside it on ``share`` of at least ``min_border_px`` pixels (an occluder in front steps
     away from the surface it covers)."""
     import cv2
 
     inside = labels > 0
-    depth_in = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3)
+    depth_in = cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     body = np.bincount(labels[depth_in >= 2.0], minlength=n)[:n]
     lo, hi = depth_beside(inside, fd)
     owner = cv2.dilate(labels.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)  # the label beside

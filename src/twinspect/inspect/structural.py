@@ -127,8 +127,11 @@ def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     judged pixels) on fewer than :data:`_MIN_FUSED_PX` of the agreeing twin pixels around it, edge bands included
     (the frame's depth across the border within twice the noise threshold), the part whose surface it continues on
     the most of them, at least that many; else ``owner``. A blob on a pulley's rim hangs over the plate far below:
-    most of its pixels are the plate's, but it continues the pulley's surface. A region that continues a part
-    found moved (``position``) on more of them than its owner is that part's material where its refit left it."""
+    most of its pixels are the plate's, but it continues the pulley's surface. A small blob's ring is short: one
+    that continues most of another part's border with it (at least :data:`_MIN_CONTINUED_PX`), on more pixels than
+    its owner's surface, is that part's. A region that continues a part found moved (``position``) so (on
+    ``_MIN_FUSED_PX`` ring pixels, or most of a short border) is that part's material where its refit left it,
+    whatever else it continues (its base continues the floor the part stands on too)."""
     import cv2
 
     cmp = st.cmp
@@ -145,17 +148,24 @@ def _fused_to(st: JudgeState, r: DefectRegion, owner: int) -> int:
     with np.errstate(invalid="ignore"):
         cont = ring & (fd >= lo - step) & (fd <= hi + step)
     counts = np.bincount(pid[cont].astype(np.int64), minlength=st.n)
+    # continued on enough of the ring, or on most of a short border with that part (a small blob's ring is short)
+    fused = (counts >= _MIN_FUSED_PX) | ((counts >= _MIN_CONTINUED_PX)
+                                         & (2 * counts > np.bincount(pid[ring].astype(np.int64), minlength=st.n)))
+    moved = [int(q) for q in np.flatnonzero(fused) if st.verdict.get(int(q), ("ok",))[0] == "position"]
+    if moved:  # a can moved further than its refit says overhangs the tray's floor beside it
+        return max(moved, key=lambda q: counts[q])
     best = int(np.argmax(counts))
     if counts[best] < _MIN_FUSED_PX:
-        return owner
-    if best != owner and counts[best] > counts[owner] and st.verdict.get(best, ("ok",))[0] == "position":
-        return best  # a can moved further than its refit says overhangs the tray's floor beside it
+        # a small blob on a part's rim, seen over a far surface: the part whose border with it it continues on
+        # most of it (4 of 5 ring pixels), where it continues its owner's surface on fewer pixels
+        return best if best != owner and fused[best] and counts[best] > counts[owner] else owner
     # only a region that does not continue its owner's surface at all hangs over it (a blob on a part in a tray's
     # pocket continues both the part and the pocket's floor: its pixels' owner keeps it)
     return best if counts[owner] < _MIN_FUSED_PX else owner
 
 
 _MIN_FUSED_PX = 5
+_MIN_CONTINUED_PX = 2  # ... and of a small blob's short ring (one pixel may be a mixed one)
 
 
 def _resolved(st: JudgeState, p: int, keep: np.ndarray, labels: np.ndarray, seeds: np.ndarray) -> np.ndarray:

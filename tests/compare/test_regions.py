@@ -119,10 +119,26 @@ def test_a_region_mostly_in_the_edge_band_is_kept_and_owned_by_its_judged_pixels
 def test_the_smallest_region_is_what_the_frame_resolves():
     from twinspect.compare import CompareConfig
 
-    assert CompareConfig().min_region_px is None  # derived: (2 open + 1)^2 and (2 + band)^2 px
+    assert CompareConfig().min_region_px is None  # derived: the opening's element and (2 + band)^2 px
     assert CompareConfig(min_region_px=20).min_region_px == 20
     with pytest.raises(ConfigError):
         CompareConfig(min_region_px=0)
+
+
+def test_the_smallest_region_the_opening_leaves_is_its_structuring_element():
+    """The opening of radius 1 is a 5 px cross: a cross of pixels over the threshold survives it (a 1 cm^3 blob
+    seen from 1.3 m shows 5-8 such pixels), a 2 x 2 square does not; the region floor counts the cross."""
+    from twinspect.compare.regions import clean_mask, opening_px
+
+    assert (opening_px(0), opening_px(1), opening_px(2)) == (1, 5, 17)
+    cross = np.zeros((9, 9), bool)
+    cross[4, 3:6] = cross[3:6, 4] = True
+    assert np.array_equal(clean_mask(cross, 1, 1), cross)
+    square = np.zeros((9, 9), bool)
+    square[3:5, 3:5] = True
+    assert not clean_mask(square, 1, 1).any()
+    regions = find_regions(clean_mask(cross, 1, 1), np.where(cross, 9.0, np.nan), "nearer", min_area_px=opening_px(1))
+    assert [r.area_px for r in regions] == [5]
 
 
 def test_find_regions_bad_input():

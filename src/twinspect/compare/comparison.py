@@ -21,6 +21,7 @@ from twinspect.compare.regions import (
     DefectRegion,
     clean_mask,
     find_regions,
+    opening_px,
     part_interiors,
     robust_threshold,
     shift_deviation_bounds_mm,
@@ -100,8 +101,9 @@ class CompareConfig:
         Morphological opening / closing radii of the candidate masks, px.
     min_region_px : int, optional
         Fewest pixels of a region; None: what the frame resolves, the larger of the smallest region the opening
-        leaves (``(2 * open_px + 1)^2``) and the smallest extra material the sensor model resolves (``(lateral +
-        1)^2`` px with a lateral resolution of ``1 + band`` px: :func:`~twinspect.sensor.model.detection_limits`).
+        leaves (its structuring element, :func:`~twinspect.compare.regions.opening_px`: the 5 px cross of radius
+        1) and the smallest extra material the sensor model resolves (``(lateral + 1)^2`` px with a lateral
+        resolution of ``1 + band`` px: :func:`~twinspect.sensor.model.detection_limits`).
     """
 
     depth_threshold_mm: float | None = None
@@ -287,7 +289,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     de, de_thr, gain, colour = _colour_candidates(render, frame, judged, dc.occluded, agree, nearer | farther,
                                                   dc.bleed, cfg)
     min_px = (cfg.min_region_px if cfg.min_region_px is not None
-              else max((2 * cfg.open_px + 1) ** 2, (dc.band_px + 2) ** 2))
+              else max(opening_px(cfg.open_px), (dc.band_px + 2) ** 2))
     regions = (
         find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=min_px)
         + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=min_px)

@@ -18,6 +18,7 @@ __all__ = [
     "local_depth_range_mm",
     "shift_deviation_bounds_mm",
     "clean_mask",
+    "opening_px",
     "find_regions",
 ]
 
@@ -191,6 +192,16 @@ def shift_deviation_bounds_mm(depth_mm: np.ndarray, radius_px: int) -> tuple[np.
     far[edge] = np.inf
     near[edge] = np.inf
     return far, near
+
+
+def opening_px(open_px: int) -> int:
+    """Pixels of the smallest region :func:`clean_mask`'s opening of radius ``open_px`` leaves: its elliptic
+    structuring element (a 5 px cross for radius 1; 1 px without an opening)."""
+    import cv2
+
+    if open_px <= 0:
+        return 1
+    return int(np.count_nonzero(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * open_px + 1, 2 * open_px + 1))))
 
 
 def clean_mask(mask: np.ndarray, open_px: int = 1, close_px: int = 1) -> np.ndarray:

@@ -289,8 +289,6 @@ def find_regions(
             if not parts:
                 continue  # nothing in it may be judged
         else:
-            if area < min_area_px:
-                continue
             parts = {-1: area}
         vals = dev[y : y + h, x : x + w][sub]
         vals = vals[np.isfinite(vals)]

@@ -223,10 +223,10 @@ def facing_delta_e(st: JudgeState, fit: ShadingFit, light: LightFit, measured: n
     surfaces that face the light as they do.
 
     The shading fit holds for the co-facing surfaces (normal ``dominant``); a part turned more squarely towards
-    a low light (the side of a bottle standing on a tray) takes more of it, one turned away less. The fitted
-    light predicts by how much: its gain is scaled by ``ambient + diffuse * cos`` at the part's median incidence
-    over the same at the co-facing surfaces' (Lambert, :class:`~twinspect.compare.light.LightFit`). Only the
-    part's pixels facing the light and not in its cast shadow count, at least ``min_color_px`` of them.
+    a low light (a bottle lying on a tray, its side towards the light) takes more of it, one turned away less.
+    The fitted light predicts by how much: its gain is scaled by ``ambient + diffuse * cos`` at the part's median
+    incidence over the same at the co-facing surfaces' (Lambert, :class:`~twinspect.compare.light.LightFit`). Only
+    the part's pixels facing the light and not in its cast shadow count, at least ``min_color_px`` of them.
 
     Parameters
     ----------

@@ -33,7 +33,7 @@ from twinspect.core.errors import ConfigError, FrameError
 from twinspect.core.frame import RGBDFrame
 from twinspect.core.stats import median
 from twinspect.render.base import Render
-from twinspect.sensor.model import SensorModel
+from twinspect.sensor.model import SensorModel, blob_side_px
 
 __all__ = ["CompareConfig", "Comparison", "compare_frame"]
 
@@ -289,7 +289,7 @@ def compare_frame(render: Render, frame: RGBDFrame, config: CompareConfig | None
     de, de_thr, gain, colour = _colour_candidates(render, frame, judged, dc.occluded, agree, nearer | farther,
                                                   dc.bleed, cfg)
     min_px = (cfg.min_region_px if cfg.min_region_px is not None
-              else max(opening_px(cfg.open_px), (dc.band_px + 2) ** 2))
+              else max(opening_px(cfg.open_px), int(blob_side_px(dc.band_px)) ** 2))
     regions = (
         find_regions(nearer, dd.abs_mm, "nearer", judged, min_area_px=min_px)
         + find_regions(farther, dd.abs_mm, "farther", judged, min_area_px=min_px)

@@ -20,6 +20,7 @@ __all__ = [
     "fit_plane",
     "point_map",
     "depth_normals",
+    "backproject",
     "backproject_pixels",
     "moved_pixels",
     "ring_mask",
@@ -217,7 +218,12 @@ def backproject_pixels(
     depth_mm: np.ndarray, intrinsics: CameraIntrinsics, vs: np.ndarray, us: np.ndarray
 ) -> np.ndarray:
     """(n, 3) float64 camera-space points of pixels ``(vs, us)`` (their depth must be valid), mm."""
-    z = depth_mm[vs, us].astype(np.float64)
+    return backproject(intrinsics, vs, us, depth_mm[vs, us])
+
+
+def backproject(intrinsics: CameraIntrinsics, vs: np.ndarray, us: np.ndarray, z_mm: np.ndarray) -> np.ndarray:
+    """(n, 3) float64 camera-space points of pixel coordinates ``(vs, us)`` (any real values) at depths ``z_mm``."""
+    z = np.asarray(z_mm).astype(np.float64)
     x = (us - intrinsics.cx) * z / intrinsics.fx
     y = (vs - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=1)

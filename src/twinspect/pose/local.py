@@ -19,7 +19,7 @@ from twinspect.cad.symmetry import reduce_spin
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
-from twinspect.core.geometry import backproject_pixels, grow_box, moved_pixels
+from twinspect.core.geometry import backproject, backproject_pixels, grow_box, moved_pixels
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
@@ -359,8 +359,7 @@ def _slide_start(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: S
     # the shift of the part's visible points in the camera, across up in the model frame
     off = scores[best][1]
     a = backproject_pixels(render.depth_mm, k, ys, xs)
-    zb = zt + off
-    b = np.stack([(xs + best[1] - k.cx) * zb / k.fx, (ys + best[0] - k.cy) * zb / k.fy, zb], 1)
+    b = backproject(k, ys + best[0], xs + best[1], zt + off)
     t = pose.R.T @ (b.mean(0) - a.mean(0))
     u = np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
     start = np.eye(4)

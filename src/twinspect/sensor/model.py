@@ -15,7 +15,7 @@ from typing import Any
 from twinspect.core.config import check_non_negative, check_positive
 from twinspect.core.errors import ConfigError
 
-__all__ = ["SensorModel", "DetectionLimits", "detection_limits"]
+__all__ = ["SensorModel", "DetectionLimits", "blob_side_px", "detection_limits"]
 
 
 @dataclass(frozen=True)
@@ -141,6 +141,12 @@ class DetectionLimits:
         return {k: round(float(getattr(self, k)), 4) for k in keys}
 
 
+def blob_side_px(bleed_px: float) -> float:
+    """Side (px) of the smallest extra material a frame resolves whose edges bleed ``bleed_px``: one pixel more
+    than its lateral resolution of ``1 + bleed_px``."""
+    return 1.0 + float(bleed_px) + 1.0
+
+
 def detection_limits(sensor: SensorModel, range_mm: float, focal_px: float, depth_threshold_mm: float
                      ) -> DetectionLimits:
     """Detection limits on a part at ``range_mm`` seen with ``focal_px`` (px), given the comparison's depth
@@ -156,7 +162,7 @@ def detection_limits(sensor: SensorModel, range_mm: float, focal_px: float, dept
     foot = range_mm / focal_px
     lateral = 1.0 + float(sensor.bleed_px)
     depth = max(float(depth_threshold_mm), 0.0)
-    side_mm = (lateral + 1.0) * foot
+    side_mm = blob_side_px(sensor.bleed_px) * foot
     area = side_mm * side_mm
     return DetectionLimits(range_mm=range_mm, footprint_mm=foot, depth_mm=depth, lateral_px=lateral,
                            crack_width_mm=lateral * foot, crack_depth_mm=depth, blob_height_mm=depth,

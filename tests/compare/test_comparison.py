@@ -205,3 +205,45 @@ def test_inside_the_edge_band_depth_within_reach_is_bleeding_and_beyond_it_a_def
     depth[blob] = frame.depth_mm[blob] - 6.0  # seen on the coil itself
     c = compare_frame(twin, RGBDFrame(frame.rgb, depth, frame.intrinsics), cfg)
     assert (c.nearer_raw & blob).sum() > 0.5 * blob.sum()
+
+
+def _flat_scene(pit: bool, shift_px: int = 0, seed: int = 0):
+    """An 80 x 80 px view of a plate 500 mm away (f = 500 px) carrying a block 20 mm proud; the twin's plate has
+    a pit 6 x 6 px and 15 mm deep where ``pit``; the frame shows the plate flat and the block ``shift_px`` to the
+    right of the twin's, with 0.3 mm noise."""
+    from twinspect.render import Render
+
+    intr = CameraIntrinsics(fx=500.0, fy=500.0, cx=39.5, cy=39.5, width=80, height=80)
+    part = np.full((80, 80), -1, np.int16)
+    part[10:70, 10:70] = 0
+    part[20:40, 45:60] = 1
+    twin = np.where(part >= 0, 500.0, 0.0).astype(np.float32)
+    twin[part == 1] = 480.0
+    if pit:
+        twin[50:56, 25:31] += 15.0
+    seen = np.where(part >= 0, 500.0, 600.0).astype(np.float32)
+    seen[20:40, 45 + shift_px:60 + shift_px] = 480.0
+    seen += np.random.default_rng(seed).normal(0.0, 0.3, seen.shape).astype(np.float32)
+    rgb = np.full((80, 80, 3), 128, np.uint8)
+    return Render(rgb, twin, part), RGBDFrame(rgb, seen, intr)
+
+
+def test_a_pit_of_the_cad_seen_flat_is_no_misalignment():
+    """A pose tolerance of 3 px lets every pixel of a 6 px pit see its rim within the shift: per pixel, a flat
+    real surface there passes as the twin shifted. But a shifted twin shows the frame's own depths a shift away,
+    and nowhere around the pit does the frame show its depth: the whole pit deviates (nearer: extra material).
+    A block seen 2 px off is the shift it is, on both sides of it."""
+    cfg = CompareConfig(depth_threshold_mm=3.0, pose_tolerance_mm=3.0, silhouette_band_px=0)
+    render, frame = _flat_scene(pit=True)
+    pit = np.zeros((80, 80), bool)
+    pit[50:56, 25:31] = True
+    per_pixel = compare_frame(render, frame, CompareConfig(**{**cfg.__dict__, "seen_range_cap": False}))
+    assert not (per_pixel.nearer_raw & pit).any()
+    c = compare_frame(render, frame, cfg)
+    assert c.nearer_raw[pit].all() and not (c.nearer_raw & ~pit).any()
+    (region,) = c.regions_of("nearer")  # the opening rounds its corners off
+    assert region.area_px >= 32 and not (region.mask & ~pit).any()
+    render, frame = _flat_scene(pit=False, shift_px=2)
+    c = compare_frame(render, frame, cfg)
+    assert not c.nearer_raw.any() and not c.farther_raw.any()
+    assert c.regions == ()

@@ -67,6 +67,10 @@ class CompareConfig:
         (:func:`~twinspect.compare.regions.shift_deviation_bounds_mm`: the deviation such a shift can cause on
         slopes, at creases and steps, in each direction). With a sensor model it grows to the residuals' robust
         spread where that is larger (up to ``max_spread_noise_ratio`` times the sensor noise).
+    seen_range_cap : bool
+        That allowance, and the edge band's, never exceed how much farther (nearer) than the pixel the frame itself
+        shows around it within the shift (a shifted twin shows the frame's own depths a shift away): a pit or a
+        ridge of the CAD that the frame shows as a flat surface deviates. False: the twin's bounds alone.
     color_mode : {"lab", "normalized"}
         ΔE of :func:`~twinspect.compare.deviation.color_deviation`; ``"normalized"`` fits one white-balance
         gain over all agreeing twin pixels (a per-part gain would hide whole-part colour defects).
@@ -115,6 +119,7 @@ class CompareConfig:
     delta_e_floor: float = 8.0
     delta_e_ceiling: float = 25.0
     pose_tolerance_mm: float = 0.5
+    seen_range_cap: bool = True
     color_mode: ColorMode = "normalized"
     lightness_weight: float = 1.0
     occlusion_mm: float = 60.0
@@ -347,6 +352,36 @@ def _depth_bounds(render: Render, cfg: CompareConfig, sensor: SensorModel | None
             cfg.max_spread_noise_ratio * noise)
 
 
+def _seen_bounds(bounds: tuple[np.ndarray, np.ndarray], frame: RGBDFrame, radius_px: int, cfg: CompareConfig
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The (farther, nearer) allowances of a misaligned (or bleeding) twin, capped by what the frame itself shows
+    within ``radius_px`` of each pixel (where it and the pixels next to it all have depth).
+
+    A twin shifted by ``d`` shows at ``x`` the depth the frame shows at ``x - d``: the twin's own depth at ``x``
+    is seen within the radius. So a pixel the frame shows nearer than the twin is explained by a shift only up to
+    the farthest depth the frame shows around it, and a farther one down to the nearest; a pixel within the edge
+    band, mixing the depths across an edge, has both surfaces seen beside it too. Where the frame is flat and the
+    twin is not (a pit or a ridge of the CAD that the real part lacks), neither explains the deviation. A dropout
+    within the reach leaves the bound alone: the depth the sensor lost (along depth edges) may be the twin's.
+    """
+    if not cfg.seen_range_cap or radius_px <= 0:
+        return bounds
+    import cv2
+
+    d = np.asarray(frame.depth_mm, np.float32)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
+    hi = cv2.dilate(d, k, borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(d, k, borderType=cv2.BORDER_REPLICATE)
+    # a dropout within the radius or next to it (a sensor loses the pixels along depth edges): the depth the twin
+    # would show there may be what it lost
+    k1 = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 3, 2 * radius_px + 3))
+    far, near = bounds
+    seen = (cv2.erode(d, k1, borderType=cv2.BORDER_REPLICATE) > 0) & np.isfinite(far) & np.isfinite(near)
+    far = np.where(seen, np.minimum(far, np.maximum(d - lo, 0.0)), far).astype(np.float32)
+    near = np.where(seen, np.minimum(near, np.maximum(hi - d, 0.0)), near).astype(np.float32)
+    return far, near
+
+
 def _pose_tolerance_mm(signed: np.ndarray, mask: np.ndarray, cfg: CompareConfig, spread_cap_mm: float) -> float:
     """The expected misalignment of the twin: the config's, or the residuals' robust spread where the part and the
     sensor disagree with the CAD by more (counted up to ``spread_cap_mm``): a twin that matches the depth only to
@@ -392,7 +427,7 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
     base_px = math.ceil(cfg.pose_tolerance_mm * focal / z_twin) if cfg.pose_tolerance_mm > 0 else 0
     pose_tol = _pose_tolerance_mm(dd.signed_mm, usable & (judged >= 0), cfg, spread_cap)
     shift_px = math.ceil(pose_tol * focal / z_twin) if pose_tol > 0 else 0
-    far_shift, near_shift = shift_deviation_bounds_mm(render.depth_mm, shift_px)
+    far_shift, near_shift = _seen_bounds(shift_deviation_bounds_mm(render.depth_mm, shift_px), frame, shift_px, cfg)
     thr_map: np.ndarray | float = thr
     if part_thresholds_mm:
         thr_map = np.full(render.depth_mm.shape, thr, np.float32)
@@ -416,7 +451,9 @@ def _depth_candidates(render: Render, frame: RGBDFrame, dd: DepthDeviation, judg
             bleed = twin & (dist <= band_px)
             # in the band the sensor mixes the depths within band_px of the edge, i.e. up to band_px + 1 from the
             # pixel across it: only a deviation beyond all of them is real
-            band_far, band_near = shift_deviation_bounds_mm(render.depth_mm, max(band_px + 1, shift_px))
+            reach = max(band_px + 1, shift_px)
+            band_far, band_near = _seen_bounds(shift_deviation_bounds_mm(render.depth_mm, reach), frame,
+                                               reach, cfg)
             with np.errstate(invalid="ignore"):
                 nearer_raw = (nearer_raw & ~bleed) | (bleed & usable & (dd.signed_mm < -(thr_map + band_near)))
                 farther_raw = (farther_raw & ~bleed) | (bleed & usable & (dd.signed_mm > thr_map + band_far))

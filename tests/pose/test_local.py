@@ -176,3 +176,57 @@ def test_a_part_seen_nearer_is_refitted_from_where_it_would_be_lifted(scene):
     up = np.array([0.0, 0.0, 1.0])
     assert _lift_mm(sc.frame, twin, sc.pose_gt, 2, sensor, up) == pytest.approx(12.0, abs=1.5)
     assert _lift_mm(sc.frame, twin, sc.pose_gt, 1, sensor, up) is None  # in its seat: not nearer
+
+
+def test_the_fit_is_counted_off_the_sensor_s_edge_band():
+    """Seen from 1.2 m the 30 mm block is 255 px, 46 % of them within 4 px of a depth edge; a sensor that mixes
+    the depths there (+-25 mm, no surface at all) leaves 46 % of its samples matched: under the fit's 50 %,
+    though the fit found the block's 1.2 mm lift. Counted off the sensor's 4 px band, as the comparison measures
+    it, 76 % match: the fit counts."""
+    from twinspect.compare.regions import silhouette_distance_px
+    from twinspect.core import RGBDFrame
+    from twinspect.pose.local import LocalFitConfig, refit_part
+    from twinspect.pose.settings import ICPConfig
+    from twinspect.render.base import create_renderer
+    from twinspect.sensor.measure import measure_sensor
+
+    nominal, tol = _kit(Tolerance(2.0, 5.0)), Tolerance(2.0, 5.0)
+    with SceneSimulator(_moved(nominal, 2, (0.0, 0.0, 1.2))) as sim:
+        sc = sim.scene(7, depth_noise_mm=0.15, tilt_deg=(30.0, 40.0), height_mm=1200.0)
+    with create_renderer(nominal) as r:
+        twin = r.render(sc.pose_gt, sc.frame.intrinsics)
+    band = twin.mask & (silhouette_distance_px(twin.depth_mm) <= 4)
+    depth = sc.frame.depth_mm.copy()
+    depth[band] += np.random.default_rng(0).uniform(-25.0, 25.0, int(band.sum())).astype(np.float32)
+    frame = RGBDFrame(sc.frame.rgb, depth, sc.frame.intrinsics)
+    sensor = measure_sensor(frame)
+    fits = [refit_part(frame, nominal, twin, sc.pose_gt, 2, sensor.with_bleed(b), ICPConfig(), LocalFitConfig(), tol)
+            for b in (0, 4)]
+    assert not fits[0].ok and fits[0].fitness < 0.5 and "matches the depth" in fits[0].reason
+    assert fits[1].ok and fits[1].fitness > 0.7
+    assert fits[1].offset_mm == pytest.approx(fits[0].offset_mm)  # the same fit, counted where the sensor sees
+    assert fits[1].offset_mm == pytest.approx(1.2, abs=0.4)
+
+
+def test_the_turned_starts_turn_the_part_about_up_through_its_visible_centre(scene):
+    """The refit's turned starts: the part's visible centre stays put, every point turns by the angle about up."""
+    from twinspect.pose.icp import rodrigues
+    from twinspect.pose.local import _turn_starts
+    from twinspect.render.base import create_renderer
+
+    nominal, cases = scene
+    sc = cases["none"]
+    with create_renderer(nominal) as r:
+        twin = r.render(sc.pose_gt, sc.frame.intrinsics)
+    up = np.array([0.0, 0.0, 2.0])  # any length
+    starts = _turn_starts(twin, sc.pose_gt, 2, sc.frame.intrinsics, up, 15.0)
+    assert len(starts) == 2
+    ys, xs = np.nonzero(twin.part_id == 2)
+    from twinspect.core.geometry import backproject_pixels
+
+    centre = sc.pose_gt.R.T @ (backproject_pixels(twin.depth_mm, sc.frame.intrinsics, ys, xs).mean(0) - sc.pose_gt.t_mm)
+    for start, deg in zip(starts, (15.0, -15.0), strict=True):
+        assert start[:3, :3] == pytest.approx(rodrigues(np.deg2rad(deg) * np.array([0.0, 0.0, 1.0])))
+        assert start[:3, :3] @ centre + start[:3, 3] == pytest.approx(centre)
+    assert _turn_starts(twin, sc.pose_gt, 2, sc.frame.intrinsics, up, 0.0) == []
+    assert _turn_starts(twin, sc.pose_gt, 99, sc.frame.intrinsics, up, 15.0) == []  # not in view

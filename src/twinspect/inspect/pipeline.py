@@ -343,9 +343,11 @@ class Inspector:
         if self.station is not None:
             colour_tol = {i: 2.0 * st.delta_e_own for i, p in enumerate(self.model.parts)
                           if (st := self.station.parts.get(p.name)) is not None and st.delta_e_own is not None}
+        # the refit's fitness is counted off the edge band the comparison measured (as the judging's sensor)
+        banded = None if sensor is None else sensor.with_bleed(comparison.silhouette_band_px)
         verdicts = judge_parts(render, frame, self.model, self.config.verdicts, comparison, sensor=sensor,
                                local_fits=fits, observed=observed, colour_tolerances=colour_tol,
-                               refit=self._aids.refitter(frame, pose, render, sensor),
+                               refit=self._aids.refitter(frame, pose, render, banded),
                                occluder=self._aids.occluder(pose),
                                unseen=self._aids.unseen(frame, pose, sensor))
         verdicts = self._aids.resolve_swaps(frame, pose, render, comparison, verdicts)

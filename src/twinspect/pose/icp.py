@@ -30,6 +30,7 @@ __all__ = [
     "icp_open3d",
     "fit_stats",
     "moved_mm",
+    "rodrigues",
 ]
 
 Source = tuple[np.ndarray, np.ndarray]
@@ -60,7 +61,8 @@ class ICPScale:
     projective: bool = False
 
 
-def _rodrigues(w: np.ndarray) -> np.ndarray:
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation of the axis-angle vector ``w`` (its direction the axis, its norm the angle in radians)."""
     th = float(np.linalg.norm(w))
     if th < 1e-12:
         return np.eye(3)
@@ -169,7 +171,7 @@ def icp_numpy(src, R, t, target: ICPTarget, scale: ICPScale, config: ICPConfig):
         # trust region: no single step beyond the correspondence distance (or ~11 deg)
         x *= min(1.0, 0.2 / max(float(np.linalg.norm(x[:3])), 1e-12),
                  scale.max_corr_mm / max(float(np.linalg.norm(x[3:])), 1e-12))
-        dR = _rodrigues(x[:3])
+        dR = rodrigues(x[:3])
         R = dR @ R
         t = dR @ (t - c) + c + x[3:]
         if np.linalg.norm(x[:3]) < config.converge_rad * loose and np.linalg.norm(x[3:]) < config.converge_mm * loose:

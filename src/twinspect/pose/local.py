@@ -16,6 +16,7 @@ import numpy as np
 
 from twinspect.cad.model import Tolerance, TwinModel
 from twinspect.cad.symmetry import reduce_spin
+from twinspect.core.camera import CameraIntrinsics
 from twinspect.core.config import check_fractions, check_ints, check_positive
 from twinspect.core.errors import TwinspectError
 from twinspect.core.frame import RGBDFrame
@@ -23,7 +24,7 @@ from twinspect.core.geometry import backproject, backproject_pixels, grow_box, m
 from twinspect.core.pose import Pose
 from twinspect.core.stats import median
 from twinspect.pose.cloud import ICPTarget, prepare_target, stride_for, visible_source
-from twinspect.pose.icp import ICPScale, Source, correspond, fit_stats, icp_numpy, residuals
+from twinspect.pose.icp import ICPScale, Source, correspond, fit_stats, icp_numpy, residuals, rodrigues
 from twinspect.pose.settings import ICPConfig
 from twinspect.render.base import Render
 from twinspect.sensor.model import SensorModel
@@ -43,7 +44,10 @@ class LocalFitConfig:
     iterations : int
         Gauss-Newton iterations per scale (two scales: the search radius, then a third of it).
     min_fitness : float
-        Fewest of the part's visible points with a depth match for the fit to count.
+        Fewest of the part's visible points with a depth match for the fit to count, counted over the points the
+        sensor sees unmixed (farther than its edge band, ``SensorModel.bleed_px``, from the twin's depth edges,
+        where there are ``min_points`` of them): a Kinect-class band of 3-4 px covers half a 20 px part, and its
+        depth there is no surface at all.
     min_points : int
         Parts with fewer visible surface samples are not refined.
     max_points : int
@@ -142,20 +146,22 @@ def _residual_spread(src: Source, R: np.ndarray, t: np.ndarray, target: ICPTarge
 
 def refit_part(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
                icp: ICPConfig | None = None, config: LocalFitConfig | None = None,
-               tolerance: Tolerance | None = None, start: np.ndarray | None = None) -> LocalFit | None:
+               tolerance: Tolerance | None = None, start: np.ndarray | None = None,
+               start_fitness: float | None = None) -> LocalFit | None:
     """The local best-fit of one part (:func:`fit_parts_locally`), with ``tolerance`` (else its own) bounding the
     search; None when the part has neither or is not in view. ``start``: a (4, 4) model-frame motion of the part
-    the fit starts from (its CAD place when None); offsets are measured from the CAD place either way."""
+    the fit starts from (its CAD place when None); offsets are measured from the CAD place either way.
+    ``start_fitness``: None (no fit) unless the part matches at least that share of the depth where it starts."""
     tol = tolerance or model.parts[p].tolerance
     if tol is None:
         return None
     return _fit_one(frame, model, render, pose, p, sensor, icp or ICPConfig(), config or LocalFitConfig(), tol,
-                    start)
+                    start, start_fitness)
 
 
 def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: int, sensor: SensorModel,
-             icp: ICPConfig, config: LocalFitConfig, tol: Tolerance, start: np.ndarray | None = None
-             ) -> LocalFit | None:
+             icp: ICPConfig, config: LocalFitConfig, tol: Tolerance, start: np.ndarray | None = None,
+             start_fitness: float | None = None) -> LocalFit | None:
     intr = frame.intrinsics
     mine = render.part_id == p
     ys, xs = np.nonzero(mine)
@@ -185,6 +191,9 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     cfg = replace(icp, scales=scales)
     first = pose if start is None else Pose.from_matrix(pose.matrix @ start)
     R, t = first.R.copy(), first.t_mm.copy()
+    if start_fitness is not None and fit_stats(_unmixed(src, pose, intr, render, sensor.bleed_px, config.min_points),
+                                               R, t, target, scales[-1], cfg)[0] < start_fitness:
+        return None
     for scale in scales:
         R, t, _, _ = icp_numpy(src, R, t, target, scale, cfg)
     # last, a kernel as wide as the part's own residual spread: a defect on the part (a dent, a blob) stands out
@@ -193,7 +202,8 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     final = ICPScale(1.0, max(3.0 * spread, 3.0 * sensor.noise_at(z), 1.0), config.iterations)
     cfg = replace(icp, scales=(*scales, final))
     R, t, _, _ = icp_numpy(src, R, t, target, final, cfg)
-    fitness, rmse = fit_stats(src, R, t, target, scales[-1], cfg)
+    fitness, rmse = fit_stats(_unmixed(src, pose, intr, render, sensor.bleed_px, config.min_points), R, t, target,
+                              scales[-1], cfg)
     delta = (pose.inverse() @ Pose(R, t)).matrix
     centre = src[0].mean(0)
     # a turn about the part's own axis of symmetry (a bolt, a bearing) puts its surface where it was: not counted
@@ -215,6 +225,29 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     return LocalFit(p, ok, delta if ok else eye, offset, rotation, fitness, rmse, within, tol.position_mm,
                     tol.rotation_deg, reason, Pose(R, t).matrix @ pose.inverse().matrix if ok else None,
                     u_mm, u_deg)
+
+
+def _unmixed(src: Source, pose: Pose, intr: CameraIntrinsics, render: Render, bleed_px: int, min_points: int) -> Source:
+    """The samples of ``src`` (model frame, seen at ``pose``) farther than ``bleed_px`` from the twin's depth edges,
+    where there are ``min_points`` of them (all of them otherwise, and without a band)."""
+    if bleed_px <= 0 or len(src[0]) == 0:
+        return src
+    from twinspect.compare.comparison import CompareConfig
+    from twinspect.compare.regions import silhouette_distance_px
+
+    cam = src[0] @ pose.R.T + pose.t_mm
+    z = np.maximum(cam[:, 2], 1e-6)
+    h, w = render.depth_mm.shape
+    u = np.clip(np.rint(intr.fx * cam[:, 0] / z + intr.cx).astype(np.int64), 0, w - 1)
+    v = np.clip(np.rint(intr.fy * cam[:, 1] / z + intr.cy).astype(np.int64), 0, h - 1)
+    m = bleed_px + 2  # the window's border counts as an edge: kept beyond the band
+    y0, y1, x0, x1 = max(int(v.min()) - m, 0), min(int(v.max()) + m + 1, h), max(int(u.min()) - m, 0), \
+        min(int(u.max()) + m + 1, w)
+    dist = silhouette_distance_px(render.depth_mm[y0:y1, x0:x1], CompareConfig.silhouette_jump_mm)
+    keep = dist[v - y0, u - x0] > bleed_px
+    if np.count_nonzero(keep) < min_points:
+        return src
+    return src[0][keep], src[1][keep]
 
 
 def fit_parts_locally(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, sensor: SensorModel,
@@ -280,7 +313,10 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
     lift moves all of it, a blob on its top explains only where it sits) and ranks above the other: ok first,
     then standing out of the twin where it is seen (a flat head also "fits" the plate it sank into), then
     fitness. With ``up`` too, a part whose silhouette is seen shifted along its support is fitted from there
-    (:func:`_slide_start`), ranked the same way."""
+    (:func:`_slide_start`), and a part turned on its support from half the search's turn either way
+    (:func:`_turn_starts`: from in place the fit of a small part on a coarse sensor stops a few degrees round;
+    not for a part round about up, a bolt standing in its hole, whose turn there moves none of its surface),
+    ranked the same way."""
     factor = config.search_factor
     bound = Tolerance(search_mm / factor, 10.0)
 
@@ -307,6 +343,20 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
                 if (lifted is not None and lifted.ok and _stands_out(frame, render, p, lifted) >= _LIFTED_SEEN
                         and (True, True, lifted.fitness) > _rank(frame, render, p, fit)):
                     fit = lifted
+            spin = model.part_spins[p]
+            round_about_up = spin is not None and spin.order == 0 and abs(float(spin.axis @ u)) > _ROUND_ABOUT_UP * (
+                float(np.linalg.norm(u)))
+            starts = [] if round_about_up else _turn_starts(render, pose, p, frame.intrinsics, u,
+                                                            0.5 * factor * bound.rotation_deg)
+            for start in starts:
+                # only from a start that already matches as much as the fit did (a few degrees from the turn)
+                turned = refit_part(frame, model, render, pose, p, sensor, icp, config, bound, start,
+                                    fit.fitness if fit.ok else None)
+                # taken where it found a better fit at another turn (by more than half the guard band, as the
+                # position rule's "in place"): back where the fit was, it is the same fit measured again
+                if (turned is not None and turned.ok and _rank(frame, render, p, turned) > _rank(frame, render, p, fit)
+                        and (not fit.ok or abs(turned.rotation_deg - fit.rotation_deg) > 0.5 * fit.uncertainty_deg)):
+                    fit = turned
         return fit
 
     return refit
@@ -366,6 +416,26 @@ def _slide_start(frame: RGBDFrame, render: Render, pose: Pose, p: int, sensor: S
     start[:3, 3] = t - float(t @ u) * u
     return start
 
+
+def _turn_starts(render: Render, pose: Pose, p: int, intr: CameraIntrinsics, up: np.ndarray, deg: float
+                 ) -> list[np.ndarray]:
+    """Two (4, 4) model-frame starts for the refit of part ``p``: turned by ``deg`` either way about ``up``
+    through the centre of its visible surface (none where it shows fewer than 20 pixels)."""
+    ys, xs = np.nonzero((render.part_id == p) & (render.depth_mm > 0))
+    if len(ys) < 20 or deg <= 0:
+        return []
+    c = pose.R.T @ (backproject_pixels(render.depth_mm, intr, ys, xs).mean(0) - pose.t_mm)
+    u = np.asarray(up, np.float64) / max(float(np.linalg.norm(up)), 1e-12)
+    out = []
+    for a in (deg, -deg):
+        R = rodrigues(np.deg2rad(a) * u)
+        start = np.eye(4)
+        start[:3, :3], start[:3, 3] = R, c - R @ c
+        out.append(start)
+    return out
+
+
+_ROUND_ABOUT_UP = math.cos(math.radians(10.0))  # a part round about an axis within 10 deg of up: no turned starts
 
 _SLID_GAIN = 0.15  # share of the part's pixels that must agree more slid than in place for the slid start
 

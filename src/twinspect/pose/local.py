@@ -191,8 +191,8 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     cfg = replace(icp, scales=scales)
     first = pose if start is None else Pose.from_matrix(pose.matrix @ start)
     R, t = first.R.copy(), first.t_mm.copy()
-    if start_fitness is not None and fit_stats(_unmixed(src, pose, intr, render, sensor.bleed_px, config.min_points),
-                                               R, t, target, scales[-1], cfg)[0] < start_fitness:
+    counted = _unmixed(src, pose, intr, render, sensor.bleed_px, config.min_points)  # the samples fitness counts
+    if start_fitness is not None and fit_stats(counted, R, t, target, scales[-1], cfg)[0] < start_fitness:
         return None
     for scale in scales:
         R, t, _, _ = icp_numpy(src, R, t, target, scale, cfg)
@@ -202,8 +202,7 @@ def _fit_one(frame: RGBDFrame, model: TwinModel, render: Render, pose: Pose, p: 
     final = ICPScale(1.0, max(3.0 * spread, 3.0 * sensor.noise_at(z), 1.0), config.iterations)
     cfg = replace(icp, scales=(*scales, final))
     R, t, _, _ = icp_numpy(src, R, t, target, final, cfg)
-    fitness, rmse = fit_stats(_unmixed(src, pose, intr, render, sensor.bleed_px, config.min_points), R, t, target,
-                              scales[-1], cfg)
+    fitness, rmse = fit_stats(counted, R, t, target, scales[-1], cfg)
     delta = (pose.inverse() @ Pose(R, t)).matrix
     centre = src[0].mean(0)
     # a turn about the part's own axis of symmetry (a bolt, a bearing) puts its surface where it was: not counted
@@ -344,8 +343,8 @@ def search_refitter(frame: RGBDFrame, model: TwinModel, render: Render, pose: Po
                         and (True, True, lifted.fitness) > _rank(frame, render, p, fit)):
                     fit = lifted
             spin = model.part_spins[p]
-            round_about_up = spin is not None and spin.order == 0 and abs(float(spin.axis @ u)) > _ROUND_ABOUT_UP * (
-                float(np.linalg.norm(u)))
+            cos_up = 0.0 if spin is None else abs(float(spin.axis @ u)) / max(float(np.linalg.norm(u)), 1e-12)
+            round_about_up = spin is not None and spin.order == 0 and cos_up > _ROUND_ABOUT_UP
             starts = [] if round_about_up else _turn_starts(render, pose, p, frame.intrinsics, u,
                                                             0.5 * factor * bound.rotation_deg)
             for start in starts:

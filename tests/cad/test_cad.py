@@ -28,6 +28,31 @@ def test_formats_and_units(tmp_path):
     np.testing.assert_allclose(m.extent_mm, np.array([0.05, 0.02, 0.01]) * 25.4, atol=1e-4)
 
 
+def test_a_mesh_without_colours_has_no_known_colour(tmp_path):
+    """An STL (or any mesh of geometry only) says nothing of its colour: the part is grey with ``color_known``
+    False (its colour is not judged); a coloured file's colour is known; in an assembly the declared colour is
+    used where the mesh, asked for its own (``keep_mesh_colors``), has none."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(50, 20, 10))
+    box.export(tmp_path / "plain.stl")
+    plain = load_mesh(tmp_path / "plain.stl", unit="mm")
+    assert not plain.parts[0].color_known and plain.parts[0].color_rgb == (180, 180, 180)
+    box.visual.face_colors = [200, 30, 30, 255]
+    box.export(tmp_path / "red.ply")
+    red = load_mesh(tmp_path / "red.ply", unit="mm")
+    assert red.parts[0].color_known and red.parts[0].color_rgb == (200, 30, 30)
+    spec = {"name": "kit", "mesh_unit": "mm", "parts": [
+        {"name": "a", "type": "a", "color": [10, 120, 200], "mesh": "plain.stl", "keep_mesh_colors": True},
+        {"name": "b", "type": "b", "color": [10, 120, 200], "mesh": "red.ply", "keep_mesh_colors": True,
+         "pose": {"R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t_mm": [80, 0, 0]}}]}
+    (tmp_path / "kit.json").write_text(json.dumps(spec))
+    kit = load_assembly(tmp_path / "kit.json")
+    assert all(p.color_known for p in kit.parts)
+    cols = [kit.vertex_colors[kit.vertex_part == i] for i in range(2)]
+    assert (cols[0] == [10, 120, 200]).all() and (cols[1] == [200, 30, 30]).all()
+
+
 def test_mesh_bad_input(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         load_mesh(tmp_path / "nope.ply", unit="mm")

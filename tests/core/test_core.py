@@ -122,3 +122,32 @@ def test_pending_color_frame_checks_the_colour_when_it_comes(small_camera):
     g = PendingColorFrame(broken, np.ones((48, 64), np.float32), small_camera)
     with pytest.raises(FrameError, match="not a readable image"):
         _ = g.rgb
+
+
+def test_fill_speckles_bridges_dropouts_not_holes_or_steps():
+    """Scattered dropouts are bridged for the normals (their neighbours keep theirs); a hole wider than the
+    square and a pixel between two surfaces are not; a bridged pixel gets no point or normal itself."""
+    from twinspect.core.geometry import depth_normals, fill_speckles
+
+    k = CameraIntrinsics(500.0, 500.0, 32.0, 24.0, 64, 48)
+    xs = np.mgrid[0:48, 0:64][1]
+    plane = (600.0 + 0.5 * xs).astype(np.float32)
+    drop = np.random.default_rng(0).random(plane.shape) < 0.2
+    z = np.where(drop, 0.0, plane).astype(np.float32)
+    z[20:30, 20:30] = 0.0  # a hole
+    filled = fill_speckles(z, 1, 3.0)
+    assert np.all(filled[21:29, 21:29] == 0)
+    inner = np.zeros(z.shape, bool)
+    inner[1:-1, 1:-1] = True
+    inner[19:31, 19:31] = False
+    bridged = drop & inner & (filled > 0)
+    assert bridged.sum() > 0.9 * (drop & inner).sum()
+    assert np.allclose(filled[bridged], plane[bridged], atol=0.6)
+    box = (0, 0, 64, 48)
+    _, _, ok0 = depth_normals(z, k, box, step=2)
+    _, _, ok1 = depth_normals(z, k, box, step=2, fill_px=1)
+    assert ok1.sum() > 2.0 * ok0.sum()
+    assert not np.any(ok1 & (z == 0))  # a bridged pixel has no normal of its own
+    step = np.where(xs < 32, 600.0, 700.0).astype(np.float32)
+    step[:, 32] = 0.0  # lost between the two surfaces
+    assert np.all(fill_speckles(step, 1, 3.0)[:, 32] == 0)

@@ -28,6 +28,20 @@ def kit_base(lmo):
     return K.kit_spec(lmo[1])
 
 
+SCENE = LMO / "test" / "000002"
+
+
+def _cli_args(obj: int, pose, depth, out) -> list[str]:
+    """``twinspect inspect`` of LM-O object ``obj`` alone on image 3 (with ``depth``) from ``pose``, CLI defaults
+    (the can's open top declared don't-care); the pose file and the outputs go into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "pose.json").write_text(json.dumps({"R": pose.R.reshape(-1).tolist(), "t_mm": pose.t_mm.tolist()}))
+    args = ["inspect", "--model", str(LMO / "models" / f"obj_{obj:06d}.ply"), "--mesh-unit", "mm",
+            "--camera", str(LMO / "camera.json"), "--rgb", str(SCENE / "rgb" / "000003.png"), "--depth", str(depth),
+            "--pose", str(out / "pose.json"), "--out", str(out / "out"), "--json", "-q"]
+    return args + (["--ignore-box", "-40,-71,8,41,77,28"] if obj == 5 else [])
+
+
 def _iou(a, b):
     from twinspect.evaluate.defects import mask_iou
 
@@ -40,16 +54,7 @@ def test_each_object_alone_with_cli_defaults(obj, lmo, tmp_path, capsys):
     visible ones are ``ok`` or ``unknown``; none is a defect."""
     from twinspect.cli import main
 
-    pose = lmo[1][obj]
-    (tmp_path / "pose.json").write_text(json.dumps({"R": pose.R.reshape(-1).tolist(), "t_mm": pose.t_mm.tolist()}))
-    scene = LMO / "test" / "000002"
-    args = ["inspect", "--model", str(LMO / "models" / f"obj_{obj:06d}.ply"), "--mesh-unit", "mm",
-            "--camera", str(LMO / "camera.json"), "--rgb", str(scene / "rgb" / "000003.png"),
-            "--depth", str(scene / "depth" / "000003.png"), "--pose", str(tmp_path / "pose.json"),
-            "--out", str(tmp_path / "out"), "--json", "-q"]
-    if obj == 5:
-        args += ["--ignore-box", "-40,-71,8,41,77,28"]
-    assert main(args) == 0
+    assert main(_cli_args(obj, lmo[1][obj], SCENE / "depth" / "000003.png", tmp_path)) == 0
     record = json.loads(capsys.readouterr().out)
     verdict = record["verdicts"][0]["verdict"]
     if obj in K.KIT:
@@ -58,6 +63,47 @@ def test_each_object_alone_with_cli_defaults(obj, lmo, tmp_path, capsys):
         assert record["sensor"]["at_mid_range"]["step_mm"] > 2.0  # the Kinect's disparity steps, measured
     else:
         assert verdict in ("ok", "unknown"), record["verdicts"][0]["evidence"]
+
+
+def test_scattered_dropouts_on_the_real_frame(lmo, tmp_path, capsys):
+    """Another sensor may lose pixels at random (speckle on dark or shiny surfaces, a ToF camera's low-signal
+    pixels): with a fifth of the real frame's depth dropped at random, the five objects over 90 % visible are
+    still ``ok`` with CLI defaults (the old code failed every pose: a dropout took the normals of its neighbours
+    away, so a fifth of the pixels lost about two thirds of the fit's matches)."""
+    import cv2
+
+    from twinspect.cli import main
+
+    depth = cv2.imread(str(SCENE / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
+    depth[np.random.default_rng(0).random(depth.shape) < 0.2] = 0
+    cv2.imwrite(str(tmp_path / "depth.png"), depth)
+    for obj in K.KIT:
+        assert main(_cli_args(obj, lmo[1][obj], tmp_path / "depth.png", tmp_path / str(obj))) == 0
+        record = json.loads(capsys.readouterr().out)
+        assert record["pose_status"] == "ok", (obj, record["reason"])
+        assert record["sensor"]["dropout_fraction"] > 0.18
+        assert record["verdicts"][0]["verdict"] == "ok", (obj, record["verdicts"][0]["evidence"])
+
+
+def test_a_cad_without_colours(lmo, tmp_path, capsys):
+    """CAD exported as STL carries no colour: each object's colour is then not judged (the yellow duck against
+    a grey it never had was a false ``color``, 74.6 dE), and its geometry is judged as before: ``ok``."""
+    import trimesh
+
+    from twinspect.cli import main
+
+    for obj in K.KIT:
+        mesh = trimesh.load(LMO / "models" / f"obj_{obj:06d}.ply", process=False)
+        out = tmp_path / str(obj)
+        out.mkdir()
+        trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(out / "cad.stl")
+        args = _cli_args(obj, lmo[1][obj], SCENE / "depth" / "000003.png", out)
+        args[args.index("--model") + 1] = str(out / "cad.stl")
+        assert main(args) == 0
+        record = json.loads(capsys.readouterr().out)
+        v = record["verdicts"][0]
+        assert record["pose_status"] == "ok" and v["verdict"] == "ok", (obj, v["evidence"])
+        assert "gives none" in v["evidence"]["color_reason"]
 
 
 def test_kit_is_ok(lmo, kit_base, tmp_path):

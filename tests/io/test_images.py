@@ -86,3 +86,16 @@ def test_depth_round_trip_through_bytes(tmp_path):
     d = np.random.default_rng(1).uniform(300, 900, (48, 64)).astype(np.float32)
     p = write_depth(tmp_path / "d.png", d, 0.1)
     np.testing.assert_allclose(read_depth(p, 0.1), d, atol=0.051)
+
+
+def test_a_depth_image_in_another_unit_than_its_scale_says(tmp_path):
+    """A float depth image in metres (ROS, Open3D) read at 1 mm per unit would put the scene a millimetre from
+    the camera: a clear error naming the unit and the scale to pass, not a pose failure far downstream; with
+    the scale of its unit it reads in mm."""
+    depth_m = np.full((48, 64), 0.95, np.float32)
+    depth_m[:, :8] = 0.0
+    cv2.imwrite(str(tmp_path / "d.tiff"), depth_m)
+    with pytest.raises(DataFormatError, match=r"d.tiff: .*median 0.95 mm.*metres: 1000.*--depth-scale"):
+        read_depth(tmp_path / "d.tiff", 1.0)
+    mm = read_depth(tmp_path / "d.tiff", 1000.0)
+    assert mm.dtype == np.float32 and float(mm.max()) == pytest.approx(950.0) and float(mm.min()) == 0.0

@@ -39,6 +39,23 @@ def test_converges_with_noise_and_without_box(motor, motor_renderer, motor_scene
         assert add(res.pose, sc.pose_gt, points) < 0.25
 
 
+def test_scattered_dropouts_keep_the_fit(motor, motor_renderer, motor_scene, points):
+    """A sensor that loses a quarter of its pixels at random (speckle on dark or shiny surfaces): the frame's
+    normals are taken across the speckles (``fill_speckles``), so the fit keeps most of its matches and
+    converges as on the full frame (on the old code only 0.75**5 of the pixels kept a normal: the real LM-O duck
+    with 20 % dropped fitted 0.25 of its points, a failed pose)."""
+    sc = motor_scene(3, noise=0.3)
+    rng = np.random.default_rng(5)
+    depth = np.where(rng.random(sc.frame.depth_mm.shape) < 0.25, 0.0, sc.frame.depth_mm).astype(np.float32)
+    frame = RGBDFrame(sc.frame.rgb, depth, sc.frame.intrinsics)
+    init = perturb_pose(sc.pose_gt, 8.0, 8.0, np.random.default_rng(7))
+    full = refine_pose(sc.frame, motor, motor_renderer, init, box=sc.box)
+    res = refine_pose(frame, motor, motor_renderer, init, box=sc.box)
+    assert not res.failed, res.reason
+    assert res.fitness > 0.55 * full.fitness  # the dropped third alone: 0.67
+    assert add(res.pose, sc.pose_gt, points) < 0.3
+
+
 def test_open3d_solver(motor, motor_renderer, motor_scene, points):
     sc = motor_scene(0, noise=0.2)
     init = perturb_pose(sc.pose_gt, 5.0, 5.0, np.random.default_rng(3))

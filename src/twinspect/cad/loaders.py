@@ -13,7 +13,7 @@ from twinspect.cad.model import UNIT_TO_MM, IgnoreBox, Part, Tolerance, TwinMode
 from twinspect.core.errors import ModelError, TwinspectError
 from twinspect.core.pose import Pose
 
-__all__ = ["load_mesh_arrays", "load_mesh", "load_assembly", "load_model"]
+__all__ = ["load_mesh_arrays", "read_mesh", "load_mesh", "load_assembly", "load_model"]
 
 _DEFAULT_GREY = (180, 180, 180)
 
@@ -46,7 +46,8 @@ def load_mesh_arrays(
     unit : {"mm", "cm", "m", "inch"}
         Unit of the coordinates in the file. Declared by the caller, never guessed.
     default_color : (3,) int, optional
-        Colour used when the file carries none (or overrides it when given explicitly by an assembly).
+        Colour used when the file carries none (or overrides it when given explicitly by an assembly); grey
+        when neither is there.
 
     Returns
     -------
@@ -54,6 +55,16 @@ def load_mesh_arrays(
     faces : (F, 3) int64
     vertex_colors : (V, 3) uint8
     """
+    v, f, c = read_mesh(path, unit, read_colors=default_color is None)
+    if c is None:
+        c = np.tile(np.asarray(default_color or _DEFAULT_GREY, np.uint8), (len(v), 1))
+    return v, f, c
+
+
+def read_mesh(path: str | os.PathLike[str], unit: str, read_colors: bool = True
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`load_mesh_arrays` without a default colour: the vertex colours are None where the file carries none
+    (an STL, a PLY of geometry only) or ``read_colors`` is False."""
     import trimesh
 
     path = Path(path)
@@ -76,7 +87,7 @@ def load_mesh_arrays(
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0 or len(mesh.vertices) == 0:
         raise ModelError(f"{path}: file contains no triangles")
     colors = None
-    if default_color is None:
+    if read_colors:
         visual: Any = mesh.visual  # ColorVisuals or TextureVisuals, told apart by ``kind`` (the stub's union cannot)
         if getattr(visual, "kind", None) == "face":
             mesh.unmerge_vertices()  # one colour per face -> one per (duplicated) vertex
@@ -89,23 +100,28 @@ def load_mesh_arrays(
                 colors = np.asarray(visual.to_color().vertex_colors)[:, :3]
             except Exception:
                 colors = None
-    if colors is None:
-        colors = np.tile(np.asarray(default_color or _DEFAULT_GREY, np.uint8), (len(mesh.vertices), 1))
     verts = np.asarray(mesh.vertices, dtype=np.float64) * scale
     bad = ~np.isfinite(verts).all(axis=1)
     if bad.any():
         raise ModelError(f"{path}: {int(bad.sum())} of {len(verts)} vertices are not finite (NaN or inf), the first "
                          f"is vertex {int(np.argmax(bad))}; expected finite coordinates")
-    return verts.astype(np.float32), np.asarray(mesh.faces, np.int64), np.asarray(colors, np.uint8)
+    return (verts.astype(np.float32), np.asarray(mesh.faces, np.int64),
+            None if colors is None else np.asarray(colors, np.uint8))
+
+
 
 
 def load_mesh(path: str | os.PathLike[str], unit: str, name: str | None = None, type: str = "part") -> TwinModel:
-    """Load one mesh file as a single-part :class:`TwinModel` (see :func:`load_mesh_arrays`)."""
+    """Load one mesh file as a single-part :class:`TwinModel` (see :func:`load_mesh_arrays`). A file without
+    colours gives a grey part whose colour is not known (:attr:`Part.color_known`: not judged)."""
     path = Path(path)
-    v, f, c = load_mesh_arrays(path, unit)
+    v, f, c = read_mesh(path, unit)
+    known = c is not None
+    if c is None:
+        c = np.tile(np.asarray(_DEFAULT_GREY, np.uint8), (len(v), 1))
     nm = name or path.stem
     mean = cast("tuple[int, int, int]", tuple(int(x) for x in np.median(c, axis=0)))
-    return TwinModel(v, f, c, np.zeros(len(f), np.int16), (Part(0, nm, type, mean),), name=nm)
+    return TwinModel(v, f, c, np.zeros(len(f), np.int16), (Part(0, nm, type, mean, color_known=known),), name=nm)
 
 
 def load_assembly(path: str | os.PathLike[str]) -> TwinModel:
@@ -152,9 +168,11 @@ def _part_geometry(
         unit = cast(str, ps.unit or spec.unit)
         mesh_path = (root / ps.mesh).resolve()
         try:
-            return load_mesh_arrays(mesh_path, unit, default_color=None if ps.keep_mesh_colors else _rgb(ps.color))
+            v, f, c = read_mesh(mesh_path, unit, read_colors=ps.keep_mesh_colors)
         except ModelError as exc:
             raise ModelError(f"{where}: {exc}") from None
+        # the declared colour, or the mesh's own where asked for and there (a mesh without any: the declared one)
+        return v, f, np.tile(np.asarray(ps.color, np.uint8), (len(v), 1)) if c is None else c
     # PartSpec validation guarantees exactly one of mesh / primitive
     v, f = primitive_mesh(cast("Primitive", ps.primitive))
     return v.astype(np.float32), f, np.tile(np.asarray(ps.color, np.uint8), (len(v), 1))

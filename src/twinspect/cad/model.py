@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import TYPE_CHECKING, cast
 
@@ -69,6 +69,9 @@ class Part:
     frame : (4, 4) nested tuple or None
         The part's own frame in the model frame (its pose in the assembly file); None = the model frame. Lets
         another part's geometry be put in its place (a swapped part).
+    color_known : bool
+        Whether ``color_rgb`` is the part's colour (declared, or read from its mesh); False for a mesh file that
+        carries no colour (an STL from CAD): it is rendered grey, and its colour is not judged.
     """
 
     index: int
@@ -77,6 +80,7 @@ class Part:
     color_rgb: tuple[int, int, int]
     tolerance: Tolerance | None = None
     frame: tuple[tuple[float, ...], ...] | None = None
+    color_known: bool = True
 
     @property
     def frame_matrix(self) -> np.ndarray:
@@ -310,7 +314,6 @@ class TwinModel:
     def with_part_transforms(self, transforms: dict[int, np.ndarray]) -> TwinModel:
         """This model with part ``p``'s vertices moved by the model-frame rigid transform ``transforms[p]``
         ((4, 4)); the same faces, colours and parts (renderers can update it in place)."""
-        from dataclasses import replace
 
         if not transforms:
             return self
@@ -366,7 +369,6 @@ class TwinModel:
         self, regions: Iterable[IgnoreBox | tuple[Sequence[float], Sequence[float]]]
     ) -> TwinModel:
         """This model with ``regions`` (IgnoreBox, or ``(min_mm, max_mm)`` pairs) as its don't-care regions."""
-        from dataclasses import replace
 
         boxes = tuple(r if isinstance(r, IgnoreBox) else IgnoreBox(_xyz(r[0]), _xyz(r[1])) for r in regions)
         return replace(self, ignore_regions=boxes)
@@ -378,7 +380,7 @@ class TwinModel:
         verts, faces, cols, fparts, parts = [], [], [], [], []
         offset = 0
         for i, (part, v, f, c) in enumerate(parts_meshes):
-            parts.append(Part(i, part.name, part.type, part.color_rgb, part.tolerance, part.frame))
+            parts.append(replace(part, index=i))
             verts.append(np.asarray(v, np.float32))
             faces.append(np.asarray(f, np.int64) + offset)
             cols.append(np.asarray(c, np.uint8))

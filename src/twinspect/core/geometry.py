@@ -20,6 +20,7 @@ __all__ = [
     "fit_plane",
     "point_map",
     "depth_normals",
+    "fill_speckles",
     "backproject",
     "backproject_pixels",
     "moved_pixels",
@@ -284,6 +285,7 @@ def depth_normals(
     smooth: int = 1,
     max_jump_mm: float = 3.0,
     max_bend_deg: float | None = None,
+    fill_px: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points and surface normals of a depth crop sampled every ``stride`` pixels.
 
@@ -308,6 +310,10 @@ def depth_normals(
     max_bend_deg : float, optional
         Samples where the surface bends by more than this between the backward and forward differences (creases,
         where a normal mixes two faces) get no normal.
+    fill_px : int
+        Dropout speckles are bridged for the differences and the smoothing (:func:`fill_speckles`, this radius):
+        a sensor's scattered invalid pixels do not take the normals of their valid neighbours away. They get no
+        point or normal themselves. 0: no bridging.
 
     Returns
     -------
@@ -323,7 +329,7 @@ def depth_normals(
     st = max(int(stride), 1)
     z = depth_mm[y0:y1, x0:x1].astype(np.float32)
     h, w = z.shape
-    zs, full = _box_smoothed(z, smooth, max_jump_mm)
+    zs, full = _box_smoothed(fill_speckles(z, fill_px, max_jump_mm) if fill_px > 0 else z, smooth, max_jump_mm)
     sub = CameraIntrinsics(intrinsics.fx / st, intrinsics.fy / st, (intrinsics.cx - x0) / st,
                            (intrinsics.cy - y0) / st, max(-(-w // st), 1), max(-(-h // st), 1))
     points = _crop_points(z[::st, ::st], sub, 0, 0)
@@ -401,6 +407,28 @@ def _normals_band(zp: np.ndarray, fv_: np.ndarray, ur: np.ndarray, vr: np.ndarra
     scale = np.where(inner, np.where(towards, -1.0, 1.0) / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
     normals = np.stack([n[k] * scale for k in range(3)], axis=-1).astype(np.float32)
     return normals, inner
+
+
+def fill_speckles(depth_mm: np.ndarray, radius_px: int, max_jump_mm: float) -> np.ndarray:
+    """(H, W) float32: ``depth_mm`` with each invalid pixel (0) that has valid depth on at least half of the
+    ``2 * radius_px + 1`` square around it, all on one surface (their range within ``max_jump_mm`` per pixel of
+    the square's side), set to their mean: scattered dropouts bridged, holes and silhouettes left as they are."""
+    import cv2
+
+    z = np.asarray(depth_mm, np.float32)
+    k = 2 * int(radius_px) + 1
+    valid = z > 0
+    if radius_px <= 0 or valid.all() or not valid.any():
+        return z
+    kernel = np.ones((k, k), np.uint8)
+    cnt = cv2.boxFilter(valid.astype(np.float32), -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    total = cv2.boxFilter(z, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    hi = cv2.dilate(z, kernel)
+    lo = cv2.erode(np.where(valid, z, np.float32(np.finfo(np.float32).max)), kernel)
+    fill = ~valid & (cnt >= 0.5 * k * k) & (hi - lo <= max_jump_mm * (k - 1))
+    out = z.copy()
+    out[fill] = total[fill] / cnt[fill]
+    return out
 
 
 def _box_smoothed(z: np.ndarray, smooth: int, max_jump_mm: float) -> tuple[np.ndarray, np.ndarray]:

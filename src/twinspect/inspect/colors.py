@@ -68,7 +68,8 @@ def _measure(st: JudgeState, win: tuple[slice, slice], mask: np.ndarray, fallbac
                           np.where(gone, fallback.pixels, meas.pixels), meas.space)
     # parts already judged (missing, moved, deformed) do not show their albedo: not fitted, not judged
     fit_obs = meas.observed.copy()
-    for p in st.verdict:
+    unknown = [p for p, part in enumerate(model.parts) if not part.color_known]  # a mesh without colours
+    for p in [*st.verdict, *unknown]:
         fit_obs[p] = np.nan
     if fallback is not None:
         fit_obs[gone] = np.nan  # the shaded ones do not bend the fit of the lit surfaces
@@ -84,12 +85,16 @@ def _measure(st: JudgeState, win: tuple[slice, slice], mask: np.ndarray, fallbac
     for p in range(st.n):
         if p in st.verdict:
             continue
+        if not model.parts[p].color_known:
+            st.evidence[p].update(color_reason="colour not judged: the model gives none for this part (its mesh "
+                                               "carries no colour)")
+            continue
         if not np.all(np.isfinite(meas.observed[p])):
             st.evidence[p].update(color_px=int(meas.pixels[p]),
                                   color_reason=f"colour not judged: {int(meas.pixels[p])} co-facing pixels")
             continue
         part = model.parts[p]
-        cands = [q for q in range(st.n) if q != p and model.parts[q].type != part.type
+        cands = [q for q in range(st.n) if q != p and model.parts[q].type != part.type and q not in unknown
                  and abs(areas[q] - areas[p]) <= cfg.type_area_tolerance * max(areas[p], 1e-9)]
         des = shading_delta_e(fit, meas.observed[p], meas.saturated[p], meas.albedo[[p, *cands]],
                               cfg.color_lightness_weight)
@@ -104,7 +109,7 @@ def _other_shape_colour(st: JudgeState, fit: ShadingFit, meas: PartColors, p: in
     own = st.model.parts[p].type
     reps: dict[str, int] = {}
     for q, part in enumerate(st.model.parts):
-        if part.type != own:
+        if part.type != own and part.color_known:
             reps.setdefault(part.type, q)
     if not reps:
         return None

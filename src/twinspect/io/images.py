@@ -232,6 +232,11 @@ def _check_scale(depth_scale: float, where: str) -> None:
         raise DataFormatError(f"{where}: depth_scale must be a positive number of mm per unit, got {depth_scale!r}")
 
 
+# a depth image whose median depth is nearer than this (mm) is in another unit than its scale says: no RGB-D camera
+# measures a scene at a few centimetres (the nearest, close-range stereo ones, start at about 7 cm)
+_NEAREST_MM = 20.0
+
+
 def _as_depth_mm(raw: np.ndarray, depth_scale: float, where: str, intrinsics: CameraIntrinsics | None) -> np.ndarray:
     """A decoded one-channel depth image (uint16 or float32 units) as float32 mm, its size checked."""
     if raw.ndim != 2:
@@ -246,6 +251,13 @@ def _as_depth_mm(raw: np.ndarray, depth_scale: float, where: str, intrinsics: Ca
     depth = (raw.astype(np.float64) * float(depth_scale)).astype(np.float32)
     if raw.dtype != np.uint16 or float(depth_scale) * 65535.0 > float(np.finfo(np.float32).max):
         depth[~np.isfinite(depth)] = 0  # 16-bit units times a scale that fits in float32 are finite
+    valid = depth[::4, ::4][depth[::4, ::4] > 0]  # every 16th pixel tells the unit
+    if valid.size and (med := float(np.median(valid))) < _NEAREST_MM:
+        raise DataFormatError(
+            f"{where}: at depth_scale {float(depth_scale):g} mm per stored unit the depth reads "
+            f"{float(valid.min()):.3g}-{float(valid.max()):.3g} mm (median {med:.3g} mm), nearer "
+            f"than any depth camera measures; expected the scale of the file's unit (metres: 1000, as a float "
+            f"image in metres needs); pass it (CLI --depth-scale, BOP depth_scale)")
     return depth
 
 

@@ -153,7 +153,7 @@ def prepare_target(
     # a step between adjacent pixels larger than a surface at 80 deg incidence would make is a discontinuity
     jump_mm = max(3.0, z_med / intr.fx * np.tan(np.deg2rad(80.0)))
     pts, nrm, ok = depth_normals(depth, intr, box, stride=1, step=2, smooth=smooth_px,
-                                 max_jump_mm=jump_mm, max_bend_deg=max_bend_deg)
+                                 max_jump_mm=jump_mm, max_bend_deg=max_bend_deg, fill_px=1)
     if depth_range_mm is not None:
         ok &= (pts[..., 2] >= depth_range_mm[0]) & (pts[..., 2] <= depth_range_mm[1])
     if keep is not None:

@@ -114,6 +114,23 @@ def test_kit_is_ok(lmo, kit_base, tmp_path):
         assert v.evidence["local_fit_ok"] and v.evidence["local_offset_mm"] < 10.0
 
 
+@pytest.mark.parametrize("offset_mm", [-10.0, 10.0])
+def test_kit_on_a_sensor_reading_10_mm_off(offset_mm, lmo, kit_base, tmp_path):
+    """Depth sensors read a few millimetres off (the Kinect's offset, a ToF camera's): every depth 10 mm farther
+    or nearer, the kit is still ``ok``. Along the rays an offset is no rigid motion of the scene (it scales it
+    about the camera by a per cent at 1 m): the parts sit 2-8 mm off their CAD places, inside the kit's 10 mm
+    tolerance. The hole puncher's local best-fit stopped short (3.8 mm / 3.0 deg, the refit read 3.6 mm more)
+    and the strip it left along its side was a false ``position`` before the refit's allowed offset explained it."""
+    from twinspect.core import RGBDFrame
+
+    frame = lmo[0]
+    depth = np.where(frame.depth_mm > 0, frame.depth_mm + offset_mm, 0.0).astype(np.float32)
+    res, out = K.inspect_kit(kit_base, tmp_path, RGBDFrame(frame.rgb, depth, frame.intrinsics))
+    assert res.pose_status == "ok", res.reason
+    assert {n: v.verdict for n, v in out.items()} == dict.fromkeys(out, "ok"), \
+        {n: v.evidence["reason"] for n, v in out.items()}
+
+
 def test_kit_logical_changes(lmo, kit_base, tmp_path):
     frame, _ = lmo
     plane, a, _ = K.board_axes(frame)

@@ -154,6 +154,35 @@ def _in_place(st: JudgeState, p: int, evidence: dict[str, Any], exp: np.ndarray,
     return strip_px < _MIN_STRIP_PX
 
 
+def _allowed_offset(st: JudgeState, p: int, win: tuple[slice, slice], far: np.ndarray, evidence: dict[str, Any]
+                    ) -> bool:
+    """Whether part ``p``'s farther pixels ``far`` (window ``win``) are the strip its refit vacates while it stays
+    within its bare tolerance (the local best-fit's offset, where the twin was moved to it, plus the refit's).
+    Then they are its allowed offset, explained, not a displacement: a local best-fit that stopped a few degrees
+    short of where the part sits (a hole puncher 3.8 mm / 3.0 deg off its CAD place on a real frame whose depth
+    reads 10 mm far, 3.6 mm / 0.5 deg more by the refit) leaves such a strip along one side, and no other rule
+    may take it for missing material. Farther pixels elsewhere on the part (a groove in it) are left alone."""
+    tol = st.model.parts[p].tolerance
+    fit = _refit(st, p, evidence) if tol is not None else None
+    if tol is None or fit is None or fit.camera_delta is None:
+        return False
+    ev = st.evidence[p]
+    moved_before = bool(ev.get("local_fit_ok")) and ev.get("local_offset_mm", 0.0) <= tol.position_mm \
+        and ev.get("local_rotation_deg", 0.0) <= tol.rotation_deg  # the twin compared shows it there
+    offset = fit.offset_mm + (ev.get("local_offset_mm", 0.0) if moved_before else 0.0)
+    turn = fit.rotation_deg + (ev.get("local_rotation_deg", 0.0) if moved_before else 0.0)
+    if offset > tol.position_mm or turn > tol.rotation_deg:  # the bare tolerance: the guard band beyond it is
+        return False                                           # the position rule's to judge, as before
+    vacated = dilate(st.expected[p][win] & ~_moved_mask(st, p, fit)[win], st.cmp.silhouette_band_px + 1)
+    share = np.count_nonzero(far & vacated) / max(int(np.count_nonzero(far)), 1)
+    evidence["offset_explains_farther"] = round(share, 3)
+    if share < 0.5:
+        return False
+    st.explained[win] |= far & vacated
+    st.evidence[p].update(offset_explains_farther=round(share, 3))
+    return True
+
+
 def _least_width_px(mask: np.ndarray) -> float:
     """The least width (px) of ``mask``'s convex hull over all directions (rotating calipers)."""
     import cv2
@@ -339,7 +368,7 @@ def judge_missing_or_moved(st: JudgeState) -> None:
         moved = min_near <= n_near <= cfg.position_max_near_ratio * n_far
         wide = not moved and far_frac < cfg.existence_min_far_fraction and st.width_mm(far, p) > \
             cfg.crack_max_width_mm and far_frac >= _least_vacated_fraction(st, p, exp)
-        if (moved or wide) and _in_place(st, p, common, exp, n_far):
+        if (moved or wide) and (_in_place(st, p, common, exp, n_far) or _allowed_offset(st, p, win, far, common)):
             continue
         if moved:
             # where it should be and where it is (as the ground truth of a position defect), the blind band

@@ -131,6 +131,27 @@ def test_kit_on_a_sensor_reading_10_mm_off(offset_mm, lmo, kit_base, tmp_path):
         {n: v.evidence["reason"] for n, v in out.items()}
 
 
+def test_kit_on_a_monochrome_image(lmo, kit_base, tmp_path):
+    """A monochrome camera (or an image that lost its colour): hue says nothing, so no part's colour is judged
+    (the yellow duck seen grey was a false ``color``, 78.5 dE); the geometry is judged as on the colour image: the
+    kit is ``ok`` and an expected object where none stands is ``existence``."""
+    import cv2
+
+    from twinspect.core import RGBDFrame
+
+    frame = lmo[0]
+    grey = np.repeat(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2)
+    mono = RGBDFrame(grey, frame.depth_mm, frame.intrinsics)
+    res, out = K.inspect_kit(kit_base, tmp_path, mono)
+    assert res.pose_status == "ok", res.reason
+    assert {n: v.verdict for n, v in out.items()} == dict.fromkeys(out, "ok"), \
+        {n: v.evidence["reason"] for n, v in out.items()}
+    assert all("carries no colour" in v.evidence["color_reason"] for v in out.values())
+    extra = K.free_spot_copy(kit_base, "duck", frame, tmp_path)
+    _, out = K.inspect_kit(extra, tmp_path, mono)
+    assert out["duck_extra"].verdict == "existence", out["duck_extra"].evidence["reason"]
+
+
 def test_kit_logical_changes(lmo, kit_base, tmp_path):
     frame, _ = lmo
     plane, a, _ = K.board_axes(frame)

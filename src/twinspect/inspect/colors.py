@@ -42,6 +42,23 @@ _SUSPECT_SHARE = 0.5
 _SHADOWED_SHARE = 0.8
 
 
+def _without_chroma(observed: np.ndarray, expected: list[tuple[int, int, int]]) -> bool:
+    """Whether the frame's pixels ``observed`` (n, 3) uint8 (all over it: a colour camera's noise alone parts its
+    channels somewhere) carry no colour while the parts expected have some: on :data:`_CHROMA_SHARE` of them the
+    channels differ by at most :data:`_CHROMA_LEVELS` (a monochrome camera's image, or a white, black or grey
+    one), where a part's expected colour differs by more. Hue then says nothing, and a yellow duck seen grey is
+    no colour defect."""
+    if not len(observed) or not any(int(max(c)) - int(min(c)) > 2 * _CHROMA_LEVELS for c in expected):
+        return False
+    spread = observed.max(axis=1).astype(np.int16) - observed.min(axis=1).astype(np.int16)
+    return float(np.quantile(spread, _CHROMA_SHARE)) <= _CHROMA_LEVELS
+
+
+# a frame whose channels differ by at most this many levels (0-255) on this share of its pixels has no colour
+_CHROMA_LEVELS = 3
+_CHROMA_SHARE = 0.99
+
+
 def _colour_tolerance(base: float, factor: float, own: list[float]) -> float:
     """The ΔE up to which a part's colour is its own: the config's, or ``factor`` times the median ΔE of the
     measured parts from their own colours where the frame's colours agree with the twin less well (real light,
@@ -134,6 +151,12 @@ def judge_colors(st: JudgeState) -> None:
         raise ModelError(f"gain_reference_part {cfg.gain_reference_part} is not a part of '{model.name}'")
     base = cmp.agreeing & (cmp.judged_part_id >= 0) & ~cmp.nearer & ~cmp.farther
     if not base.any():
+        return
+    if _without_chroma(frame.rgb[::4, ::4].reshape(-1, 3), [p.color_rgb for p in model.parts if p.color_known]):
+        for p in range(st.n):
+            if p not in st.verdict:
+                st.evidence[p].update(color_reason="colour not judged: the frame carries no colour (its channels "
+                                                   "agree all over it: a monochrome or grey image)")
         return
     ys, xs = np.nonzero(render.mask)
     win = (slice(int(ys.min()), int(ys.max()) + 1), slice(int(xs.min()), int(xs.max()) + 1))

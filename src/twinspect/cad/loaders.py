@@ -109,8 +109,6 @@ def read_mesh(path: str | os.PathLike[str], unit: str, read_colors: bool = True
             None if colors is None else np.asarray(colors, np.uint8))
 
 
-
-
 def load_mesh(path: str | os.PathLike[str], unit: str, name: str | None = None, type: str = "part") -> TwinModel:
     """Load one mesh file as a single-part :class:`TwinModel` (see :func:`load_mesh_arrays`). A file without
     colours gives a grey part whose colour is not known (:attr:`Part.color_known`: not judged)."""

@@ -314,7 +314,6 @@ class TwinModel:
     def with_part_transforms(self, transforms: dict[int, np.ndarray]) -> TwinModel:
         """This model with part ``p``'s vertices moved by the model-frame rigid transform ``transforms[p]``
         ((4, 4)); the same faces, colours and parts (renderers can update it in place)."""
-
         if not transforms:
             return self
         v = self.vertices_mm.astype(np.float64)
@@ -369,7 +368,6 @@ class TwinModel:
         self, regions: Iterable[IgnoreBox | tuple[Sequence[float], Sequence[float]]]
     ) -> TwinModel:
         """This model with ``regions`` (IgnoreBox, or ``(min_mm, max_mm)`` pairs) as its don't-care regions."""
-
         boxes = tuple(r if isinstance(r, IgnoreBox) else IgnoreBox(_xyz(r[0]), _xyz(r[1])) for r in regions)
         return replace(self, ignore_regions=boxes)
 

@@ -31,14 +31,16 @@ def kit_base(lmo):
 SCENE = LMO / "test" / "000002"
 
 
-def _cli_args(obj: int, pose, depth, out) -> list[str]:
-    """``twinspect inspect`` of LM-O object ``obj`` alone on image 3 (with ``depth``) from ``pose``, CLI defaults
-    (the can's open top declared don't-care); the pose file and the outputs go into ``out``."""
+def _cli_args(obj: int, pose, out, depth=None, rgb=None, camera=None) -> list[str]:
+    """``twinspect inspect`` of LM-O object ``obj`` alone on image 3 (or the ``depth``, ``rgb`` and ``camera`` files
+    given) from ``pose``, CLI defaults (the can's open top declared don't-care); the pose file and the outputs go
+    into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "pose.json").write_text(json.dumps({"R": pose.R.reshape(-1).tolist(), "t_mm": pose.t_mm.tolist()}))
     args = ["inspect", "--model", str(LMO / "models" / f"obj_{obj:06d}.ply"), "--mesh-unit", "mm",
-            "--camera", str(LMO / "camera.json"), "--rgb", str(SCENE / "rgb" / "000003.png"), "--depth", str(depth),
-            "--pose", str(out / "pose.json"), "--out", str(out / "out"), "--json", "-q"]
+            "--camera", str(camera or LMO / "camera.json"), "--rgb", str(rgb or SCENE / "rgb" / "000003.png"),
+            "--depth", str(depth or SCENE / "depth" / "000003.png"), "--pose", str(out / "pose.json"),
+            "--out", str(out / "out"), "--json", "-q"]
     return args + (["--ignore-box", "-40,-71,8,41,77,28"] if obj == 5 else [])
 
 
@@ -54,7 +56,7 @@ def test_each_object_alone_with_cli_defaults(obj, lmo, tmp_path, capsys):
     visible ones are ``ok`` or ``unknown``; none is a defect."""
     from twinspect.cli import main
 
-    assert main(_cli_args(obj, lmo[1][obj], SCENE / "depth" / "000003.png", tmp_path)) == 0
+    assert main(_cli_args(obj, lmo[1][obj], tmp_path)) == 0
     record = json.loads(capsys.readouterr().out)
     verdict = record["verdicts"][0]["verdict"]
     if obj in K.KIT:
@@ -65,24 +67,54 @@ def test_each_object_alone_with_cli_defaults(obj, lmo, tmp_path, capsys):
         assert verdict in ("ok", "unknown"), record["verdicts"][0]["evidence"]
 
 
-def test_scattered_dropouts_on_the_real_frame(lmo, tmp_path, capsys):
-    """Another sensor may lose pixels at random (speckle on dark or shiny surfaces, a ToF camera's low-signal
-    pixels): with a fifth of the real frame's depth dropped at random, the five objects over 90 % visible are
-    still ``ok`` with CLI defaults (the old code failed every pose: a dropout took the normals of its neighbours
-    away, so a fifth of the pixels lost about two thirds of the fit's matches)."""
+def _other_camera(change: str, rgb: np.ndarray, depth: np.ndarray, camera: dict):
+    """Image 3 as another sensor might give it: (rgb BGR uint8, depth uint16 mm, camera.json dict)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    valid = depth > 0
+    if change == "a fifth of the depth dropped at random":  # speckle on dark or shiny surfaces, low ToF signal
+        depth = np.where(rng.random(depth.shape) < 0.2, 0, depth)
+    elif change == "depth in 5 mm steps":  # a structured-light camera farther off
+        depth = np.where(valid, np.round(depth / 5.0) * 5.0, 0)
+    elif change == "3 mm more depth noise":
+        depth = np.where(valid, depth + rng.normal(0.0, 3.0, depth.shape), 0)
+    elif change == "half the resolution":
+        rgb = cv2.resize(rgb, (320, 240), interpolation=cv2.INTER_AREA)
+        depth = cv2.resize(depth, (320, 240), interpolation=cv2.INTER_NEAREST)
+        camera = {**camera, "width": 320, "height": 240, **{k: camera[k] / 2 for k in ("fx", "fy", "cx", "cy")}}
+    elif change == "colour 3 px off the depth":  # registration
+        rgb = np.roll(rgb, 3, axis=1)
+    elif change == "JPEG colour at quality 40":
+        rgb = cv2.imdecode(cv2.imencode(".jpg", rgb, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], cv2.IMREAD_COLOR)
+    return rgb, np.clip(np.round(depth), 0, 65535).astype(np.uint16), camera
+
+
+@pytest.mark.parametrize("change", ["a fifth of the depth dropped at random", "depth in 5 mm steps",
+                                    "3 mm more depth noise", "half the resolution", "colour 3 px off the depth",
+                                    "JPEG colour at quality 40"])
+def test_other_cameras_frames(change, lmo, tmp_path, capsys):
+    """Image 3 changed as another camera might give it: the five objects over 90 % visible stay ``ok`` with CLI
+    defaults. With a fifth of the depth dropped at random every pose failed before the frame's normals were taken
+    across the dropouts (a dropout took its neighbours' normals, and with them about two thirds of the matches)."""
     import cv2
 
     from twinspect.cli import main
 
-    depth = cv2.imread(str(SCENE / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
-    depth[np.random.default_rng(0).random(depth.shape) < 0.2] = 0
+    rgb, depth, camera = _other_camera(change, cv2.imread(str(SCENE / "rgb" / "000003.png")),
+                                       cv2.imread(str(SCENE / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
+                                       .astype(np.float64), json.loads((LMO / "camera.json").read_text()))
+    cv2.imwrite(str(tmp_path / "rgb.png"), rgb)
     cv2.imwrite(str(tmp_path / "depth.png"), depth)
+    (tmp_path / "camera.json").write_text(json.dumps(camera))
     for obj in K.KIT:
-        assert main(_cli_args(obj, lmo[1][obj], tmp_path / "depth.png", tmp_path / str(obj))) == 0
+        assert main(_cli_args(obj, lmo[1][obj], tmp_path / str(obj), tmp_path / "depth.png", tmp_path / "rgb.png",
+                              tmp_path / "camera.json")) == 0
         record = json.loads(capsys.readouterr().out)
         assert record["pose_status"] == "ok", (obj, record["reason"])
-        assert record["sensor"]["dropout_fraction"] > 0.18
         assert record["verdicts"][0]["verdict"] == "ok", (obj, record["verdicts"][0]["evidence"])
+        if "dropped" in change:
+            assert record["sensor"]["dropout_fraction"] > 0.18
 
 
 def test_a_cad_without_colours(lmo, tmp_path, capsys):
@@ -97,7 +129,7 @@ def test_a_cad_without_colours(lmo, tmp_path, capsys):
         out = tmp_path / str(obj)
         out.mkdir()
         trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(out / "cad.stl")
-        args = _cli_args(obj, lmo[1][obj], SCENE / "depth" / "000003.png", out)
+        args = _cli_args(obj, lmo[1][obj], out)
         args[args.index("--model") + 1] = str(out / "cad.stl")
         assert main(args) == 0
         record = json.loads(capsys.readouterr().out)

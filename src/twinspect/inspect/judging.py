@@ -111,6 +111,7 @@ class JudgeState:
         self.evidence = self._part_evidence()
         self.colour_tolerances: dict[int, float] = {}
         self.refit: Callable[[int], LocalFit | None] | None = None
+        self.conforming: dict[int, LocalFit] = {}  # local best-fits inside their tolerance: the twin shows them there
         self.unseen: UnseenFitter | None = None  # a part refitted from its whole surface (inspect.unseen)
         # occluder(points_cam, direction_cam) -> bool: the twin blocks the way to the light (colour rule's shadows)
         self.occluder: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None

@@ -65,6 +65,8 @@ def judge_local_fits(st: JudgeState, fits: Sequence[LocalFit], observed: Render 
                               local_rotation_deg=round(f.rotation_deg, 3), tolerance_mm=f.tolerance_mm,
                               tolerance_deg=f.tolerance_deg, local_uncertainty_mm=round(f.uncertainty_mm, 3),
                               local_uncertainty_deg=round(f.uncertainty_deg, 3), local_fit=f.describe(name))
+        if f.conforms:
+            st.conforming[p] = f
         if p in st.verdict or f.within:
             continue
         if not f.ok:
@@ -166,11 +168,9 @@ def _allowed_offset(st: JudgeState, p: int, win: tuple[slice, slice], far: np.nd
     fit = _refit(st, p, evidence) if tol is not None else None
     if tol is None or fit is None or fit.camera_delta is None:
         return False
-    ev = st.evidence[p]
-    moved_before = bool(ev.get("local_fit_ok")) and ev.get("local_offset_mm", 0.0) <= tol.position_mm \
-        and ev.get("local_rotation_deg", 0.0) <= tol.rotation_deg  # the twin compared shows it there
-    offset = fit.offset_mm + (ev.get("local_offset_mm", 0.0) if moved_before else 0.0)
-    turn = fit.rotation_deg + (ev.get("local_rotation_deg", 0.0) if moved_before else 0.0)
+    local = st.conforming.get(p)  # where the twin compared already shows it
+    offset = fit.offset_mm + (local.offset_mm if local is not None else 0.0)
+    turn = fit.rotation_deg + (local.rotation_deg if local is not None else 0.0)
     if offset > tol.position_mm or turn > tol.rotation_deg:  # the bare tolerance: the guard band beyond it is
         return False                                           # the position rule's to judge, as before
     vacated = dilate(st.expected[p][win] & ~_moved_mask(st, p, fit)[win], st.cmp.silhouette_band_px + 1)

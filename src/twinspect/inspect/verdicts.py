@@ -26,6 +26,7 @@ its co-facing pixels. Decision order, first match wins:
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -236,7 +237,7 @@ def judge_parts(
         return _unknown_all(model, shape, reason, render)
     st = JudgeState(render, frame, model, cmp, cfg, sensor)
     st.colour_tolerances = dict(colour_tolerances or {})
-    st.refit = refit
+    st.refit = None if refit is None else functools.cache(refit)  # one refit a part, whichever rule asks first
     st.occluder = occluder
     st.unseen = unseen
     _mark_unjudgeable(st)
